@@ -1,0 +1,137 @@
+"""Command line: `workbench check equivalence | bench kernels | scene resolve | scene check`.
+
+Errors of the WorkbenchError family are printed without a traceback and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from workbench.errors import WorkbenchError
+
+
+def _progress_bar(desc: str):
+    from tqdm import tqdm
+
+    bar = tqdm(total=100, desc=desc, bar_format="{l_bar}{bar}| {elapsed}", file=sys.stderr)
+
+    def update(fraction: float, message: str) -> None:
+        bar.n = int(100 * fraction)
+        bar.set_postfix_str(message)
+        bar.refresh()
+
+    return bar, update
+
+
+def _write_json(path: str | None, data: dict) -> None:
+    if path:
+        from workbench.scene import atomic_write_text
+
+        target = Path(path)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(target, json.dumps(data, indent=2) + "\n")
+        print(f"wrote {target}")
+
+
+def cmd_check_equivalence(args: argparse.Namespace) -> int:
+    from workbench.bench import equivalence
+    from workbench.context import Workspace
+
+    ws = Workspace.load(args.scene)
+    bar, update = _progress_bar("equivalence")
+    result = equivalence.run(ws, seed=args.seed, samples=args.samples, progress=update)
+    bar.close()
+    print(equivalence.format_table(result))
+    _write_json(args.json, result)
+    return 0 if result["max_relative_difference"] <= 1e-6 else 1
+
+
+def cmd_bench_kernels(args: argparse.Namespace) -> int:
+    from workbench.bench import kernels
+    from workbench.context import Workspace
+
+    ws = Workspace.load(args.scene)
+    result = kernels.run(ws, repeats=args.repeats, seed=args.seed)
+    print(kernels.format_table(result, kernels.TARGETS))
+    _write_json(args.json, result)
+    return 0
+
+
+def cmd_scene_resolve(args: argparse.Namespace) -> int:
+    from workbench.resolve import resolve_scene
+    from workbench.scene import load_scene, write_resolved
+
+    scene = load_scene(args.scene)
+    bar, update = _progress_bar("resolve")
+    resolved = resolve_scene(scene, grid=args.grid, progress=update)
+    bar.close()
+    for r in resolved.values():
+        print(f"{r.compartment}: clearance {r.clearance * 100:.1f} cm, limit margin {r.limit_margin:.3f} rad, "
+              f"singularity {r.singularity:.3f} m, |h| {r.constraint_residual:.1e}")
+    if args.dry_run:
+        return 0
+    write_resolved(scene, {k: r.q for k, r in resolved.items()})
+    print(f"wrote resolved configurations to {scene.path}")
+    return 0
+
+
+def cmd_scene_check(args: argparse.Namespace) -> int:
+    from workbench.bench.scene_report import report
+    from workbench.context import Workspace
+
+    ws = Workspace.load(args.scene)
+    text, ok = report(ws)
+    print(text)
+    return 0 if ok else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="workbench", description=__doc__.splitlines()[0])
+    parser.add_argument("--scene", default=None, help="scene file (default: scenes/bimanual_shelf.toml)")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    check = sub.add_parser("check", help="numerical checks of the paper's claims").add_subparsers(
+        dest="what", required=True)
+    eq = check.add_parser("equivalence", help="Table I: explicit vs implicit induced lengths (Theorem 1)")
+    eq.add_argument("--json", help="write the result as JSON to this file")
+    eq.add_argument("--seed", type=int, default=0)
+    eq.add_argument("--samples", type=int, default=10_000, help="chart points for the eigenvalue ratio")
+    eq.set_defaults(func=cmd_check_equivalence)
+
+    bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="what", required=True)
+    kern = bench.add_parser("kernels", help="median time per call of the geometry kernels")
+    kern.add_argument("--json", help="write the result as JSON to this file")
+    kern.add_argument("--repeats", type=int, default=2000)
+    kern.add_argument("--seed", type=int, default=0)
+    kern.set_defaults(func=cmd_bench_kernels)
+
+    scene = sub.add_parser("scene", help="scene files").add_subparsers(dest="what", required=True)
+    res = scene.add_parser("resolve", help="recompute each compartment's configuration and store it in the file")
+    res.add_argument("--grid", type=int, default=48, help="q7 samples per arm")
+    res.add_argument("--dry-run", action="store_true", help="print, do not write the file")
+    res.set_defaults(func=cmd_scene_resolve)
+    chk = scene.add_parser("check", help="validate a scene and report its problems' difficulty")
+    chk.set_defaults(func=cmd_scene_check)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except WorkbenchError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

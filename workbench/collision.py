@@ -1,0 +1,160 @@
+"""Collision model: coal convex hulls of the Panda collision meshes, the shelf boxes and the book, via pinocchio.
+
+Checked pairs: arm-arm (every left body against every right body), arm-shelf, book-shelf, book-arms except the two
+grasping hands and their fingers, and self-collision within each arm except adjacent links and the pairs the Panda
+SRDF marks as never or always in contact. A pair collides when its distance is below `margin` (m).
+`valid(q)` also checks joint limits; `valid_batch(Q)` checks a whole edge; `distances(q)` gives signed distances with
+witness points and normals (world frame) for the smoother.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from workbench.robot import SIDES, BimanualPanda
+
+HAND_BODIES = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
+
+
+@dataclass(frozen=True)
+class PairDistance:
+    """Signed distance (m, negative in penetration) of one collision pair, witness points on each body and the unit
+    normal from body a to body b, all in the world frame; `a`/`b` are geometry names."""
+
+    a: str
+    b: str
+    distance: float
+    point_a: np.ndarray
+    point_b: np.ndarray
+    normal: np.ndarray
+
+
+def _link_of(geom_name: str) -> str:
+    """'left_panda_link3_0' -> 'left_panda_link3'."""
+    return geom_name.rsplit("_", 1)[0]
+
+
+def _srdf_disabled(srdf_path) -> set[frozenset[str]]:
+    root = ET.parse(srdf_path).getroot()
+    return {frozenset((e.get("link1"), e.get("link2"))) for e in root.iter("disable_collisions")}
+
+
+class CollisionChecker:
+    """Collision queries for the bimanual scene. Owns its own pinocchio Data and GeometryData."""
+
+    def __init__(self, robot: BimanualPanda, margin: float | None = None) -> None:
+        scene = robot.scene
+        self.robot = robot
+        self.model = robot.model
+        self.margin = scene.collision_margin if margin is None else margin
+        gm = robot.collision_model.copy()
+        for go in gm.geometryObjects:
+            geom = go.geometry
+            if isinstance(geom, coal.BVHModelBase):
+                geom.buildConvexHull(True, "Qt")
+                go.geometry = geom.convex
+        for box in scene.shelf:
+            gm.addGeometryObject(pin.GeometryObject(f"shelf_{box.name}", 0, 0, pin.SE3(np.eye(3), box.xyz),
+                                                    coal.Box(*box.size)))
+        gm.addGeometryObject(pin.GeometryObject("book", robot.joint7["left"], robot.book_frame,
+                                                robot.book_in_joint7, coal.Box(*scene.book_size)))
+        self.geom_model = gm
+        self.pairs = self._pairs(scene.urdf_path.parent.parent / "srdf" / "panda.srdf")
+        for a, b in self.pairs:
+            gm.addCollisionPair(pin.CollisionPair(a, b))
+        self.data = self.model.createData()
+        self.geom_data = pin.GeometryData(gm)
+        for req in self.geom_data.collisionRequests:
+            req.security_margin = self.margin
+            req.num_max_contacts = 1
+        self.names = [go.name for go in gm.geometryObjects]
+
+    def _pairs(self, srdf_path) -> list[tuple[int, int]]:
+        names = [go.name for go in self.geom_model.geometryObjects]
+        links = [_link_of(n) if n.startswith(SIDES) else n for n in names]
+        side = [n.split("_", 1)[0] if n.startswith(SIDES) else None for n in names]
+        parents = [go.parentJoint for go in self.geom_model.geometryObjects]
+        disabled = _srdf_disabled(srdf_path)
+        adjacent = self._adjacent_links()
+        pairs = []
+        for i in range(len(names)):
+            for j in range(i + 1, len(names)):
+                if parents[i] == 0 and parents[j] == 0:
+                    continue  # both fixed to the world
+                ni, nj = names[i], names[j]
+                if ni == "book" or nj == "book":
+                    other = nj if ni == "book" else ni
+                    if side[j if ni == "book" else i] and any(links[j if ni == "book" else i].endswith(h)
+                                                              for h in HAND_BODIES):
+                        continue
+                    pairs.append((i, j))
+                    _ = other
+                elif ni.startswith("shelf_") or nj.startswith("shelf_"):
+                    if ni.startswith("shelf_") and nj.startswith("shelf_"):
+                        continue
+                    pairs.append((i, j))
+                elif side[i] != side[j]:
+                    pairs.append((i, j))
+                else:
+                    if links[i] == links[j]:
+                        continue
+                    li, lj = links[i].split("_", 1)[1], links[j].split("_", 1)[1]
+                    if frozenset((li, lj)) in disabled or frozenset((li, lj)) in adjacent:
+                        continue
+                    pairs.append((i, j))
+        return pairs
+
+    def _adjacent_links(self) -> set[frozenset[str]]:
+        root = ET.parse(self.robot.scene.urdf_path).getroot()
+        return {frozenset((j.find("parent").get("link"), j.find("child").get("link"))) for j in root.iter("joint")}
+
+    # ------------------------------------------------------------------------------------------ queries
+    def collision_free(self, q: np.ndarray) -> bool:
+        """True when no checked pair is closer than the margin at q (14,)."""
+        return not pin.computeCollisions(self.model, self.data, self.geom_model, self.geom_data, q, True)
+
+    def valid(self, q: np.ndarray) -> bool:
+        """True when q (14,) is within the joint limits and collision-free."""
+        return self.robot.within_limits(q) and self.collision_free(q)
+
+    def valid_batch(self, Q: np.ndarray) -> np.ndarray:
+        """(N,) bool validity of the configurations Q (N, 14), e.g. the states of one edge."""
+        ok = self.robot.within_limits_batch(Q)
+        for i in np.flatnonzero(ok):
+            ok[i] = self.collision_free(Q[i])
+        return ok
+
+    def edge_valid(self, Q: np.ndarray) -> bool:
+        """True when every state of an edge Q (N, 14) is valid; stops at the first invalid state."""
+        if not self.robot.within_limits_batch(Q).all():
+            return False
+        return all(self.collision_free(q) for q in Q)
+
+    def colliding_pairs(self, q: np.ndarray) -> list[tuple[str, str]]:
+        """Names of every pair in collision at q (for messages and tests)."""
+        pin.computeCollisions(self.model, self.data, self.geom_model, self.geom_data, q, False)
+        return [
+            (self.names[p.first], self.names[p.second])
+            for p, r in zip(self.geom_model.collisionPairs, self.geom_data.collisionResults, strict=True)
+            if r.isCollision()
+        ]
+
+    def distances(self, q: np.ndarray, max_distance: float = np.inf) -> list[PairDistance]:
+        """Signed distances of every checked pair at q, keeping those below `max_distance` (m)."""
+        pin.computeDistances(self.model, self.data, self.geom_model, self.geom_data, q)
+        out = []
+        for p, r in zip(self.geom_model.collisionPairs, self.geom_data.distanceResults, strict=True):
+            if r.min_distance < max_distance:
+                pa, pb = r.getNearestPoint1().copy(), r.getNearestPoint2().copy()
+                out.append(PairDistance(self.names[p.first], self.names[p.second], float(r.min_distance), pa, pb,
+                                        np.array(r.normal, dtype=float)))
+        return out
+
+    def min_distance(self, q: np.ndarray) -> float:
+        """Smallest signed distance (m) over all checked pairs at q."""
+        return min(d.distance for d in self.distances(q))

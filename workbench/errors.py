@@ -1,0 +1,17 @@
+"""The workbench's one exception family. Messages say what was wrong and how to fix it."""
+
+
+class WorkbenchError(Exception):
+    """Base class of every error the workbench raises on purpose."""
+
+
+class SceneError(WorkbenchError):
+    """A scene file is missing, malformed or inconsistent."""
+
+
+class ChartError(WorkbenchError):
+    """A parameter point lies outside the explicit chart's domain."""
+
+
+class ProjectionError(WorkbenchError):
+    """Newton projection onto the constraint manifold did not converge."""

@@ -1,0 +1,1 @@
+"""The constraint manifold in both representations, ambient metrics, and the geometry they induce."""

@@ -1,0 +1,203 @@
+"""ExplicitManifold: the leader-follower parameterization q = phi(u) by analytic inverse kinematics.
+
+u (8,) = (q_L (7,), s): the left arm's joints and the right arm's joint 7, radians. The right arm's joints 1-6 come
+from `frankik`'s He-Liu analytic IK for the right TCP pose X_R = X_L(q_L) X_grasp at q7 = s, on one fixed branch
+selected by its geometric label (sign q2, sign of the wrist factor x5.(O2 - O6) = cos(q5) (a4 (1 - cos q4) - d3 sin q4);
+the elbow is He's branch). Every IK result is checked by forward kinematics (residual <= 1e-9); a failed check, a
+follower joint outside its limits or a follower closer than `singularity_margin` to a branch boundary puts u outside
+the chart. Dphi (14x8) is closed form by the inverse function theorem:
+
+    Dphi = [[I_7, 0], [J6^-1 Ad(X_grasp^-1) J_L^b, -J6^-1 j7], [0, 1]],
+
+with J^b the body (LOCAL) Jacobians of the TCPs and J6, j7 the follower's first six and seventh columns.
+"""
+
+from __future__ import annotations
+
+import math
+
+import frankik
+import numpy as np
+import pinocchio as pin
+
+from workbench.errors import ChartError
+from workbench.robot import BimanualPanda
+
+A4, D3, D5 = 0.0825, 0.316, 0.384
+BETA = math.atan(D3 / A4) + math.atan(D5 / A4)  # He's elbow offset, 2.674586 rad
+# panda_hand_tcp -> the frame frankik's IK expects: TCP @ inv(RotZ(-pi/4) TransZ(0.1034)); frankik.fk gives the TCP.
+_C, _S = math.cos(-math.pi / 4), math.sin(-math.pi / 4)
+_TCP_OFFSET = np.array([[_C, -_S, 0, 0], [_S, _C, 0, 0], [0, 0, 1, 0.1034], [0, 0, 0, 1.0]])
+_TCP_TO_IK = np.linalg.inv(_TCP_OFFSET)
+FK_RESIDUAL_MAX = 1e-9
+
+
+def branch_label(q_arm: np.ndarray) -> tuple[int, int]:
+    """Geometric IK-branch label (sign q2, sign wrist factor) of one arm's configuration(s) (..., 7)."""
+    q_arm = np.asarray(q_arm)
+    return int(np.sign(q_arm[..., 1])), int(np.sign(wrist_factor(q_arm)))
+
+
+def wrist_factor(q_arm: np.ndarray) -> np.ndarray:
+    """x5 . (O2 - O6) (m) of configuration(s) (..., 7): the wrist factor of det J_{1:6}; its sign is the wrist label."""
+    q4, q5 = q_arm[..., 3], q_arm[..., 4]
+    return np.cos(q5) * (A4 * (1.0 - np.cos(q4)) - D3 * np.sin(q4))
+
+
+def singularity_measure(q_arm: np.ndarray) -> np.ndarray:
+    """|det J_{1:6}| / (L24 L46) = |sin q2 sin(theta) x5.(O2 - O6)| (m) of configuration(s) (..., 7); zero on the
+    branch boundaries where J_{1:6} is singular (q2 = 0, full stretch, wrist factor 0)."""
+    return np.abs(np.sin(q_arm[..., 1]) * np.sin(q_arm[..., 3] - BETA) * wrist_factor(q_arm))
+
+
+class ExplicitManifold:
+    """The chart phi: U subset R^8 -> Q (14,) of the bimanual grasp manifold."""
+
+    dim = 8
+    ambient_dim = 14
+    representation = "explicit"
+
+    def __init__(self, robot: BimanualPanda, singularity_margin: float | None = None) -> None:
+        scene = robot.scene
+        self.robot = robot
+        self.shoulder, self.wrist = scene.branch_shoulder, scene.branch_wrist
+        self.singularity_margin = scene.singularity_margin if singularity_margin is None else singularity_margin
+        self.grasp = scene.grasp
+        # follower IK target in the follower's base frame: B_R^-1 B_L fk(q_L) X_grasp, as frankik's IK frame
+        self._pre = np.linalg.solve(scene.base_right, scene.base_left)
+        self._post = scene.grasp @ _TCP_TO_IK
+        self._ad_grasp_inv = pin.SE3(scene.grasp).inverse().action
+        lim = robot.limits
+        self.lower = np.concatenate([lim.q_lo[:7], lim.q_lo[13:14]])
+        self.upper = np.concatenate([lim.q_hi[:7], lim.q_hi[13:14]])
+        self._q_lo_f, self._q_hi_f = lim.q_lo[7:], lim.q_hi[7:]
+        self._ref = frankik.kQDefault.copy()
+        self._lower_list, self._upper_list = self.lower.tolist(), self.upper.tolist()
+        self._q_lo_f_list, self._q_hi_f_list = self._q_lo_f.tolist(), self._q_hi_f.tolist()
+        self._shoulder_positive, self._wrist_positive = self.shoulder > 0, self.wrist > 0
+
+    # ------------------------------------------------------------------------------------------ the chart
+    def follower_target(self, q_leader: np.ndarray) -> np.ndarray:
+        """Right TCP pose (4x4) that the grasp requires, in the right arm's base frame."""
+        return self._pre @ frankik.fk(q_leader) @ self.grasp
+
+    def try_phi(self, u: np.ndarray) -> np.ndarray | None:
+        """phi(u) (14,), or None when u lies outside the chart (limits, no IK on the branch, FK check, singularity).
+
+        The hot path of the explicit planner: scalar Python math on the <= 4 IK rows, numpy only for 4x4 products.
+        """
+        ul = u.tolist()
+        for x, lo, hi in zip(ul, self._lower_list, self._upper_list, strict=True):
+            if not lo <= x <= hi:
+                return None
+        goal = self._pre @ frankik.fk(u[:7]) @ self.grasp
+        sols = frankik.ik_full(goal @ _TCP_TO_IK, self._ref, ul[7], False)
+        for row in sols.tolist():
+            q2, q4, q5 = row[1], row[3], row[4]
+            if q2 != q2 or (q2 > 0) != self._shoulder_positive:
+                continue
+            w = math.cos(q5) * (A4 * (1.0 - math.cos(q4)) - D3 * math.sin(q4))
+            if (w > 0) != self._wrist_positive:
+                continue
+            if abs(math.sin(q2) * math.sin(q4 - BETA) * w) < self.singularity_margin:
+                return None
+            for x, lo, hi in zip(row, self._q_lo_f_list, self._q_hi_f_list, strict=True):
+                if not lo <= x <= hi:
+                    return None
+            qf = np.array(row)
+            if np.abs(frankik.fk(qf) - goal).max() > FK_RESIDUAL_MAX:
+                return None
+            return np.concatenate((u[:7], qf))
+        return None
+
+    def phi(self, u: np.ndarray) -> np.ndarray:
+        """phi(u) (14,); ChartError when u is outside the chart."""
+        q = self.try_phi(u)
+        if q is None:
+            raise ChartError(f"u = {np.round(u, 4).tolist()} lies outside the explicit chart ({self.why_invalid(u)})")
+        return q
+
+    def phi_batch(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """phi of each row of U (N, 8): configurations (N, 14) (NaN rows outside the chart) and a (N,) bool mask."""
+        Q = np.full((len(U), 14), np.nan)
+        ok = np.zeros(len(U), dtype=bool)
+        for i, u in enumerate(U):
+            q = self.try_phi(u)
+            if q is not None:
+                Q[i], ok[i] = q, True
+        return Q, ok
+
+    def why_invalid(self, u: np.ndarray) -> str:
+        """A sentence saying why u is outside the chart (for error messages)."""
+        if np.any(u < self.lower) or np.any(u > self.upper):
+            bad = int(np.argmax((u < self.lower) | (u > self.upper)))
+            return f"parameter {bad} = {u[bad]:.4f} is outside its joint limits [{self.lower[bad]}, {self.upper[bad]}]"
+        sols = frankik.ik_full(self.follower_target(u[:7]) @ _TCP_TO_IK, self._ref, float(u[7]), False)
+        sols = sols[np.isfinite(sols[:, 0])]
+        if len(sols) == 0:
+            return "the right arm has no IK solution within its limits for this grasp pose and q7"
+        labels = {(int(np.sign(s[1])), int(np.sign(wrist_factor(s)))) for s in sols}
+        if (self.shoulder, self.wrist) not in labels:
+            return f"no IK solution on branch {(self.shoulder, self.wrist)} (found {sorted(labels)})"
+        return "the right arm is within the singularity margin of a branch boundary, or fails the FK check"
+
+    def is_valid(self, u: np.ndarray) -> bool:
+        """True when u lies in the chart's domain."""
+        return self.try_phi(u) is not None
+
+    def chart(self, q: np.ndarray) -> np.ndarray:
+        """phi^-1(q) = (q_L, q_R7) (8,) for a configuration q (14,) on the manifold and on the chart's branch."""
+        if branch_label(q[7:]) != (self.shoulder, self.wrist):
+            raise ChartError(f"the right arm's IK branch {branch_label(q[7:])} is not the chart's "
+                             f"{(self.shoulder, self.wrist)}")
+        return np.concatenate([q[:7], q[13:14]])
+
+    # ------------------------------------------------------------------------------------------ differential
+    def dphi_at(self, q: np.ndarray) -> np.ndarray:
+        """Dphi (14x8) at the configuration q = phi(u), by the inverse function theorem."""
+        _, _, JL, JR = self.robot.tcp_poses_and_jacobians(q)
+        rhs = np.empty((6, 8))
+        rhs[:, :7] = self._ad_grasp_inv @ JL
+        rhs[:, 7] = -JR[:, 6]
+        D = np.zeros((14, 8))
+        D[:7, :7] = np.eye(7)
+        D[7:13] = np.linalg.solve(JR[:, :6], rhs)
+        D[13, 7] = 1.0
+        return D
+
+    def phi_dphi(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(phi(u) (14,), Dphi(u) (14x8)); ChartError outside the chart."""
+        q = self.phi(u)
+        return q, self.dphi_at(q)
+
+    def dphi(self, u: np.ndarray) -> np.ndarray:
+        """Dphi(u) (14x8)."""
+        return self.phi_dphi(u)[1]
+
+    # ------------------------------------------------------------------------------------------ retraction
+    @staticmethod
+    def retract(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The chart's retraction: u + v."""
+        return u + v
+
+    @staticmethod
+    def inverse_retract(u: np.ndarray, u_target: np.ndarray) -> np.ndarray:
+        """The chart's inverse retraction: u' - u."""
+        return u_target - u
+
+    def sample(self, rng: np.random.Generator, n: int, max_tries: int | None = None) -> np.ndarray:
+        """n chart points (n, 8) drawn uniformly from the parameter box and kept when inside the chart."""
+        out: list[np.ndarray] = []
+        tries = 0
+        limit = max_tries if max_tries is not None else 200 * n + 1000
+        while len(out) < n and tries < limit:
+            U = rng.uniform(self.lower, self.upper, size=(max(64, 2 * (n - len(out))), 8))
+            for u in U:
+                tries += 1
+                if self.try_phi(u) is not None:
+                    out.append(u)
+                    if len(out) == n:
+                        break
+        if len(out) < n:
+            raise ChartError(f"found only {len(out)} of {n} chart points in {tries} uniform samples")
+        return np.array(out)

@@ -1,0 +1,141 @@
+"""ImplicitManifold: the grasp constraint h(q) = 0 and the operations that work with it by projection.
+
+h(q) = log6(X_grasp^-1 X_L(q)^-1 X_R(q)) in R^6, (v; w) order, where X_L, X_R are the world poses of the two
+`panda_hand_tcp` frames and X_grasp the right TCP's pose in the left TCP's frame. Its Jacobian H (6x14) is analytic:
+H = Jlog6(E) [-Ad(X_R^-1 X_L) J_L^b, J_R^b], with E = X_grasp^-1 X_L^-1 X_R and J^b the body (LOCAL) Jacobians.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from workbench.errors import ProjectionError
+from workbench.robot import BimanualPanda
+
+
+@dataclass(frozen=True)
+class ProjectionResult:
+    """Outcome of a Newton projection: the final q (14,), whether |h| reached the tolerance, the iterations
+    used and the final residual max|h| (m and rad mixed, as h is)."""
+
+    q: np.ndarray
+    converged: bool
+    iterations: int
+    residual: float
+
+
+class ImplicitManifold:
+    """Q = {q : h(q) = 0} of dimension 8 in joint space R^14."""
+
+    dim = 8
+    ambient_dim = 14
+    representation = "implicit"
+
+    def __init__(self, robot: BimanualPanda, tolerance: float = 1e-12, max_iterations: int = 30,
+                 damping: float = 1e-12, max_step: float = 0.5) -> None:
+        self.robot = robot
+        self.grasp_inv = pin.SE3(robot.scene.grasp).inverse()
+        self.tolerance = tolerance
+        self.max_iterations = max_iterations
+        self.damping = damping
+        self.max_step = max_step
+        self._eye6 = np.eye(6)
+
+    # ------------------------------------------------------------------------------------------ constraint
+    def constraint(self, q: np.ndarray) -> np.ndarray:
+        """h(q) (6,): grasp error, translation (m) then rotation (rad), in the right TCP's frame."""
+        XL, XR = self.robot.tcp_poses(q)
+        E = self.grasp_inv * pin.SE3(np.linalg.solve(XL, XR))
+        return pin.log6(E).vector
+
+    def constraint_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """h(q) (6,) and H = Dh(q) (6x14), from one kinematics pass."""
+        XL, XR, JL, JR = self.robot.tcp_poses_and_jacobians(q)
+        rel = XL.actInv(XR)
+        E = self.grasp_inv * rel
+        Jlog = pin.Jlog6(E)
+        H = np.empty((6, 14))
+        H[:, :7] = -Jlog @ (rel.inverse().action @ JL)
+        H[:, 7:] = Jlog @ JR
+        return pin.log6(E).vector, H
+
+    def constraint_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """H = Dh(q) (6x14)."""
+        return self.constraint_and_jacobian(q)[1]
+
+    # ------------------------------------------------------------------------------------------ projection
+    def project(self, q: np.ndarray, metric=None, tolerance: float | None = None,
+                max_iterations: int | None = None) -> ProjectionResult:
+        """Newton projection onto Q: q <- q - H^+ h with the damped pseudoinverse H^+ = H^T (H H^T + lambda I)^-1.
+
+        With `metric` (an AmbientMetric), the metric-weighted step q <- q - G^-1 H^T (H G^-1 H^T)^-1 h is used
+        instead, whose correction is G-orthogonal to the tangent space. Steps longer than `max_step` (rad) are
+        scaled down. Never raises: a failure is a result with `converged=False`.
+        """
+        tol = self.tolerance if tolerance is None else tolerance
+        iters = self.max_iterations if max_iterations is None else max_iterations
+        q = np.array(q, dtype=float)
+        residual = np.inf
+        for k in range(iters + 1):
+            h, H = self.constraint_and_jacobian(q)
+            residual = float(np.max(np.abs(h)))
+            if residual <= tol:
+                return ProjectionResult(q, True, k, residual)
+            if k == iters or not np.isfinite(residual) or residual > 10.0:
+                break
+            if metric is None:
+                step = H.T @ np.linalg.solve(H @ H.T + self.damping * self._eye6, h)
+            else:
+                GinvHt = np.linalg.solve(metric.matrix(q), H.T)
+                step = GinvHt @ np.linalg.solve(H @ GinvHt + self.damping * self._eye6, h)
+            norm = float(np.max(np.abs(step)))
+            if norm > self.max_step:
+                step *= self.max_step / norm
+            q = q - step
+        return ProjectionResult(q, False, k, residual)
+
+    def project_or_raise(self, q: np.ndarray, metric=None) -> np.ndarray:
+        """Projected q (14,), or ProjectionError with the residual reached."""
+        res = self.project(q, metric)
+        if not res.converged:
+            raise ProjectionError(
+                f"projection onto the grasp constraint failed after {res.iterations} iterations "
+                f"(residual {res.residual:.3g}); the configuration is too far from the manifold"
+            )
+        return res.q
+
+    # ------------------------------------------------------------------------------------------ tangent space
+    def tangent_basis(self, q: np.ndarray) -> np.ndarray:
+        """B (14x8): orthonormal basis of ker H(q) from the SVD of H (sign and rotation within ker H arbitrary)."""
+        H = self.constraint_and_jacobian(q)[1]
+        return self.tangent_basis_of(H)
+
+    @staticmethod
+    def tangent_basis_of(H: np.ndarray) -> np.ndarray:
+        """B (14x8) for a given H (6x14)."""
+        _, _, Vt = np.linalg.svd(H, full_matrices=True)
+        return Vt[6:].T
+
+    def retract(self, q: np.ndarray, v: np.ndarray) -> ProjectionResult:
+        """R_q(v) = Pi(q + v) for a tangent vector v (14,) at q."""
+        return self.project(q + v)
+
+    def inverse_retract(self, q: np.ndarray, q_target: np.ndarray, tolerance: float = 1e-11,
+                        max_iterations: int = 20, basis: np.ndarray | None = None) -> np.ndarray | None:
+        """R_q^-1(q'): the tangent vector v (14,) at q with R_q(v) = q', by the paper's iteration
+        v <- P (q' - q), then v <- v + P (q' - R_q(v)), with P = B B^T the tangent projector at q.
+        Returns None when a retraction fails or the iteration does not reach `tolerance` (max-abs, rad)."""
+        B = self.tangent_basis(q) if basis is None else basis
+        v = B @ (B.T @ (q_target - q))
+        for _ in range(max_iterations):
+            res = self.project(q + v)
+            if not res.converged:
+                return None
+            err = q_target - res.q
+            if float(np.max(np.abs(err))) <= tolerance:
+                return v
+            v = v + B @ (B.T @ err)
+        return None

@@ -1,0 +1,154 @@
+"""InducedGeometry(manifold, metric): the metric that Q inherits, its midpoint distance, lengths and energies.
+
+Points are chart parameters u (8,) for the explicit manifold and configurations q (14,) for the implicit one.
+- Explicit: g(u) = Dphi^T G(phi(u)) Dphi (the pullback), or I_8 for the flat metric; c(u, u') = |u' - u|_g(mid).
+- Implicit: G_Q(q) = B^T G(q) B in an orthonormal basis B of ker H; the midpoint distance of paper eq. 12,
+  q_mid = R_x(R_x^-1(y) / 2), c = |R_mid^-1(y) - R_mid^-1(x)|_G(q_mid).
+Theorem 1 makes both give the same length for the same physical path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from workbench.errors import WorkbenchError
+from workbench.geometry.explicit import ExplicitManifold
+from workbench.geometry.implicit import ImplicitManifold
+from workbench.geometry.metrics import Flat
+
+
+class InducedGeometry:
+    """The induced Riemannian geometry of one manifold representation under one metric."""
+
+    def __init__(self, manifold: ExplicitManifold | ImplicitManifold, metric) -> None:
+        if isinstance(metric, Flat) and not isinstance(manifold, ExplicitManifold):
+            raise WorkbenchError("the flat metric lives in the explicit chart's parameters: use --repr explicit")
+        self.manifold = manifold
+        self.metric = metric
+        self.explicit = isinstance(manifold, ExplicitManifold)
+        self.flat = isinstance(metric, Flat)
+        self.robot = manifold.robot
+
+    @property
+    def name(self) -> str:
+        return f"{self.manifold.representation}-{self.metric.name}"
+
+    # ------------------------------------------------------------------------------------------ points
+    def configuration(self, x: np.ndarray) -> np.ndarray:
+        """Joint configuration q (14,) of a point x (u for explicit, q for implicit)."""
+        return self.manifold.phi(x) if self.explicit else np.asarray(x, dtype=float)
+
+    def configurations(self, X: np.ndarray) -> np.ndarray:
+        """Joint configurations (N, 14) of points X (N, dim)."""
+        if not self.explicit:
+            return np.asarray(X, dtype=float)
+        Q, ok = self.manifold.phi_batch(X)
+        if not ok.all():
+            raise WorkbenchError(f"{int((~ok).sum())} path points lie outside the explicit chart")
+        return Q
+
+    # ------------------------------------------------------------------------------------------ metric
+    def metric_matrix(self, x: np.ndarray) -> np.ndarray:
+        """The induced metric at x: g(u) (8x8) explicit, G_Q(q) = B^T G B (8x8) implicit."""
+        if self.explicit:
+            if self.flat:
+                return np.eye(8)
+            q, D = self.manifold.phi_dphi(x)
+            return D.T @ self.metric.matrix(q) @ D
+        B = self.manifold.tangent_basis(x)
+        return B.T @ self.metric.matrix(x) @ B
+
+    def tangent_frame(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q (14,), T (14x8)): the configuration at x and the basis in which `metric_matrix` is written
+        (Dphi for explicit, B for implicit)."""
+        if self.explicit:
+            return self.manifold.phi_dphi(x)
+        return x, self.manifold.tangent_basis(x)
+
+    # ------------------------------------------------------------------------------------------ distance
+    def distance(self, x: np.ndarray, y: np.ndarray) -> float:
+        """Midpoint distance c(x, y) (paper eq. 12); inf when the retraction or chart fails on the way."""
+        if self.explicit:
+            d = y - x
+            if self.flat:
+                return float(np.sqrt(d @ d))
+            mid = 0.5 * (x + y)
+            q = self.manifold.try_phi(mid)
+            if q is None:
+                return np.inf
+            Dd = self.manifold.dphi_at(q) @ d
+            return float(np.sqrt(Dd @ self.metric.matrix(q) @ Dd))
+        man = self.manifold
+        vx = man.inverse_retract(x, y)
+        if vx is None:
+            return np.inf
+        res = man.retract(x, 0.5 * vx)
+        if not res.converged:
+            return np.inf
+        mid = res.q
+        Bm = man.tangent_basis(mid)
+        a = man.inverse_retract(mid, y, basis=Bm)
+        b = man.inverse_retract(mid, x, basis=Bm)
+        if a is None or b is None:
+            return np.inf
+        d = a - b
+        return float(np.sqrt(d @ self.metric.matrix(mid) @ d))
+
+    def distances(self, x: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """Midpoint distances (N,) from x to each row of Y (N, dim)."""
+        if self.explicit and self.flat:
+            return np.linalg.norm(Y - x, axis=1)
+        return np.array([self.distance(x, y) for y in Y])
+
+    def length(self, path: np.ndarray) -> float:
+        """Induced length of a discretized path (N, dim): the sum of midpoint distances of its steps."""
+        path = np.asarray(path, dtype=float)
+        return float(sum(self.distance(a, b) for a, b in zip(path[:-1], path[1:], strict=True)))
+
+    def step_lengths(self, path: np.ndarray) -> np.ndarray:
+        """Midpoint distances (N-1,) of a path's steps."""
+        return np.array([self.distance(a, b) for a, b in zip(path[:-1], path[1:], strict=True)])
+
+    def energy(self, path: np.ndarray) -> float:
+        """Discrete energy E = (1/2) sum_i c_i^2 / dt with dt = 1/(N-1): the path traversed in unit time."""
+        c = self.step_lengths(path)
+        return float(0.5 * len(c) * np.sum(c**2))
+
+    # ------------------------------------------------------------------------------------------ paths
+    def interpolate(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray:
+        """The local planner's point at t in [0, 1]: the chord in u (explicit) or the projected chord (implicit)."""
+        p = (1.0 - t) * x + t * y
+        if self.explicit:
+            return p
+        res = self.manifold.project(p)
+        if not res.converged:
+            raise WorkbenchError("the projected chord left the manifold's projection basin")
+        return res.q
+
+    def reparameterize(self, path: np.ndarray, n: int) -> np.ndarray:
+        """Resample a path (N, dim) at n points uniformly spaced in induced arclength (along its local chords)."""
+        path = np.asarray(path, dtype=float)
+        c = self.step_lengths(path)
+        if not np.all(np.isfinite(c)):
+            raise WorkbenchError("a step of the path has no finite induced length")
+        s = np.concatenate([[0.0], np.cumsum(c)])
+        if s[-1] <= 0:
+            return np.repeat(path[:1], n, axis=0)
+        targets = np.linspace(0.0, s[-1], n)
+        idx = np.clip(np.searchsorted(s, targets, side="right") - 1, 0, len(c) - 1)
+        out = np.empty((n, path.shape[1]))
+        for k, (i, st) in enumerate(zip(idx, targets, strict=True)):
+            t = 0.0 if c[i] == 0 else (st - s[i]) / c[i]
+            out[k] = self.interpolate(path[i], path[i + 1], min(max(t, 0.0), 1.0))
+        out[0], out[-1] = path[0], path[-1]
+        return out
+
+    # ------------------------------------------------------------------------------------------ overlays
+    def book_velocity_ellipsoid(self, x: np.ndarray) -> np.ndarray:
+        """E (3x3, m^2 per unit induced length squared): the book centre's world velocities reachable by unit-speed
+        motions under the induced metric, {J v : |v|_G <= 1, v in T_qQ} = {p : p^T E^-1 p <= 1}, E = J_Q G_Q^-1 J_Q^T
+        with J_Q = J T the book's translation Jacobian in the metric's tangent basis T."""
+        q, T = self.tangent_frame(x)
+        JQ = self.robot.book_translation_jacobian(q) @ T
+        g = np.eye(8) if self.flat else T.T @ self.metric.matrix(q) @ T
+        return JQ @ np.linalg.solve(g, JQ.T)

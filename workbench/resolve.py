@@ -1,0 +1,95 @@
+"""Resolve each compartment's configuration: the book pose there -> a 14-joint q on the explicit chart's branch.
+
+For every leader q7 on a grid and every leader IK branch, and every follower q7 on a grid, phi gives a candidate on
+the chart; candidates must be collision-free and within limits. Each leader branch label is scored by its worst
+compartment, so the three compartments share one leader branch; within it the candidate with the largest margin
+(limits, singularity, clearance) wins. The result satisfies h = 0 to the IK's precision (<= 1e-10).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import frankik
+import numpy as np
+
+from workbench.collision import CollisionChecker
+from workbench.errors import SceneError
+from workbench.geometry.explicit import _TCP_TO_IK, ExplicitManifold, branch_label, singularity_measure
+from workbench.geometry.implicit import ImplicitManifold
+from workbench.robot import BimanualPanda
+from workbench.scene import COMPARTMENTS, Scene
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """One compartment's resolved configuration q (14,) and its margins."""
+
+    compartment: str
+    q: np.ndarray
+    clearance: float
+    limit_margin: float
+    singularity: float
+    constraint_residual: float
+
+
+def candidates(scene: Scene, explicit: ExplicitManifold, checker: CollisionChecker, book_pose: np.ndarray,
+               grid: int = 48) -> list[tuple[tuple[int, int], float, np.ndarray]]:
+    """(leader branch label, score, q) for every valid configuration that holds the book at `book_pose`."""
+    robot = explicit.robot
+    lim = robot.limits
+    target = np.linalg.solve(scene.base_left, book_pose @ scene.tcp_left_in_book) @ _TCP_TO_IK
+    out = []
+    q7s = np.linspace(lim.q_lo[6] + 0.05, lim.q_hi[6] - 0.05, grid)
+    s_grid = np.linspace(lim.q_lo[13] + 0.05, lim.q_hi[13] - 0.05, grid)
+    for q7 in q7s:
+        sols = frankik.ik_full(target, frankik.kQDefault, float(q7), False)
+        for qL in sols[np.isfinite(sols[:, 0])]:
+            if not robot.within_limits(np.concatenate([qL, qL]), 0.05):
+                continue
+            for s in s_grid:
+                q = explicit.try_phi(np.concatenate([qL, [s]]))
+                if q is None or not checker.valid(q):
+                    continue
+                margin = float(np.min(np.minimum(q - lim.q_lo, lim.q_hi - q)))
+                clearance = checker.min_distance(q)
+                score = min(margin / 0.3, float(singularity_measure(q[7:])) / 0.05, clearance / 0.03)
+                out.append((branch_label(qL), score, q))
+    return out
+
+
+def resolve_scene(scene: Scene, grid: int = 48, progress=None) -> dict[str, Resolved]:
+    """Resolved configurations of all compartments; SceneError when a compartment has no valid configuration."""
+    robot = BimanualPanda(scene)
+    explicit = ExplicitManifold(robot)
+    checker = CollisionChecker(robot)
+    implicit = ImplicitManifold(robot)
+    per_comp = {}
+    for k, name in enumerate(COMPARTMENTS):
+        if progress:
+            progress(k / len(COMPARTMENTS), f"resolving compartment {name}")
+        cands = candidates(scene, explicit, checker, scene.compartments[name].book_pose, grid)
+        if not cands:
+            raise SceneError(f"{scene.path}: compartment {name}: no collision-free configuration on the chart's "
+                             f"branch holds the book there; move the book pose or the arm bases")
+        per_comp[name] = cands
+    labels = set.intersection(*({c[0] for c in cands} for cands in per_comp.values()))
+    if not labels:
+        raise SceneError(f"{scene.path}: the compartments share no leader IK branch; adjust the scene")
+
+    def best(name: str, label: tuple[int, int]) -> tuple[float, np.ndarray]:
+        s, q = max(((c[1], c[2]) for c in per_comp[name] if c[0] == label), key=lambda t: t[0])
+        return s, q
+
+    label = max(labels, key=lambda lab: min(best(n, lab)[0] for n in COMPARTMENTS))
+    out = {}
+    for name in COMPARTMENTS:
+        _, q = best(name, label)
+        lim = robot.limits
+        out[name] = Resolved(
+            name, q, checker.min_distance(q), float(np.min(np.minimum(q - lim.q_lo, lim.q_hi - q))),
+            float(singularity_measure(q[7:])), float(np.max(np.abs(implicit.constraint(q)))),
+        )
+    if progress:
+        progress(1.0, "resolved")
+    return out

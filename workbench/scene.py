@@ -1,0 +1,346 @@
+"""Scene files: load and validate `scenes/*.toml`.
+
+A scene names the two Pandas (URDF from the installed `example-robot-data` wheel, base poses in the world frame),
+the shelf (boxes, world frame), the book (size, mass, inertia about its centre, book frame), the grasp (each hand's
+`panda_hand_tcp` pose in the book frame), the explicit chart's IK branch, and one book pose per compartment with its
+resolved 14-joint configuration. Units: metres, radians, kilograms. Every problem with a file is reported as a
+`SceneError` naming the file, the key and what is wrong.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import tomllib
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from workbench.errors import SceneError
+
+SCHEMA_VERSION = 1
+COMPARTMENTS = ("B", "M", "T")
+PROBLEMS = tuple((a, b) for a in COMPARTMENTS for b in COMPARTMENTS if a != b)
+DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "bimanual_shelf.toml"
+
+
+def robots_dir() -> Path:
+    """The `robots/` folder of the installed example-robot-data wheel."""
+    try:
+        dist = metadata.distribution("example-robot-data")
+    except metadata.PackageNotFoundError as exc:
+        raise SceneError("the example-robot-data package is not installed: pip install example-robot-data") from exc
+    path = Path(str(dist.locate_file("cmeel.prefix/share/example-robot-data/robots")))
+    if not path.is_dir():
+        raise SceneError(f"example-robot-data is installed but {path} is missing; reinstall the package")
+    return path
+
+
+def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+    """Rotation matrix R = Rz(yaw) Ry(pitch) Rx(roll) of URDF roll-pitch-yaw angles (radians)."""
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def pose_matrix(xyz: np.ndarray, rpy: np.ndarray) -> np.ndarray:
+    """4x4 homogeneous transform from a translation (m) and URDF roll-pitch-yaw (rad)."""
+    T = np.eye(4)
+    T[:3, :3] = rpy_matrix(rpy)
+    T[:3, 3] = xyz
+    return T
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box of the shelf: full side lengths `size` (m) centred at `xyz` in the world frame."""
+
+    name: str
+    size: np.ndarray
+    xyz: np.ndarray
+
+
+@dataclass(frozen=True)
+class Compartment:
+    """A shelf compartment: the book's world pose there and its resolved configuration q (14,) or None."""
+
+    name: str
+    book_pose: np.ndarray
+    q: np.ndarray | None
+    opening_lo: np.ndarray
+    opening_hi: np.ndarray
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene. Poses are 4x4 world transforms; `q` vectors are left arm 0-6 then right arm 7-13."""
+
+    path: Path
+    name: str
+    robot_model: str
+    urdf_path: Path
+    finger_opening: float
+    base_left: np.ndarray
+    base_right: np.ndarray
+    book_size: np.ndarray
+    book_mass: float
+    book_inertia: np.ndarray
+    tcp_left_in_book: np.ndarray
+    tcp_right_in_book: np.ndarray
+    branch_shoulder: int
+    branch_wrist: int
+    singularity_margin: float
+    collision_margin: float
+    shelf: tuple[Box, ...]
+    compartments: dict[str, Compartment] = field(default_factory=dict)
+
+    @property
+    def grasp(self) -> np.ndarray:
+        """Grasp transform X_grasp = TCP_L^-1 TCP_R (4x4): the right hand's TCP pose in the left hand's TCP frame."""
+        return np.linalg.inv(self.tcp_left_in_book) @ self.tcp_right_in_book
+
+    def content_hash(self) -> str:
+        """SHA-256 of the scene file's bytes (for sessions that must refer to exactly this scene)."""
+        import hashlib
+
+        return hashlib.sha256(self.path.read_bytes()).hexdigest()
+
+
+class _Reader:
+    """Typed access to a parsed TOML table with errors that name the file and the dotted key."""
+
+    def __init__(self, path: Path, data: dict[str, Any], prefix: str = "") -> None:
+        self.path, self.data, self.prefix = path, data, prefix
+
+    def fail(self, key: str, problem: str) -> SceneError:
+        return SceneError(f"{self.path}: key '{self.prefix}{key}': {problem}")
+
+    def table(self, key: str) -> _Reader:
+        value = self.data.get(key)
+        if value is None:
+            raise self.fail(key, "missing table")
+        if not isinstance(value, dict):
+            raise self.fail(key, f"expected a table, got {type(value).__name__}")
+        return _Reader(self.path, value, f"{self.prefix}{key}.")
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def string(self, key: str, choices: tuple[str, ...] | None = None, default: str | None = None) -> str:
+        if key not in self.data and default is not None:
+            return default
+        value = self.data.get(key)
+        if not isinstance(value, str):
+            raise self.fail(key, "missing" if value is None else f"expected a string, got {value!r}")
+        if choices is not None and value not in choices:
+            raise self.fail(key, f"must be one of {', '.join(choices)}, got {value!r}")
+        return value
+
+    def number(self, key: str, lo: float = -math.inf, hi: float = math.inf, default: float | None = None) -> float:
+        if key not in self.data and default is not None:
+            return default
+        value = self.data.get(key)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(key, "missing" if value is None else f"expected a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value) or not lo <= value <= hi:
+            raise self.fail(key, f"must be a finite number in [{lo}, {hi}], got {value}")
+        return value
+
+    def sign(self, key: str) -> int:
+        value = self.data.get(key)
+        if value not in (-1, 1) or isinstance(value, bool):
+            raise self.fail(key, f"must be +1 or -1, got {value!r}")
+        return int(value)
+
+    def vector(self, key: str, n: int, positive: bool = False, default: list[float] | None = None) -> np.ndarray:
+        if key not in self.data and default is not None:
+            return np.array(default, dtype=float)
+        value = self.data.get(key)
+        if not isinstance(value, list):
+            raise self.fail(key, "missing" if value is None else f"expected a list of {n} numbers, got {value!r}")
+        if len(value) != n:
+            raise self.fail(key, f"expected {n} numbers, got {len(value)}")
+        if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+            raise self.fail(key, f"expected {n} numbers, got {value!r}")
+        arr = np.array(value, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            raise self.fail(key, "contains a non-finite number")
+        if positive and np.any(arr <= 0):
+            raise self.fail(key, "every entry must be positive")
+        return arr
+
+    def unknown(self, allowed: set[str]) -> None:
+        extra = sorted(set(self.data) - allowed)
+        if extra:
+            raise self.fail(extra[0], f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def load_scene(path: str | os.PathLike[str] | None = None) -> Scene:
+    """Load and validate a scene file (default: `scenes/bimanual_shelf.toml`)."""
+    path = Path(path) if path is not None else DEFAULT_SCENE
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError as exc:
+        raise SceneError(f"{path}: scene file not found") from exc
+    except OSError as exc:
+        raise SceneError(f"{path}: cannot read scene file ({exc.strerror})") from exc
+    if len(raw) > 1_000_000:
+        raise SceneError(f"{path}: scene file is {len(raw)} bytes; refusing anything over 1 MB")
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise SceneError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"{path}: TOML syntax error: {exc}") from exc
+    return _parse(path, data)
+
+
+def _parse(path: Path, data: dict[str, Any]) -> Scene:
+    top = _Reader(path, data)
+    top.unknown({"schema_version", "name", "robot", "arms", "book", "grasp", "chart", "collision", "shelf",
+                 "compartments"})
+    version = top.data.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise top.fail("schema_version", f"this workbench reads version {SCHEMA_VERSION}, got {version!r}")
+    name = top.string("name")
+
+    robot = top.table("robot")
+    robot.unknown({"model", "urdf", "finger_opening"})
+    model = robot.string("model", ("panda",), default="panda")
+    urdf_rel = robot.string("urdf", default="panda_description/urdf/panda.urdf")
+    if Path(urdf_rel).is_absolute() or ".." in Path(urdf_rel).parts:
+        raise robot.fail("urdf", "must be a path inside example-robot-data's robots/ folder (no absolute path, no ..)")
+    urdf_path = robots_dir() / urdf_rel
+    if not urdf_path.is_file():
+        raise robot.fail("urdf", f"no such file in example-robot-data: {urdf_rel}")
+    finger = robot.number("finger_opening", 0.0, 0.04)
+
+    arms = top.table("arms")
+    arms.unknown({"left", "right"})
+    bases = []
+    for side in ("left", "right"):
+        arm = arms.table(side)
+        arm.unknown({"base_xyz", "base_rpy"})
+        bases.append(pose_matrix(arm.vector("base_xyz", 3), arm.vector("base_rpy", 3, default=[0.0, 0.0, 0.0])))
+
+    book = top.table("book")
+    book.unknown({"size", "mass", "inertia"})
+    size = book.vector("size", 3, positive=True)
+    mass = book.number("mass", 1e-6, 100.0)
+    inertia = book.vector("inertia", 3, positive=True)
+    a, b, c = inertia
+    if a + b < c or a + c < b or b + c < a:
+        raise book.fail("inertia", "principal moments violate the triangle inequality (not a physical body)")
+
+    grasp = top.table("grasp")
+    grasp.unknown({"left_tcp_xyz", "left_tcp_rpy", "right_tcp_xyz", "right_tcp_rpy"})
+    tcp = {}
+    for side in ("left", "right"):
+        xyz = grasp.vector(f"{side}_tcp_xyz", 3)
+        if np.any(np.abs(xyz) > size / 2 + 1e-9):
+            raise grasp.fail(f"{side}_tcp_xyz", f"the hand's TCP must lie on the book (half size {size / 2})")
+        tcp[side] = pose_matrix(xyz, grasp.vector(f"{side}_tcp_rpy", 3))
+    if np.linalg.norm(tcp["left"][:3, 3] - tcp["right"][:3, 3]) < 0.05:
+        raise grasp.fail("right_tcp_xyz", "the two hands' TCPs are closer than 5 cm")
+
+    chart = top.table("chart")
+    chart.unknown({"leader", "shoulder_sign", "wrist_sign", "singularity_margin"})
+    chart.string("leader", ("left",), default="left")
+    shoulder, wrist = chart.sign("shoulder_sign"), chart.sign("wrist_sign")
+    sing = chart.number("singularity_margin", 0.0, 0.5)
+
+    collision = top.table("collision")
+    collision.unknown({"margin"})
+    margin = collision.number("margin", 0.0, 0.1)
+
+    shelf = top.table("shelf")
+    shelf.unknown({"boxes"})
+    raw_boxes = shelf.data.get("boxes")
+    if not isinstance(raw_boxes, list) or not raw_boxes:
+        raise shelf.fail("boxes", "expected a non-empty array of tables [[shelf.boxes]]")
+    boxes = []
+    for i, entry in enumerate(raw_boxes):
+        if not isinstance(entry, dict):
+            raise shelf.fail(f"boxes[{i}]", "expected a table")
+        r = _Reader(path, entry, f"shelf.boxes[{i}].")
+        r.unknown({"name", "size", "xyz"})
+        boxes.append(Box(r.string("name"), r.vector("size", 3, positive=True), r.vector("xyz", 3)))
+    names = [b.name for b in boxes]
+    if len(set(names)) != len(names):
+        raise shelf.fail("boxes", "box names must be unique")
+
+    comps = top.table("compartments")
+    comps.unknown(set(COMPARTMENTS))
+    compartments = {}
+    for cname in COMPARTMENTS:
+        comp = comps.table(cname)
+        comp.unknown({"book_xyz", "book_rpy", "q", "opening_lo", "opening_hi"})
+        pose = pose_matrix(comp.vector("book_xyz", 3), comp.vector("book_rpy", 3))
+        q = comp.vector("q", 14) if comp.has("q") else None
+        lo, hi = comp.vector("opening_lo", 3), comp.vector("opening_hi", 3)
+        if np.any(hi <= lo):
+            raise comp.fail("opening_hi", "must exceed opening_lo on every axis")
+        compartments[cname] = Compartment(cname, pose, q, lo, hi)
+
+    return Scene(
+        path=path, name=name, robot_model=model, urdf_path=urdf_path, finger_opening=finger,
+        base_left=bases[0], base_right=bases[1], book_size=size, book_mass=mass, book_inertia=inertia,
+        tcp_left_in_book=tcp["left"], tcp_right_in_book=tcp["right"], branch_shoulder=shoulder,
+        branch_wrist=wrist, singularity_margin=sing, collision_margin=margin, shelf=tuple(boxes),
+        compartments=compartments,
+    )
+
+
+def write_resolved(scene: Scene, configurations: dict[str, np.ndarray]) -> None:
+    """Store resolved configurations in the scene file, atomically, replacing each compartment's `q` line."""
+    lines = scene.path.read_text(encoding="utf-8").splitlines()
+    out: list[str] = []
+    current: str | None = None
+    pending = dict(configurations)
+    for line in lines:
+        stripped = line.strip()
+        if stripped.startswith("[compartments.") and stripped.endswith("]"):
+            if current in pending:
+                out.append(_q_line(pending.pop(current)))
+            current = stripped[len("[compartments."):-1]
+        elif stripped.startswith("[") and current in pending:
+            out.append(_q_line(pending.pop(current)))
+            current = None
+        if current in configurations and stripped.startswith("q ="):
+            continue
+        out.append(line)
+    if current in pending:
+        out.append(_q_line(pending.pop(current)))
+    if pending:
+        raise SceneError(f"{scene.path}: no [compartments.X] table for {sorted(pending)}")
+    atomic_write_text(scene.path, "\n".join(out) + "\n")
+
+
+def _q_line(q: np.ndarray) -> str:
+    return "q = [" + ", ".join(f"{v:.17g}" for v in q) + "]"
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write a text file atomically: a temporary file in the same folder, fsync, then rename over `path`."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
