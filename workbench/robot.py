@@ -167,4 +167,4 @@ class BimanualPanda:
 
     def within_limits_batch(self, Q: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """(N,) bool: per configuration of Q (N, 14), within the position limits shrunk by `margin`."""
-        return np.all((Q >= self.limits.q_lo + margin) & (Q <= self.limits.q_hi - margin), axis=-1)
+        return np.all((self.limits.q_lo + margin <= Q) & (self.limits.q_hi - margin >= Q), axis=-1)

@@ -9,6 +9,7 @@ discretization. Also reported: the median eigenvalue ratio of g over uniformly s
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,7 +31,7 @@ class PathLengths:
 def densify(U: np.ndarray, step: float) -> np.ndarray:
     """Insert points on each segment of a parameter path (N, 8) so that no coordinate moves more than `step`."""
     out = [U[:1]]
-    for a, b in zip(U[:-1], U[1:], strict=True):
+    for a, b in itertools.pairwise(U):
         n = max(1, int(np.ceil(np.max(np.abs(b - a)) / step)))
         t = np.linspace(0.0, 1.0, n + 1)[1:, None]
         out.append(a + t * (b - a))
@@ -53,7 +54,8 @@ def random_walk(ws: Workspace, u0: np.ndarray, rng: np.random.Generator, steps: 
     return np.array(path)
 
 
-def chart_paths(ws: Workspace, rng: np.random.Generator, walks_per_compartment: int = 2) -> list[tuple[str, np.ndarray]]:
+def chart_paths(ws: Workspace, rng: np.random.Generator,
+                walks_per_compartment: int = 2) -> list[tuple[str, np.ndarray]]:
     """Named parameter paths: the chord of every problem whose chord stays in the chart, and random walks."""
     ex = ws.explicit
     u = {c: ex.chart(ws.scene.compartments[c].q) for c in COMPARTMENTS}
@@ -68,7 +70,7 @@ def chart_paths(ws: Workspace, rng: np.random.Generator, walks_per_compartment: 
     return paths
 
 
-def measure(ws: Workspace, U: np.ndarray, step: float = 2e-4) -> tuple[dict[str, tuple[float, float]], bool]:
+def measure(ws: Workspace, U: np.ndarray, step: float = 1e-4) -> tuple[dict[str, tuple[float, float]], bool]:
     """(explicit, implicit) induced length of a parameter path per metric, and whether it is collision-free."""
     ex, im = ws.explicit, ws.implicit
     metrics = {"euclidean": Euclidean(), "kinetic": KineticEnergy(ws.robot)}
@@ -77,19 +79,24 @@ def measure(ws: Workspace, U: np.ndarray, step: float = 2e-4) -> tuple[dict[str,
     if not ok.all():
         raise ValueError("path leaves the chart")
     free = bool(ws.collision.valid_batch(Q[:: max(1, len(Q) // 400)]).all())
-    totals = {m: [0.0, 0.0] for m in metrics}
-    for a, b, qa, qb in zip(dense[:-1], dense[1:], Q[:-1], Q[1:], strict=True):
-        q_mid, D = ex.phi_dphi(0.5 * (a + b))
-        B = im.tangent_basis(q_mid)
-        du = b - a
-        v_exp = D @ du
-        xi = B.T @ (qb - qa)
-        for name, metric in metrics.items():
-            G = metric.matrix(q_mid)
-            totals[name][0] += float(np.sqrt(v_exp @ G @ v_exp))
-            GQ = B.T @ G @ B
-            totals[name][1] += float(np.sqrt(xi @ GQ @ xi))
-    return {m: (v[0], v[1]) for m, v in totals.items()}, free
+    mids = 0.5 * (dense[:-1] + dense[1:])
+    q_mid = np.empty((len(mids), 14))
+    D = np.empty((len(mids), 14, 8))
+    H = np.empty((len(mids), 6, 14))
+    for k, u in enumerate(mids):
+        q_mid[k], D[k] = ex.phi_dphi(u)
+        H[k] = im.constraint_jacobian(q_mid[k])
+    B = np.linalg.svd(H, full_matrices=True)[2][:, 6:, :].transpose(0, 2, 1)  # (N, 14, 8) bases of ker H
+    v_exp = np.einsum("nij,nj->ni", D, np.diff(dense, axis=0))  # Dphi du: the explicit tangent vector
+    xi = np.einsum("nji,nj->ni", B, np.diff(Q, axis=0))  # B^T dq: the tangent component of the joint step
+    out = {}
+    for name, metric in metrics.items():
+        G = metric.matrix_batch(q_mid)
+        explicit = np.sqrt(np.einsum("ni,nij,nj->n", v_exp, G, v_exp)).sum()
+        GQ = np.einsum("nki,nkl,nlj->nij", B, G, B)
+        implicit = np.sqrt(np.einsum("ni,nij,nj->n", xi, GQ, xi)).sum()
+        out[name] = (float(explicit), float(implicit))
+    return out, free
 
 
 def eigenvalue_ratios(ws: Workspace, rng: np.random.Generator, n: int) -> dict[str, float]:
@@ -105,10 +112,11 @@ def eigenvalue_ratios(ws: Workspace, rng: np.random.Generator, n: int) -> dict[s
     return {m: float(np.median(v)) for m, v in ratios.items()}
 
 
-def run(ws: Workspace, seed: int = 0, samples: int = 10_000, progress=None) -> dict:
+def run(ws: Workspace, seed: int = 0, samples: int = 10_000, walks_per_compartment: int = 2,
+        progress=None) -> dict:
     """The whole check: per-path lengths, the worst relative difference, and the eigenvalue ratios."""
     rng = np.random.default_rng(seed)
-    paths = chart_paths(ws, rng)
+    paths = chart_paths(ws, rng, walks_per_compartment)
     rows = []
     for k, (name, U) in enumerate(paths):
         if progress:
@@ -133,7 +141,8 @@ def run(ws: Workspace, seed: int = 0, samples: int = 10_000, progress=None) -> d
 
 def format_table(result: dict) -> str:
     """Markdown table laid out like the paper's Table I."""
-    lines = ["| path | collision-free | Euclidean explicit | Euclidean implicit | kinetic explicit | kinetic implicit |",
+    lines = ["| path | collision-free | Euclidean explicit | Euclidean implicit | kinetic explicit "
+             "| kinetic implicit |",
              "|---|---|---:|---:|---:|---:|"]
     tot = np.zeros(4)
     for p in result["paths"]:

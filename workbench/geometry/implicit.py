@@ -35,13 +35,14 @@ class ImplicitManifold:
     representation = "implicit"
 
     def __init__(self, robot: BimanualPanda, tolerance: float = 1e-12, max_iterations: int = 30,
-                 damping: float = 1e-12, max_step: float = 0.5) -> None:
+                 damping: float = 1e-12, max_step: float = 0.5, max_displacement: float = 1.5) -> None:
         self.robot = robot
         self.grasp_inv = pin.SE3(robot.scene.grasp).inverse()
         self.tolerance = tolerance
         self.max_iterations = max_iterations
         self.damping = damping
         self.max_step = max_step
+        self.max_displacement = max_displacement
         self._eye6 = np.eye(6)
 
     # ------------------------------------------------------------------------------------------ constraint
@@ -73,11 +74,13 @@ class ImplicitManifold:
 
         With `metric` (an AmbientMetric), the metric-weighted step q <- q - G^-1 H^T (H G^-1 H^T)^-1 h is used
         instead, whose correction is G-orthogonal to the tangent space. Steps longer than `max_step` (rad) are
-        scaled down. Never raises: a failure is a result with `converged=False`.
+        scaled down. A projection that moves any joint further than `max_displacement` (rad) from the input has left
+        the input's neighbourhood and fails. Never raises: a failure is a result with `converged=False`.
         """
         tol = self.tolerance if tolerance is None else tolerance
         iters = self.max_iterations if max_iterations is None else max_iterations
-        q = np.array(q, dtype=float)
+        q0 = np.asarray(q, dtype=float)
+        q = q0.copy()
         residual = np.inf
         for k in range(iters + 1):
             h, H = self.constraint_and_jacobian(q)
@@ -95,6 +98,8 @@ class ImplicitManifold:
             if norm > self.max_step:
                 step *= self.max_step / norm
             q = q - step
+            if float(np.max(np.abs(q - q0))) > self.max_displacement:
+                break
         return ProjectionResult(q, False, k, residual)
 
     def project_or_raise(self, q: np.ndarray, metric=None) -> np.ndarray:

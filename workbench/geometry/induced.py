@@ -9,6 +9,8 @@ Theorem 1 makes both give the same length for the same physical path.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from workbench.errors import WorkbenchError
@@ -103,11 +105,11 @@ class InducedGeometry:
     def length(self, path: np.ndarray) -> float:
         """Induced length of a discretized path (N, dim): the sum of midpoint distances of its steps."""
         path = np.asarray(path, dtype=float)
-        return float(sum(self.distance(a, b) for a, b in zip(path[:-1], path[1:], strict=True)))
+        return float(sum(self.distance(a, b) for a, b in itertools.pairwise(path)))
 
     def step_lengths(self, path: np.ndarray) -> np.ndarray:
         """Midpoint distances (N-1,) of a path's steps."""
-        return np.array([self.distance(a, b) for a, b in zip(path[:-1], path[1:], strict=True)])
+        return np.array([self.distance(a, b) for a, b in itertools.pairwise(path)])
 
     def energy(self, path: np.ndarray) -> float:
         """Discrete energy E = (1/2) sum_i c_i^2 / dt with dt = 1/(N-1): the path traversed in unit time."""

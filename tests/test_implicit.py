@@ -1,0 +1,72 @@
+import numpy as np
+
+from workbench.geometry.metrics import KineticEnergy
+
+
+def test_dh_matches_finite_differences(ws, chart_points, rng):
+    im = ws.implicit
+    for u in chart_points[:30]:
+        q = ws.explicit.phi(u) + 0.05 * rng.standard_normal(14)  # also off the manifold
+        H = im.constraint_jacobian(q)
+        fd = np.empty((6, 14))
+        for j in range(14):
+            dq = np.zeros(14)
+            dq[j] = 1e-6
+            fd[:, j] = (im.constraint(q + dq) - im.constraint(q - dq)) / 2e-6
+        assert np.linalg.norm(fd - H) <= 1e-6 * np.linalg.norm(H)
+
+
+def test_projection_converges_from_small_perturbations(ws, chart_points, rng):
+    im = ws.implicit
+    for u in chart_points[:50]:
+        q = ws.explicit.phi(u) + 1e-2 * rng.standard_normal(14)
+        res = im.project(q)
+        assert res.converged and res.iterations <= 10
+        assert np.max(np.abs(im.constraint(res.q))) <= 1e-10
+
+
+def test_projection_reports_failure_far_off(ws, rng):
+    im = ws.implicit
+    stretched = [0.0, 1.5, 0.0, -0.1, 0.0, 1.6, 0.0]
+    q = np.array([np.pi / 2, *stretched[1:], -np.pi / 2, *stretched[1:]])  # arms reach outwards, hands 2.5 m apart
+    res = im.project(q, max_iterations=10)
+    assert not res.converged and res.residual > 1e-3
+
+
+def test_metric_weighted_projection(ws, chart_points, rng):
+    """The metric-weighted step lands on Q with a correction G-orthogonal to the tangent space (first order)."""
+    im = ws.implicit
+    metric = KineticEnergy(ws.robot)
+    q0 = ws.explicit.phi(chart_points[5])
+    B = im.tangent_basis(q0)
+    n = 1e-4 * rng.standard_normal(14)
+    n -= B @ (B.T @ n)  # a normal offset, so the projection should come back near q0
+    res = im.project(q0 + n, metric=metric)
+    assert res.converged
+    G = metric.matrix(q0)
+
+    def tangential_share(corr):
+        return np.linalg.norm(B.T @ G @ corr) / np.linalg.norm(G @ corr)
+
+    weighted = tangential_share(res.q - (q0 + n))
+    euclidean = tangential_share(im.project(q0 + n).q - (q0 + n))
+    assert weighted < 1e-3 and weighted < 0.01 * euclidean
+
+
+def test_retraction_identities(ws, chart_points, rng):
+    im = ws.implicit
+    for u in chart_points[:15]:
+        q = ws.explicit.phi(u)
+        B = im.tangent_basis(q)
+        np.testing.assert_allclose(B.T @ B, np.eye(8), atol=1e-12)
+        assert np.max(np.abs(im.constraint_jacobian(q) @ B)) < 1e-12
+        np.testing.assert_allclose(im.retract(q, np.zeros(14)).q, q, atol=1e-12)  # R_q(0) = q
+        v = B @ rng.standard_normal(8)
+        t = 1e-5
+        d = (im.retract(q, t * v).q - im.retract(q, -t * v).q) / (2 * t)  # D R_q(0)[v] = v
+        np.testing.assert_allclose(d, v, atol=1e-6 * np.linalg.norm(v))
+        q2 = im.retract(q, 0.1 * B @ rng.standard_normal(8)).q  # R_q(R_q^-1(q')) = q'
+        w = im.inverse_retract(q, q2)
+        assert w is not None
+        np.testing.assert_allclose(im.retract(q, w).q, q2, atol=1e-10)
+        np.testing.assert_allclose(B @ (B.T @ w), w, atol=1e-12)  # w is tangent at q

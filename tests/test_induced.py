@@ -1,0 +1,127 @@
+import itertools
+
+import numpy as np
+import pytest
+
+from workbench.geometry.metrics import Euclidean, KineticEnergy
+
+METRICS = ("euclidean", "kinetic")
+
+
+@pytest.mark.parametrize("metric", METRICS)
+def test_theorem_1(ws, chart_points, metric):
+    """g = R^T G_Q R with R = B^T Dphi, to 1e-9 relative, at random chart points."""
+    G_of = Euclidean() if metric == "euclidean" else KineticEnergy(ws.robot)
+    for u in chart_points:
+        q, D = ws.explicit.phi_dphi(u)
+        B = ws.implicit.tangent_basis(q)
+        G = G_of.matrix(q)
+        g = D.T @ G @ D
+        GQ = B.T @ G @ B
+        R = B.T @ D
+        assert np.linalg.norm(g - R.T @ GQ @ R) <= 1e-9 * np.linalg.norm(g)
+        np.testing.assert_allclose(B @ R, D, atol=1e-9 * np.abs(D).max())
+        assert abs(np.linalg.det(R)) > 0
+
+
+def _explicit_pair(ws, rng, u, scale):
+    d = rng.standard_normal(8)
+    return u, u + scale * d / np.linalg.norm(d)
+
+
+def _fine_length_explicit(geo, x, y, n=400):
+    t = np.linspace(0, 1, n + 1)
+    pts = x + t[:, None] * (y - x)
+    total = 0.0
+    for a, b in itertools.pairwise(pts):
+        total += geo.distance(a, b)  # midpoint rule on tiny steps: converged to ~1e-10 relative
+    return total
+
+
+@pytest.mark.parametrize("metric", METRICS)
+def test_explicit_midpoint_distance_is_third_order(ws, chart_points, metric, rng):
+    geo = ws.geometry("explicit", metric)
+    ratios = []
+    for u in chart_points:
+        _, y = _explicit_pair(ws, rng, u, 0.1)
+        if not all(ws.explicit.is_valid(u + t * (y - u)) for t in np.linspace(0, 1, 21)):
+            continue
+        errs = []
+        for h in (0.1, 0.05, 0.025):
+            yy = u + (y - u) * h / 0.1
+            errs.append(abs(geo.distance(u, yy) - _fine_length_explicit(geo, u, yy)))
+        ratios += [errs[0] / errs[1], errs[1] / errs[2]]
+        if len(ratios) >= 12:
+            break
+    assert len(ratios) >= 12
+    assert 6.0 < np.median(ratios) < 10.5
+
+
+@pytest.mark.parametrize("metric", METRICS)
+def test_implicit_midpoint_distance_is_third_order(ws, chart_points, metric, rng):
+    """Against the finely discretized length of the curve R_mid((1-t) R_mid^-1(x) + t R_mid^-1(y))."""
+    geo = ws.geometry("implicit", metric)
+    im = ws.implicit
+    ratios = []
+    for u in chart_points[:4]:
+        x = ws.explicit.phi(u)
+        B = im.tangent_basis(x)
+        d = B @ rng.standard_normal(8)
+        d /= np.linalg.norm(d)
+        errs = []
+        for h in (0.1, 0.05, 0.025):
+            y = im.retract(x, h * d).q
+            vx = im.inverse_retract(x, y)
+            mid = im.retract(x, 0.5 * vx).q
+            a, b = im.inverse_retract(mid, x), im.inverse_retract(mid, y)
+            t = np.linspace(0, 1, 201)
+            curve = np.array([im.retract(mid, (1 - s) * a + s * b).q for s in t])
+            G = [geo.metric.matrix(0.5 * (p + r)) for p, r in itertools.pairwise(curve)]
+            fine = sum(np.sqrt((r - p) @ g @ (r - p)) for p, r, g in zip(curve[:-1], curve[1:], G, strict=True))
+            errs.append(abs(geo.distance(x, y) - fine))
+        ratios += [errs[0] / errs[1], errs[1] / errs[2]]
+    assert 6.0 < np.median(ratios) < 10.5
+
+
+@pytest.mark.parametrize("metric", METRICS)
+def test_representations_agree_on_distance_and_ellipsoid(ws, chart_points, metric, rng):
+    ex_geo, im_geo = ws.geometry("explicit", metric), ws.geometry("implicit", metric)
+    for u in chart_points[:5]:
+        _, v = _explicit_pair(ws, rng, u, 0.01)
+        if not ws.explicit.is_valid(v):
+            continue
+        de = ex_geo.distance(u, v)
+        di = im_geo.distance(ws.explicit.phi(u), ws.explicit.phi(v))
+        assert di == pytest.approx(de, rel=1e-3)  # both approximate the same induced distance to O(h^3)
+        Ee, Ei = ex_geo.book_velocity_ellipsoid(u), im_geo.book_velocity_ellipsoid(ws.explicit.phi(u))
+        np.testing.assert_allclose(Ee, Ei, rtol=1e-7, atol=1e-12)
+        assert np.all(np.linalg.eigvalsh(Ee) > 0)
+
+
+def test_flat_metric_needs_explicit(ws):
+    from workbench.errors import WorkbenchError
+
+    with pytest.raises(WorkbenchError, match="explicit"):
+        ws.geometry("implicit", "flat")
+    geo = ws.geometry("explicit", "flat")
+    u = np.zeros(8)
+    assert geo.distance(u, u + 0.3) == pytest.approx(0.3 * np.sqrt(8))
+
+
+def test_length_energy_and_reparameterization(ws, chart_points):
+    geo = ws.geometry("explicit", "kinetic")
+    u0 = chart_points[0]
+    path = [u0]
+    for _ in range(6):
+        step = 0.01 * np.ones(8)
+        if ws.explicit.is_valid(path[-1] + step):
+            path.append(path[-1] + step)
+    path = np.array(path)
+    c = geo.step_lengths(path)
+    assert geo.length(path) == pytest.approx(c.sum())
+    assert geo.energy(path) == pytest.approx(0.5 * len(c) * np.sum(c**2))
+    assert geo.energy(path) >= 0.5 * geo.length(path) ** 2 - 1e-12  # Cauchy-Schwarz
+    even = geo.reparameterize(path, 11)
+    steps = geo.step_lengths(even)
+    np.testing.assert_allclose(steps, steps.mean(), rtol=2e-2)
+    assert geo.length(even) == pytest.approx(geo.length(path), rel=1e-4)
