@@ -55,13 +55,19 @@ def test_distances_have_witnesses(ws):
     assert min(d.distance for d in dists) > 0
 
 
-def test_margin_makes_near_contacts_invalid(ws):
+def test_margin_makes_near_contacts_invalid(ws, rng):
     from workbench.collision import CollisionChecker
 
     q = ws.scene.compartments["M"].q
     clearance = ws.collision.min_distance(q)
     assert CollisionChecker(ws.robot, margin=clearance * 0.5).valid(q)
     assert not CollisionChecker(ws.robot, margin=clearance * 1.5).valid(q)
+    wide = CollisionChecker(ws.robot, margin=0.03)  # the broad phase honours the margin like the pair loop
+    data = ws.robot.model.createData()
+    for _ in range(200):
+        qq = q + 0.3 * rng.standard_normal(14)
+        loop = pin.computeCollisions(ws.robot.model, data, wide.geom_model, wide.geom_data, qq, False)
+        assert wide.collision_free(qq) == (not loop)
 
 
 def test_book_and_hands_are_not_a_pair_but_book_and_shelf_are(ws):

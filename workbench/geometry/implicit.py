@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dposv
 
 from workbench.errors import ProjectionError
 from workbench.robot import BimanualPanda
@@ -43,7 +44,7 @@ class ImplicitManifold:
         self.damping = damping
         self.max_step = max_step
         self.max_displacement = max_displacement
-        self._eye6 = np.eye(6)
+        self._damping6 = damping * np.eye(6)
 
     # ------------------------------------------------------------------------------------------ constraint
     def constraint(self, q: np.ndarray) -> np.ndarray:
@@ -84,23 +85,23 @@ class ImplicitManifold:
         residual = np.inf
         for k in range(iters + 1):
             h, H = self.constraint_and_jacobian(q)
-            residual = float(np.max(np.abs(h)))
+            residual = max(h.max(), -h.min())
             if residual <= tol:
-                return ProjectionResult(q, True, k, residual)
-            if k == iters or not np.isfinite(residual) or residual > 10.0:
+                return ProjectionResult(q, True, k, float(residual))
+            if k == iters or not residual < 10.0:  # also catches NaN
                 break
             if metric is None:
-                step = H.T @ np.linalg.solve(H @ H.T + self.damping * self._eye6, h)
+                step = H.T @ dposv(H @ H.T + self._damping6, h)[1]
             else:
                 GinvHt = np.linalg.solve(metric.matrix(q), H.T)
-                step = GinvHt @ np.linalg.solve(H @ GinvHt + self.damping * self._eye6, h)
-            norm = float(np.max(np.abs(step)))
+                step = GinvHt @ dposv(H @ GinvHt + self._damping6, h)[1]
+            norm = max(step.max(), -step.min())
             if norm > self.max_step:
                 step *= self.max_step / norm
-            q = q - step
-            if float(np.max(np.abs(q - q0))) > self.max_displacement:
+            q -= step
+            if max((q - q0).max(), (q0 - q).max()) > self.max_displacement:
                 break
-        return ProjectionResult(q, False, k, residual)
+        return ProjectionResult(q, False, k, float(residual))
 
     def project_or_raise(self, q: np.ndarray, metric=None) -> np.ndarray:
         """Projected q (14,), or ProjectionError with the residual reached."""
@@ -128,19 +129,21 @@ class ImplicitManifold:
         """R_q(v) = Pi(q + v) for a tangent vector v (14,) at q."""
         return self.project(q + v)
 
-    def inverse_retract(self, q: np.ndarray, q_target: np.ndarray, tolerance: float = 1e-11,
+    def inverse_retract(self, q: np.ndarray, q_target: np.ndarray, tolerance: float = 1e-10,
                         max_iterations: int = 20, basis: np.ndarray | None = None) -> np.ndarray | None:
         """R_q^-1(q'): the tangent vector v (14,) at q with R_q(v) = q', by the paper's iteration
         v <- P (q' - q), then v <- v + P (q' - R_q(v)), with P = B B^T the tangent projector at q.
         Returns None when a retraction fails or the iteration does not reach `tolerance` (max-abs, rad)."""
         B = self.tangent_basis(q) if basis is None else basis
-        v = B @ (B.T @ (q_target - q))
+        P = B @ B.T
+        v = P @ (q_target - q)
+        inner = min(self.tolerance, 0.1 * tolerance)  # each retraction only needs to be finer than the target
         for _ in range(max_iterations):
-            res = self.project(q + v)
+            res = self.project(q + v, tolerance=inner)
             if not res.converged:
                 return None
             err = q_target - res.q
-            if float(np.max(np.abs(err))) <= tolerance:
+            if max(err.max(), -err.min()) <= tolerance:
                 return v
-            v = v + B @ (B.T @ err)
+            v += P @ err
         return None
