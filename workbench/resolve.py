@@ -3,7 +3,7 @@
 For every leader q7 on a grid and every leader IK branch, and every follower q7 on a grid, phi gives a candidate on
 the chart; candidates must be collision-free and within limits. Each leader branch label is scored by its worst
 compartment, so the three compartments share one leader branch; within it the candidate with the largest margin
-(limits, singularity, clearance) wins. The result satisfies h = 0 to the IK's precision (<= 1e-10).
+(limits, singularity, clearance, and the share of small parameter steps that stay in the chart) wins. The result satisfies h = 0 to the IK's precision (<= 1e-10).
 """
 
 from __future__ import annotations
@@ -53,8 +53,19 @@ def candidates(scene: Scene, explicit: ExplicitManifold, checker: CollisionCheck
                     continue
                 margin = float(np.min(np.minimum(q - lim.q_lo, lim.q_hi - q)))
                 clearance = checker.min_distance(q)
-                score = min(margin / 0.3, float(singularity_measure(q[7:])) / 0.05, clearance / 0.03)
+                score = min(margin / 0.5, float(singularity_measure(q[7:])) / 0.1, clearance / 0.03)
                 out.append((branch_label(qL), score, q))
+    # among the best, prefer configurations deep inside the chart: the share of 0.1 rad perturbations that stay valid
+    out.sort(key=lambda c: -c[1])
+    rng = np.random.default_rng(0)
+    dirs = rng.standard_normal((24, 8))
+    dirs *= 0.1 / np.linalg.norm(dirs, axis=1, keepdims=True)
+    rescored = []
+    for label, score, q in out[:40]:
+        u = explicit.chart(q)
+        inside = np.mean([explicit.try_phi(u + d) is not None for d in dirs])
+        rescored.append((label, min(score, inside), q))
+    out = rescored + out[40:]
     return out
 
 

@@ -30,6 +30,32 @@ _C, _S = math.cos(-math.pi / 4), math.sin(-math.pi / 4)
 _TCP_OFFSET = np.array([[_C, -_S, 0, 0], [_S, _C, 0, 0], [0, 0, 1, 0.1034], [0, 0, 0, 1.0]])
 _TCP_TO_IK = np.linalg.inv(_TCP_OFFSET)
 FK_RESIDUAL_MAX = 1e-9
+# Modified DH rows (alpha, a, d) of the Panda, joints 1-7, then the flange offset d_F = 0.107 (franka-kinematics notes).
+_DH = ((0.0, 0.0, 0.333), (-math.pi / 2, 0.0, 0.0), (math.pi / 2, 0.0, 0.316), (math.pi / 2, 0.0825, 0.0),
+       (-math.pi / 2, -0.0825, 0.384), (math.pi / 2, 0.0, 0.0), (math.pi / 2, 0.088, 0.0))
+L24, L46, A7 = math.hypot(D3, A4), math.hypot(D5, A4), 0.088
+# The follower's O7 must lie in this shell around its shoulder O2 = (0, 0, 0.333): |O6 - O2| <= L24 + L46, and
+# q4 >= -3.0718 (theta >= 0.537) keeps |O6 - O2| >= 0.2015; O7 = O6 + a7 x6.
+_REACH_MAX = L24 + L46 + A7
+_REACH_MIN = math.sqrt(L24**2 + L46**2 - 2 * L24 * L46 * math.cos(0.537)) - A7
+
+
+def panda_tcp_batch(Q7: np.ndarray) -> np.ndarray:
+    """panda_hand_tcp poses (N, 4, 4) in the arm's base frame for joint vectors Q7 (N, 7), vectorized modified DH."""
+    n = len(Q7)
+    T = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+    for i, (alpha, a, d) in enumerate(_DH):
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        c, s = np.cos(Q7[:, i]), np.sin(Q7[:, i])
+        A = np.zeros((n, 4, 4))
+        A[:, 0, 0], A[:, 0, 1], A[:, 0, 3] = c, -s, a
+        A[:, 1, 0], A[:, 1, 1], A[:, 1, 2], A[:, 1, 3] = s * ca, c * ca, -sa, -sa * d
+        A[:, 2, 0], A[:, 2, 1], A[:, 2, 2], A[:, 2, 3] = s * sa, c * sa, ca, ca * d
+        A[:, 3, 3] = 1.0
+        T = T @ A
+    flange = np.eye(4)
+    flange[2, 3] = 0.107
+    return T @ (flange @ _TCP_OFFSET)
 
 
 def branch_label(q_arm: np.ndarray) -> tuple[int, int]:
@@ -117,6 +143,17 @@ class ExplicitManifold:
             raise ChartError(f"u = {np.round(u, 4).tolist()} lies outside the explicit chart ({self.why_invalid(u)})")
         return q
 
+    def reachable(self, U: np.ndarray) -> np.ndarray:
+        """(N,) bool necessary condition for u in the chart, vectorized: the follower's joint-7 origin for the grasp
+        pose lies in the shell its arm can reach. False rows are certainly outside the chart; True rows may be."""
+        goal = self._pre @ panda_tcp_batch(U[:, :7]) @ self.grasp
+        flange = goal @ _TCP_TO_IK  # the frame frankik's IK takes; O7 = flange origin - 0.107 z
+        o7 = flange[:, :3, 3] - 0.107 * flange[:, :3, 2]
+        o7[:, 2] -= 0.333
+        r = np.linalg.norm(o7, axis=1)
+        inside = np.all((U >= self.lower) & (U <= self.upper), axis=1)
+        return inside & (r <= _REACH_MAX + 1e-9) & (r >= _REACH_MIN - 1e-9)
+
     def phi_batch(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """phi of each row of U (N, 8): configurations (N, 14) (NaN rows outside the chart) and a (N,) bool mask."""
         Q = np.full((len(U), 14), np.nan)
@@ -191,9 +228,9 @@ class ExplicitManifold:
         tries = 0
         limit = max_tries if max_tries is not None else 200 * n + 1000
         while len(out) < n and tries < limit:
-            U = rng.uniform(self.lower, self.upper, size=(max(64, 2 * (n - len(out))), 8))
-            for u in U:
-                tries += 1
+            U = rng.uniform(self.lower, self.upper, size=(256, 8))
+            tries += len(U)
+            for u in U[self.reachable(U)]:
                 if self.try_phi(u) is not None:
                     out.append(u)
                     if len(out) == n:

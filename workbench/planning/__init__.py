@@ -1,0 +1,1 @@
+"""Sampling-based planning on the constraint manifold under induced metrics."""

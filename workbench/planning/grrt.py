@@ -1,0 +1,275 @@
+"""G-RRT*: bidirectional anytime RRT* with greedy connection and the greedy informed set (Kyaw et al. 2024).
+
+Two trees grow from the start and the goal. Each iteration samples a point (uniformly, or once a solution exists
+from the greedy informed set: points whose admissible estimate |x - start|_A + |goal - x|_A is at most the largest
+such estimate over the states of the current solution; A is the space's constant lower-bound matrix, so the set is a
+prolate hyperspheroid sampled directly), extends the smaller tree towards it, chooses the new node's parent among its
+k nearest neighbours by cost-to-come, rewires them, and greedily connects the other tree to the new node
+(RRT-Connect style repeated extension). Nearest neighbours, parents and rewiring use the exact induced midpoint
+distance on candidates preselected under the typical (mean) metric, evaluated in ascending order of the admissible
+lower bound and stopped as soon as the bound cannot beat the best exact value (lower-bound-first pruning). Anytime: runs to the budget, keeping the best path and its history.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from workbench.errors import WorkbenchError
+from workbench.planning.space import PlanningSpace
+
+
+class PlanningError(WorkbenchError):
+    """The planning problem is ill-posed: an invalid start or goal, or no path within the budget."""
+
+
+@dataclass
+class PlannerSettings:
+    """G-RRT* settings. `range` is the steering step (rad: Euclidean norm in u for explicit, max-abs in q for
+    implicit); `rewire_factor` scales k = rewire_factor * 2e(1 + 1/d) log n; `goal_bias` is the probability of
+    sampling the other tree's root before a solution exists."""
+
+    budget: float = 10.0
+    range: float = 0.3
+    rewire_factor: float = 1.0
+    goal_bias: float = 0.05
+    max_nodes: int = 200_000
+    nearest_candidates: int = 3
+    progress_interval: float = 0.1
+
+
+@dataclass
+class PlanResult:
+    """A planner's answer. `path` (N, dim) in planning coordinates, `configurations` (N, 14); `cost` is its induced
+    length under the planning metric (sum of midpoint distances); `history` lists (seconds, cost) improvements."""
+
+    success: bool
+    path: np.ndarray
+    configurations: np.ndarray
+    cost: float
+    first_solution_time: float
+    iterations: int
+    elapsed: float
+    history: list[tuple[float, float]] = field(default_factory=list)
+    stats: dict[str, int] = field(default_factory=dict)
+    message: str = ""
+
+
+class _Tree:
+    """A tree with preallocated arrays: points X (cap, dim), parent (cap,), cost-to-come g (cap,), child lists."""
+
+    def __init__(self, root: np.ndarray, cap: int) -> None:
+        self.X = np.empty((cap, len(root)))
+        self.parent = np.full(cap, -1, dtype=np.int64)
+        self.g = np.empty(cap)
+        self.edge = np.empty(cap)  # cost of the edge to the parent
+        self.children: list[set[int]] = []
+        self.n = 0
+        self.add(root, -1, 0.0)
+
+    def add(self, x: np.ndarray, parent: int, edge_cost: float) -> int:
+        i = self.n
+        self.X[i] = x
+        self.parent[i] = parent
+        self.edge[i] = edge_cost
+        self.g[i] = 0.0 if parent < 0 else self.g[parent] + edge_cost
+        self.children.append(set())
+        if parent >= 0:
+            self.children[parent].add(i)
+        self.n += 1
+        return i
+
+    def reparent(self, i: int, parent: int, edge_cost: float) -> None:
+        self.children[self.parent[i]].discard(i)
+        self.parent[i] = parent
+        self.edge[i] = edge_cost
+        self.children[parent].add(i)
+        stack = [i]
+        while stack:  # propagate the new cost-to-come through the subtree
+            j = stack.pop()
+            self.g[j] = self.g[self.parent[j]] + self.edge[j]
+            stack.extend(self.children[j])
+
+    def branch(self, i: int) -> list[int]:
+        out = []
+        while i >= 0:
+            out.append(i)
+            i = int(self.parent[i])
+        return out
+
+
+class GRRTStar:
+    """G-RRT* over a PlanningSpace. `solve` is deterministic for a given seed (and stops on the budget, so the
+    number of iterations, hence the path, can vary with machine speed; pass `max_iterations` for exact repeats)."""
+
+    def __init__(self, space: PlanningSpace, settings: PlannerSettings | None = None) -> None:
+        self.space = space
+        self.settings = settings or PlannerSettings()
+
+    # --------------------------------------------------------------------------------------------- queries
+    def _candidates(self, tree: _Tree, x: np.ndarray, m: int) -> np.ndarray:
+        """The m nodes closest to x under the typical metric (cheap, vectorized over the whole tree)."""
+        d = self.space.typical_distances(x, tree.X[: tree.n])
+        if tree.n <= m:
+            return np.argsort(d)
+        idx = np.argpartition(d, m - 1)[:m]
+        return idx[np.argsort(d[idx])]
+
+    def _nearest(self, tree: _Tree, x: np.ndarray) -> tuple[int, float]:
+        """Nearest node by exact induced distance among the typical-metric candidates, lower-bound-first."""
+        cand = self._candidates(tree, x, self.settings.nearest_candidates)
+        lb = self.space.lower_bounds(x, tree.X[cand])
+        order = np.argsort(lb)
+        best, best_c = int(cand[order[0]]), math.inf
+        for j in order:
+            if lb[j] >= best_c:
+                break
+            c = self.space.cost(x, tree.X[cand[j]])
+            if c < best_c:
+                best, best_c = int(cand[j]), c
+        return best, best_c
+
+    def _neighbours(self, tree: _Tree, x: np.ndarray) -> np.ndarray:
+        """The k nearest nodes under the typical metric, k from the RRT* rule k = f 2e(1 + 1/d) log n."""
+        k = min(tree.n, max(1, math.ceil(self.settings.rewire_factor * 2 * math.e * (1 + 1 / self.space.dim)
+                                         * math.log(tree.n + 1))))
+        return self._candidates(tree, x, k)
+
+    # --------------------------------------------------------------------------------------------- growth
+    def _insert(self, tree: _Tree, x_new: np.ndarray) -> int | None:
+        """Add x_new with the best valid parent among its neighbours, then rewire them; None if no valid parent.
+        Exact edge costs are computed only where the admissible bound can still beat the current choice."""
+        nbrs = self._neighbours(tree, x_new)
+        lb = self.space.lower_bounds(x_new, tree.X[nbrs])
+        g = tree.g[nbrs]
+        exact = np.full(len(nbrs), np.inf)
+        best_through = math.inf
+        for j in np.argsort(g + lb):
+            if g[j] + lb[j] >= best_through:
+                break
+            exact[j] = self.space.cost(tree.X[nbrs[j]], x_new)
+            best_through = min(best_through, g[j] + exact[j])
+        parent = -1
+        for j in np.argsort(g + exact):
+            if not math.isfinite(exact[j]):
+                break
+            if self.space.edge_valid(tree.X[nbrs[j]], x_new):
+                parent = int(j)
+                break
+        if parent < 0:
+            return None
+        i = tree.add(x_new, int(nbrs[parent]), float(exact[parent]))
+        for j in np.argsort(lb):
+            node = int(nbrs[j])
+            if node == tree.parent[i] or tree.g[i] + lb[j] >= tree.g[node]:
+                continue
+            c = exact[j] if math.isfinite(exact[j]) else self.space.cost(x_new, tree.X[node])
+            if tree.g[i] + c < tree.g[node] and self.space.edge_valid(x_new, tree.X[node]):
+                tree.reparent(node, i, float(c))
+        return i
+
+    def _connect(self, tree: _Tree, target: np.ndarray) -> tuple[int, float] | None:
+        """Greedily extend `tree` towards `target` until it reaches it (returns the last node and the cost of the
+        final edge onto target) or is blocked (None)."""
+        near, _ = self._nearest(tree, target)
+        while True:
+            x = tree.X[near]
+            step = self.space.steer(x, target, self.settings.range)
+            if step is None or not self.space.edge_valid(x, step):
+                return None
+            if np.array_equal(step, target):
+                return near, self.space.cost(x, target)
+            if tree.n >= len(tree.X):
+                return None
+            near = tree.add(step, near, self.space.cost(x, step))
+
+    # --------------------------------------------------------------------------------------------- solve
+    def solve(self, start: np.ndarray, goal: np.ndarray, rng: np.random.Generator,
+              progress: Callable[[dict], None] | None = None, cancel: Callable[[], bool] | None = None,
+              max_iterations: int | None = None) -> PlanResult:
+        """Plan from start to goal (planning coordinates). Raises PlanningError for an invalid start or goal."""
+        space, s = self.space, self.settings
+        for name, x in (("start", start), ("goal", goal)):
+            q = space.configuration(x)
+            if q is None:
+                raise PlanningError(f"the {name} lies outside the explicit chart")
+            if not space.checker.valid(q):
+                pairs = space.checker.colliding_pairs(q)
+                why = f"collides ({', '.join(f'{a}/{b}' for a, b in pairs[:3])})" if pairs else "violates joint limits"
+                raise PlanningError(f"the {name} configuration {why}")
+        t0 = time.perf_counter()
+        trees = [_Tree(start, s.max_nodes), _Tree(goal, s.max_nodes)]
+        bridges: list[tuple[int, int, float]] = []  # (node in start tree, node in goal tree, edge cost)
+        best_cost, best_bridge, first_time = math.inf, None, math.nan
+        informed_c = math.inf
+        history: list[tuple[float, float]] = []
+        it = 0
+        last_report = 0.0
+        if space.edge_valid(start, goal):
+            bridges.append((0, 0, space.cost(start, goal)))
+        while True:
+            elapsed = time.perf_counter() - t0
+            if elapsed >= s.budget or (cancel and cancel()) or (max_iterations is not None and it >= max_iterations):
+                break
+            # best solution so far (rewiring may have lowered any bridge's cost)
+            if bridges:
+                costs = [trees[0].g[a] + c + trees[1].g[b] for a, b, c in bridges]
+                k = int(np.argmin(costs))
+                if costs[k] < best_cost - 1e-12:
+                    best_cost, best_bridge = float(costs[k]), bridges[k]
+                    if math.isnan(first_time):
+                        first_time = elapsed
+                    history.append((elapsed, best_cost))
+                    informed_c = self._informed_threshold(trees, best_bridge, start, goal)
+            if progress and elapsed - last_report >= s.progress_interval:
+                last_report = elapsed
+                progress({"iterations": it, "elapsed": elapsed, "best_cost": best_cost,
+                          "nodes": trees[0].n + trees[1].n})
+            it += 1
+            a = 0 if trees[0].n <= trees[1].n else 1  # balanced growth: extend the smaller tree
+            ta, tb = trees[a], trees[1 - a]
+            if math.isfinite(informed_c):
+                x_rand = space.admit(space.sample_informed(rng, start, goal, informed_c))
+            elif rng.uniform() < s.goal_bias:
+                x_rand = tb.X[0].copy()
+            else:
+                x_rand = space.sample_uniform(rng)
+            if x_rand is None or ta.n >= s.max_nodes - 1:
+                continue
+            near, _ = self._nearest(ta, x_rand)
+            x_new = space.steer(ta.X[near], x_rand, s.range)
+            if x_new is None or not space.point_valid(x_new):
+                continue
+            i = self._insert(ta, x_new)
+            if i is None:
+                continue
+            link = self._connect(tb, x_new)
+            if link is not None:
+                j, c = link
+                bridges.append((i, j, c) if a == 0 else (j, i, c))
+        elapsed = time.perf_counter() - t0
+        stats = dict(space.stats, nodes=trees[0].n + trees[1].n)
+        if best_bridge is None:
+            return PlanResult(False, np.empty((0, space.dim)), np.empty((0, 14)), math.inf, math.nan, it, elapsed,
+                              history, stats, f"no path found in {elapsed:.1f} s ({it} iterations)")
+        path = self._path(trees, best_bridge)
+        Q = np.array([space.configuration(x) for x in path])
+        return PlanResult(True, path, Q, best_cost, first_time, it, elapsed, history, stats, "solved")
+
+    @staticmethod
+    def _path(trees: list[_Tree], bridge: tuple[int, int, float]) -> np.ndarray:
+        a, b, _ = bridge
+        left = trees[0].branch(a)[::-1]
+        right = trees[1].branch(b)
+        return np.concatenate([trees[0].X[left], trees[1].X[right]])
+
+    def _informed_threshold(self, trees: list[_Tree], bridge: tuple[int, int, float], start: np.ndarray,
+                            goal: np.ndarray) -> float:
+        """Greedy informed set: the largest admissible estimate over the states of the current solution."""
+        P = self._path(trees, bridge)
+        est = self.space.lower_bounds(start, P) + self.space.lower_bounds(goal, P)
+        return float(est.max())

@@ -1,0 +1,281 @@
+"""Planning spaces: what G-RRT* needs from a manifold representation, a metric and a validity checker.
+
+A planning point x is a chart parameter u (8,) for the explicit representation and a configuration q (14,) on Q for
+the implicit one. Each space provides uniform and informed sampling, steering, the local planner's discretized edge
+(checked at a fixed joint resolution for collision, limits and chart validity or projection success), exact edge
+costs (the induced midpoint distance) and an admissible lower bound |y - x|_A with a constant SPD matrix A below
+the induced metric (estimated by sampling, times a safety factor).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from workbench.collision import CollisionChecker
+from workbench.geometry.explicit import ExplicitManifold
+from workbench.geometry.induced import InducedGeometry
+from workbench.geometry.metrics import Flat
+
+CONSTRAINT_TOLERANCE = 1e-8  # |h| accepted on edge states (max-abs)
+
+
+def metric_bounds(matrices: np.ndarray, safety: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A, T) for sampled SPD matrices M (k, d, d): T = mean(M), the typical metric used to order candidates, and
+    A = safety * c * T with c the smallest generalized eigenvalue of (M, T) over the samples, so A <= safety * M."""
+    mean = matrices.mean(axis=0)
+    Linv = np.linalg.inv(np.linalg.cholesky(mean))
+    c = min(float(np.linalg.eigvalsh(Linv @ M @ Linv.T)[0]) for M in matrices)
+    return safety * c * mean, mean
+
+
+class PlanningSpace:
+    """Common machinery; subclasses fill in the representation-specific pieces."""
+
+    geometry: InducedGeometry
+    dim: int
+
+    def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, resolution: float = 0.02,
+                 bound_samples: int = 300, bound_safety: float = 0.5, seed: int = 0) -> None:
+        self.geometry = geometry
+        self.checker = checker
+        self.robot = geometry.robot
+        self.resolution = resolution
+        self.bound_safety = bound_safety
+        self.A, typical = self._metric_bounds(np.random.default_rng(seed), bound_samples)
+        self.L = np.linalg.cholesky(self.A)  # A = L L^T; whitened coordinates y = L^T x
+        self._typical = np.linalg.cholesky(typical)
+        self.stats = {"edges_checked": 0, "states_checked": 0, "cost_evaluations": 0}
+
+    # ---------------------------------------------------------------------------------------------- costs
+    def lower_bounds(self, x: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """Admissible lower bounds |y - x|_A (N,) of the edge costs from x to each row of Y (N, dim)."""
+        D = (Y - x) @ self.L
+        return np.sqrt(np.einsum("ij,ij->i", D, D))
+
+    def typical_distances(self, x: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """|y - x|_T (N,) under the typical (mean) metric: a cheap proxy that orders nearest-neighbour candidates."""
+        D = (Y - x) @ self._typical
+        return np.einsum("ij,ij->i", D, D)
+
+    def costs(self, x: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """Exact edge costs: induced midpoint distances (N,) from x to each row of Y (N, dim)."""
+        self.stats["cost_evaluations"] += len(Y)
+        return self.geometry.distances(x, Y)
+
+    def cost(self, x: np.ndarray, y: np.ndarray) -> float:
+        self.stats["cost_evaluations"] += 1
+        return self.geometry.distance(x, y)
+
+    # ---------------------------------------------------------------------------------------------- edges
+    def edge_valid(self, x: np.ndarray, y: np.ndarray) -> bool:
+        """True when the local planner's curve from x to y is valid at every check state (x itself is assumed
+        valid). States are checked coarse to fine, so an invalid edge usually fails after a few states."""
+        self.stats["edges_checked"] += 1
+        return self._bisect(x, y, check=True) is not None
+
+    def edge_states(self, x: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+        """Joint states (K, 14) along the local planner's curve from x to y, no joint moving more than `resolution`
+        between consecutive states; None when the curve leaves the chart or its projection fails or jumps."""
+        states = self._bisect(x, y, check=False)
+        return None if states is None else np.array([q for _, q in states])
+
+    def _bisect(self, x: np.ndarray, y: np.ndarray, check: bool, max_depth: int = 14) -> list | None:
+        """Bisect the curve breadth-first until every interval moves no joint more than `resolution`; with `check`,
+        every new state must also be collision-free and within limits. Returns sorted (t, q) or None."""
+        qa, qb = self.configuration(x), self.configuration(y)
+        if qa is None or qb is None or (check and not self.checker.valid(qb)):
+            return None
+        done: list[tuple[float, np.ndarray]] = [(0.0, qa), (1.0, qb)]
+        queue = [(0.0, qa, 1.0, qb, 0)]
+        head = 0
+        while head < len(queue):
+            t0, q0, t1, q1, depth = queue[head]
+            head += 1
+            if np.max(np.abs(q1 - q0)) <= self.resolution:
+                continue
+            if depth >= max_depth:
+                return None
+            tm = 0.5 * (t0 + t1)
+            qm = self._curve_point(x, y, tm)
+            if qm is None:
+                return None
+            self.stats["states_checked"] += 1
+            if check and not self.checker.valid(qm):
+                return None
+            done.append((tm, qm))
+            queue.append((t0, q0, tm, qm, depth + 1))
+            queue.append((tm, qm, t1, q1, depth + 1))
+        done.sort(key=lambda item: item[0])
+        return done
+
+    def point_valid(self, x: np.ndarray) -> bool:
+        q = self.configuration(x)
+        return q is not None and self.checker.valid(q)
+
+    # ---------------------------------------------------------------------------------------------- sampling
+    def sample_informed(self, rng: np.random.Generator, a: np.ndarray, b: np.ndarray, c: float) -> np.ndarray:
+        """A point drawn uniformly from {x : |x - a|_A + |b - x|_A <= c} (a prolate hyperspheroid in the whitened
+        coordinates y = L^T x), before any manifold constraint."""
+        ya, yb = self.L.T @ a, self.L.T @ b
+        d = float(np.linalg.norm(yb - ya))
+        c = max(c, d * (1 + 1e-9))
+        centre = 0.5 * (ya + yb)
+        e1 = (yb - ya) / d if d > 0 else np.eye(self.dim)[0]
+        M = np.outer(e1, np.eye(self.dim)[0])
+        U, _, Vt = np.linalg.svd(M)
+        C = U @ np.diag([1.0] * (self.dim - 1) + [np.linalg.det(U) * np.linalg.det(Vt.T)]) @ Vt
+        r = np.full(self.dim, 0.5 * np.sqrt(c * c - d * d))
+        r[0] = 0.5 * c
+        ball = rng.standard_normal(self.dim)
+        ball *= rng.uniform() ** (1.0 / self.dim) / np.linalg.norm(ball)
+        y = C @ (r * ball) + centre
+        return np.linalg.solve(self.L.T, y)
+
+    # ---------------------------------------------------------------------------------------------- hooks
+    def _metric_bounds(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def configuration(self, x: np.ndarray) -> np.ndarray | None:
+        raise NotImplementedError
+
+    def point_of(self, q: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def sample_uniform(self, rng: np.random.Generator) -> np.ndarray | None:
+        raise NotImplementedError
+
+    def admit(self, x: np.ndarray) -> np.ndarray | None:
+        """Turn a raw sample into a planning point (project it, or check it lies in the chart), or None."""
+        raise NotImplementedError
+
+    def steer(self, x: np.ndarray, y: np.ndarray, eta: float) -> np.ndarray | None:
+        raise NotImplementedError
+
+    def _curve_point(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray | None:
+        """The local planner's configuration (14,) at t in (0, 1) between x and y, or None."""
+        raise NotImplementedError
+
+    def path_states(self, path: np.ndarray) -> np.ndarray | None:
+        """Joint states (K, 14) of a whole path (N, dim) at the edge resolution, or None if an edge is broken."""
+        parts = []
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            Q = self.edge_states(a, b)
+            if Q is None:
+                return None
+            parts.append(Q if not parts else Q[1:])
+        return np.concatenate(parts) if parts else np.array([self.configuration(path[0])])
+
+
+class ExplicitSpace(PlanningSpace):
+    """Planning in the chart's parameters u: samples in the domain box, straight chords in u."""
+
+    def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, **kw) -> None:
+        assert isinstance(geometry.manifold, ExplicitManifold)
+        self.manifold: ExplicitManifold = geometry.manifold
+        self.dim = 8
+        self._pending: list[np.ndarray] = []
+        super().__init__(geometry, checker, **kw)
+
+    def _metric_bounds(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        if isinstance(self.geometry.metric, Flat):
+            return np.eye(8), np.eye(8)
+        U = self.manifold.sample(rng, n)
+        return metric_bounds(np.stack([self.geometry.metric_matrix(u) for u in U]), self.bound_safety)
+
+    def configuration(self, x: np.ndarray) -> np.ndarray | None:
+        return self.manifold.try_phi(x)
+
+    def point_of(self, q: np.ndarray) -> np.ndarray:
+        return self.manifold.chart(q)
+
+    def sample_uniform(self, rng: np.random.Generator) -> np.ndarray | None:
+        """A uniform chart point: box samples drawn 256 at a time, prefiltered by the vectorized reach test."""
+        for _ in range(64):
+            if not self._pending:
+                U = rng.uniform(self.manifold.lower, self.manifold.upper, size=(256, 8))
+                self._pending = list(U[self.manifold.reachable(U)])
+                continue
+            u = self._pending.pop()
+            if self.manifold.try_phi(u) is not None:
+                return u
+        return None
+
+    def admit(self, x: np.ndarray) -> np.ndarray | None:
+        return x if self.manifold.try_phi(x) is not None else None
+
+    def steer(self, x: np.ndarray, y: np.ndarray, eta: float) -> np.ndarray | None:
+        """The chord point at distance min(eta, |y - x|) from x, halved up to three times until it lies in the chart."""
+        d = y - x
+        n = float(np.linalg.norm(d))
+        if n <= eta:
+            if self.manifold.try_phi(y) is not None:
+                return y
+            eta = 0.5 * n
+        for _ in range(4):
+            z = x + d * (eta / n)
+            if self.manifold.try_phi(z) is not None:
+                return z
+            eta *= 0.5
+        return None
+
+    def _curve_point(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray | None:
+        return self.manifold.try_phi(x + t * (y - x))
+
+
+class ImplicitSpace(PlanningSpace):
+    """Planning on Q in joint space: joint-box samples projected onto Q, projected chords (CBiRRT style)."""
+
+    def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, sample_displacement: float = 3.0,
+                 **kw) -> None:
+        self.manifold = geometry.manifold
+        self.dim = 14
+        self.sample_displacement = sample_displacement
+        super().__init__(geometry, checker, **kw)
+        self.lo, self.hi = self.robot.limits.q_lo, self.robot.limits.q_hi
+
+    def _metric_bounds(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        # The induced length of a curve on Q is its ambient G-length; chord <= curve, so a constant A <= G(q) bounds it.
+        # The midpoint estimate is accurate only to third order, hence the safety factor.
+        if self.geometry.metric.name == "euclidean":
+            return self.bound_safety * np.eye(14), np.eye(14)
+        Q = rng.uniform(self.robot.limits.q_lo, self.robot.limits.q_hi, size=(n, 14))
+        return metric_bounds(np.stack([self.geometry.metric.matrix(q) for q in Q]), self.bound_safety)
+
+    def configuration(self, x: np.ndarray) -> np.ndarray | None:
+        return x
+
+    def point_of(self, q: np.ndarray) -> np.ndarray:
+        return np.asarray(q, dtype=float)
+
+    def admit(self, x: np.ndarray) -> np.ndarray | None:
+        saved = self.manifold.max_displacement
+        self.manifold.max_displacement = self.sample_displacement
+        try:
+            res = self.manifold.project(x, max_iterations=50)
+        finally:
+            self.manifold.max_displacement = saved
+        if not res.converged or not self.robot.within_limits(res.q):
+            return None
+        return res.q
+
+    def sample_uniform(self, rng: np.random.Generator) -> np.ndarray | None:
+        return self.admit(rng.uniform(self.lo, self.hi))
+
+    def steer(self, x: np.ndarray, y: np.ndarray, eta: float) -> np.ndarray | None:
+        d = y - x
+        n = float(np.max(np.abs(d)))
+        if n <= eta:
+            return y
+        res = self.manifold.project(x + d * (eta / n))
+        return res.q if res.converged and res.residual <= CONSTRAINT_TOLERANCE else None
+
+    def _curve_point(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray | None:
+        res = self.manifold.project((1.0 - t) * x + t * y)
+        return res.q if res.converged and res.residual <= CONSTRAINT_TOLERANCE else None
+
+
+def make_space(geometry: InducedGeometry, checker: CollisionChecker, **kw) -> PlanningSpace:
+    """The planning space of a geometry's representation."""
+    if geometry.explicit:
+        return ExplicitSpace(geometry, checker, **kw)
+    return ImplicitSpace(geometry, checker, **kw)
