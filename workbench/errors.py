@@ -15,3 +15,7 @@ class ChartError(WorkbenchError):
 
 class ProjectionError(WorkbenchError):
     """Newton projection onto the constraint manifold did not converge."""
+
+
+class SessionError(WorkbenchError):
+    """A session file is missing, malformed, inconsistent, or cannot be written."""
