@@ -3,7 +3,8 @@
 For every leader q7 on a grid and every leader IK branch, and every follower q7 on a grid, phi gives a candidate on
 the chart; candidates must be collision-free and within limits. Each leader branch label is scored by its worst
 compartment, so the three compartments share one leader branch; within it the candidate with the largest margin
-(limits, singularity, clearance, and the share of small parameter steps that stay in the chart) wins. The result satisfies h = 0 to the IK's precision (<= 1e-10).
+(limits, singularity, clearance, and the share of small parameter steps that stay in the chart) wins. The result
+satisfies h = 0 to the IK's precision (<= 1e-10).
 """
 
 from __future__ import annotations

@@ -19,6 +19,7 @@ import math
 import frankik
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dgesv
 
 from workbench.errors import ChartError
 from workbench.robot import BimanualPanda
@@ -198,7 +199,7 @@ class ExplicitManifold:
         rhs[:, 7] = -JR[:, 6]
         D = np.zeros((14, 8))
         D[:7, :7] = np.eye(7)
-        D[7:13] = np.linalg.solve(JR[:, :6], rhs)
+        D[7:13] = dgesv(JR[:, :6], rhs)[2]
         D[13, 7] = 1.0
         return D
 

@@ -5,9 +5,11 @@ from the greedy informed set: points whose admissible estimate |x - start|_A + |
 such estimate over the states of the current solution; A is the space's constant lower-bound matrix, so the set is a
 prolate hyperspheroid sampled directly), extends the smaller tree towards it, chooses the new node's parent among its
 k nearest neighbours by cost-to-come, rewires them, and greedily connects the other tree to the new node
-(RRT-Connect style repeated extension). Nearest neighbours, parents and rewiring use the exact induced midpoint
-distance on candidates preselected under the typical (mean) metric, evaluated in ascending order of the admissible
-lower bound and stopped as soon as the bound cannot beat the best exact value (lower-bound-first pruning). Anytime: runs to the budget, keeping the best path and its history.
+(RRT-Connect style repeated extension). Nearest neighbours (within the local radius), parents and rewiring use the
+exact induced midpoint distance on candidates preselected under the typical (mean) metric, evaluated in ascending
+order of the admissible lower bound and stopped as soon as the bound cannot beat the best exact value
+(lower-bound-first pruning). Anytime:
+runs to the budget, keeping the best path and its history.
 """
 
 from __future__ import annotations
@@ -120,13 +122,16 @@ class GRRTStar:
         return idx[np.argsort(d[idx])]
 
     def _nearest(self, tree: _Tree, x: np.ndarray) -> tuple[int, float]:
-        """Nearest node by exact induced distance among the typical-metric candidates, lower-bound-first."""
+        """Nearest node to x. Candidates come from the typical metric; those within the local radius (twice the
+        steering range, under the admissible bound) are ranked by the exact induced distance, lower-bound-first.
+        A far sample has no meaningful midpoint distance (the approximation is local and the implicit inverse
+        retraction diverges), so it is steered towards from the typical-metric nearest node."""
         cand = self._candidates(tree, x, self.settings.nearest_candidates)
         lb = self.space.lower_bounds(x, tree.X[cand])
-        order = np.argsort(lb)
-        best, best_c = int(cand[order[0]]), math.inf
-        for j in order:
-            if lb[j] >= best_c:
+        local = 2.0 * self.settings.range
+        best, best_c = int(cand[0]), math.inf
+        for j in np.argsort(lb):
+            if lb[j] >= min(best_c, local):
                 break
             c = self.space.cost(x, tree.X[cand[j]])
             if c < best_c:

@@ -9,6 +9,8 @@ the induced metric (estimated by sampling, times a safety factor).
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from workbench.collision import CollisionChecker
@@ -83,7 +85,7 @@ class PlanningSpace:
         """Bisect the curve breadth-first until every interval moves no joint more than `resolution`; with `check`,
         every new state must also be collision-free and within limits. Returns sorted (t, q) or None."""
         qa, qb = self.configuration(x), self.configuration(y)
-        if qa is None or qb is None or (check and not self.checker.valid(qb)):
+        if qa is None or qb is None or (check and not self._state_valid(qb)):
             return None
         done: list[tuple[float, np.ndarray]] = [(0.0, qa), (1.0, qb)]
         queue = [(0.0, qa, 1.0, qb, 0)]
@@ -100,7 +102,7 @@ class PlanningSpace:
             if qm is None:
                 return None
             self.stats["states_checked"] += 1
-            if check and not self.checker.valid(qm):
+            if check and not self._state_valid(qm):
                 return None
             done.append((tm, qm))
             queue.append((t0, q0, tm, qm, depth + 1))
@@ -110,7 +112,11 @@ class PlanningSpace:
 
     def point_valid(self, x: np.ndarray) -> bool:
         q = self.configuration(x)
-        return q is not None and self.checker.valid(q)
+        return q is not None and self._state_valid(q)
+
+    def _state_valid(self, q: np.ndarray) -> bool:
+        """Collision-free and within the joint limits."""
+        return self.checker.valid(q)
 
     # ---------------------------------------------------------------------------------------------- sampling
     def sample_informed(self, rng: np.random.Generator, a: np.ndarray, b: np.ndarray, c: float) -> np.ndarray:
@@ -158,7 +164,7 @@ class PlanningSpace:
     def path_states(self, path: np.ndarray) -> np.ndarray | None:
         """Joint states (K, 14) of a whole path (N, dim) at the edge resolution, or None if an edge is broken."""
         parts = []
-        for a, b in zip(path[:-1], path[1:], strict=True):
+        for a, b in itertools.pairwise(path):
             Q = self.edge_states(a, b)
             if Q is None:
                 return None
@@ -220,6 +226,10 @@ class ExplicitSpace(PlanningSpace):
 
     def _curve_point(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray | None:
         return self.manifold.try_phi(x + t * (y - x))
+
+    def _state_valid(self, q: np.ndarray) -> bool:
+        """Collision-free; phi already keeps both arms within their joint limits."""
+        return self.checker.collision_free(q)
 
 
 class ImplicitSpace(PlanningSpace):

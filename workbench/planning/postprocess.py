@@ -1,0 +1,189 @@
+"""Post-processing of planner paths under the induced cost: randomized shortcutting, L-BFGS smoothing of the
+discrete induced length with validity kept, and arclength reparameterization under the planning metric.
+
+Also `measure_lengths`: a path's induced length under the Euclidean and the kinetic-energy metric, each measured in
+the path's own representation on its local curves densified to at most 0.02 rad of joint motion per step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import minimize
+
+from workbench.context import Workspace
+from workbench.planning.space import PlanningSpace
+
+SUBSTEP = 0.1  # rad: longest parameter step over which one midpoint distance measures a post-processing edge
+
+
+def edge_length(space: PlanningSpace, x: np.ndarray, y: np.ndarray) -> float:
+    """Induced length of the local curve x -> y, as a sum of midpoint distances over sub-steps of <= SUBSTEP."""
+    m = max(1, int(np.ceil(np.max(np.abs(y - x)) / SUBSTEP)))
+    if m == 1:
+        return space.cost(x, y)
+    pts = [x] + [space.admit(x + (y - x) * (k / m)) for k in range(1, m)] + [y]
+    if any(p is None for p in pts):
+        return np.inf
+    return float(sum(space.cost(a, b) for a, b in zip(pts[:-1], pts[1:], strict=True)))
+
+
+def path_length(space: PlanningSpace, path: np.ndarray) -> float:
+    return float(sum(edge_length(space, a, b) for a, b in zip(path[:-1], path[1:], strict=True)))
+
+
+def shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, attempts: int = 100) -> np.ndarray:
+    """Randomized shortcutting: replace the sub-path between two random vertices by the direct local curve when it
+    is valid and shorter under the induced cost."""
+    path = [np.asarray(p, dtype=float) for p in path]
+    seg = [edge_length(space, a, b) for a, b in zip(path[:-1], path[1:], strict=True)]
+    for _ in range(attempts):
+        if len(path) < 3:
+            break
+        i, j = sorted(rng.choice(len(path), size=2, replace=False))
+        if j - i < 2:
+            continue
+        direct = edge_length(space, path[i], path[j])
+        if direct < sum(seg[i:j]) - 1e-9 and space.edge_valid(path[i], path[j]):
+            path = path[: i + 1] + path[j:]
+            seg = seg[:i] + [direct] + seg[j:]
+    return np.array(path)
+
+
+def densify(space: PlanningSpace, path: np.ndarray, step: float) -> np.ndarray:
+    """Insert points along each local curve so that no planning coordinate moves more than `step`."""
+    out = [path[0]]
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        m = max(1, int(np.ceil(np.max(np.abs(b - a)) / step)))
+        for k in range(1, m + 1):
+            p = b if k == m else space.admit(a + (b - a) * (k / m))
+            if p is None:
+                raise ValueError("a local curve left the manifold while densifying")
+            out.append(p)
+    return np.array(out)
+
+
+def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, iterations: int = 30, rounds: int = 4,
+                 points: int = 24) -> np.ndarray:
+    """L-BFGS on the discrete induced length of the path resampled at `points` vertices.
+
+    Explicit: the interior u_i are the variables and a step costs the midpoint distance |du|_g(mid). Implicit: each
+    interior q_i moves in tangent coordinates, q_i = R_{q_i0}(B_i xi_i), so every iterate stays on Q, and a step
+    costs its chord's length |dq|_G at the chord midpoint (equal to the induced length to second order, and cheap).
+    Gradients are forward differences over the two steps each vertex touches. After each round of `iterations`
+    L-BFGS steps the whole path is re-checked; an invalid result is pulled halfway back towards the last valid path
+    (up to 4 times) and otherwise rejected, which ends the smoothing.
+    """
+    geo = space.geometry
+    try:
+        current = geo.reparameterize(path, points)
+    except Exception:
+        current = path
+    if not _path_valid(space, current):
+        current = path
+    n = len(current) - 2
+    if n <= 0:
+        return current
+    explicit = geo.explicit
+    dim = 8
+
+    def step_cost(a: np.ndarray, b: np.ndarray) -> float:
+        if explicit:
+            return geo.distance(a, b)
+        d = b - a
+        return float(np.sqrt(d @ geo.metric.matrix(0.5 * (a + b)) @ d))
+
+    for _ in range(rounds):
+        anchor = current
+        bases = None if explicit else [space.manifold.tangent_basis(q) for q in anchor[1:-1]]
+
+        def vertex(i: int, xi: np.ndarray, anchor=anchor, bases=bases) -> np.ndarray | None:
+            if explicit:
+                return anchor[i + 1] + xi
+            res = space.manifold.retract(anchor[i + 1], bases[i] @ xi)
+            return res.q if res.converged else None
+
+        def points_of(z: np.ndarray, anchor=anchor, vertex=vertex) -> np.ndarray | None:
+            inner = [vertex(i, xi) for i, xi in enumerate(z.reshape(n, dim))]
+            if any(v is None for v in inner):
+                return None
+            return np.concatenate([anchor[:1], np.array(inner), anchor[-1:]])
+
+        def fun_and_grad(z: np.ndarray, points_of=points_of, vertex=vertex, eps: float = 1e-6):
+            P = points_of(z)
+            if P is None:
+                return 1e6, np.zeros_like(z)
+            seg = np.array([step_cost(a, b) for a, b in zip(P[:-1], P[1:], strict=True)])
+            if not np.all(np.isfinite(seg)):
+                return 1e6, np.zeros_like(z)
+            g = np.zeros_like(z)
+            Z = z.reshape(n, dim)
+            for i in range(n):
+                for k in range(dim):
+                    xi = Z[i].copy()
+                    xi[k] += eps
+                    v = vertex(i, xi)
+                    if v is None:
+                        continue
+                    g[i * dim + k] = (step_cost(P[i], v) + step_cost(v, P[i + 2]) - seg[i] - seg[i + 1]) / eps
+            return float(seg.sum()), g
+
+        res = minimize(fun_and_grad, np.zeros(n * dim), jac=True, method="L-BFGS-B",
+                       options={"maxiter": iterations})
+        step, accepted = res.x, None
+        for _half in range(5):
+            candidate = points_of(step)
+            if candidate is not None and _path_valid(space, candidate):
+                accepted = candidate
+                break
+            step = 0.5 * step
+        if accepted is None or geo.length(accepted) >= geo.length(current) - 1e-9:
+            break
+        current = accepted
+    return current
+
+
+def _path_valid(space: PlanningSpace, path: np.ndarray) -> bool:
+    return all(space.edge_valid(a, b) for a, b in zip(path[:-1], path[1:], strict=True))
+
+
+def postprocess(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, points: int = 60,
+                smooth: bool = True) -> np.ndarray:
+    """Shortcut, smooth, then resample uniformly in induced arclength under the planning metric."""
+    out = shortcut(space, path, rng)
+    if smooth:
+        out = smooth_lbfgs(space, out)
+    final = space.geometry.reparameterize(out, points)
+    return final if _path_valid(space, final) else out
+
+
+def measure_lengths(ws: Workspace, representation: str, path: np.ndarray) -> dict[str, float]:
+    """Induced Euclidean and kinetic-energy lengths of a path (N, dim) in its representation, on its local curves
+    densified to <= 0.02 rad of joint motion per step (explicit: sum |du|_g(mid); implicit: the tangent
+    component of each joint step at the projected midpoint under G_Q)."""
+    from workbench.geometry.metrics import Euclidean, KineticEnergy
+
+    metrics = {"euclidean": Euclidean(), "kinetic": KineticEnergy(ws.robot)}
+    out = dict.fromkeys(metrics, 0.0)
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        if representation == "explicit":
+            qa, qb = ws.explicit.phi(a), ws.explicit.phi(b)
+        else:
+            qa, qb = a, b
+        m = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / 0.02)))
+        t = np.linspace(0.0, 1.0, m + 1)
+        if representation == "explicit":
+            pts = a + t[:, None] * (b - a)
+            for p0, p1 in zip(pts[:-1], pts[1:], strict=True):
+                q, D = ws.explicit.phi_dphi(0.5 * (p0 + p1))
+                v = D @ (p1 - p0)
+                for name, metric in metrics.items():
+                    out[name] += float(np.sqrt(v @ metric.matrix(q) @ v))
+        else:
+            pts = [qa] + [ws.implicit.project_or_raise((1 - s) * a + s * b) for s in t[1:-1]] + [qb]
+            for p0, p1 in zip(pts[:-1], pts[1:], strict=True):
+                mid = ws.implicit.project_or_raise(0.5 * (p0 + p1))
+                B = ws.implicit.tangent_basis(mid)
+                xi = B.T @ (p1 - p0)
+                for name, metric in metrics.items():
+                    out[name] += float(np.sqrt(xi @ (B.T @ metric.matrix(mid) @ B) @ xi))
+    return out

@@ -1,0 +1,81 @@
+"""Independent re-check of a planned path, sharing nothing with the planner but the representation's definition.
+
+Each segment's local curve (the chord in u through phi, or the projected chord in joint space) is resampled
+uniformly and refined until no joint moves more than the resolution between consecutive states; every state must
+satisfy the grasp constraint (|h| <= 1e-8, evaluated by the implicit constraint, not by the chart), lie within the
+joint limits, and be collision-free under pinocchio's plain pair loop (not the planner's broad phase).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from workbench.context import Workspace
+
+H_TOLERANCE = 1e-8
+
+
+@dataclass(frozen=True)
+class PathCheck:
+    """Outcome of `verify_path`: whether every state passed, how many were checked, the worst |h| and joint gap,
+    and a sentence naming the first failure (empty when valid)."""
+
+    valid: bool
+    states: int
+    max_constraint: float
+    max_gap: float
+    failure: str
+
+
+def _segment_states(ws: Workspace, representation: str, a: np.ndarray, b: np.ndarray, resolution: float,
+                    max_states: int = 20_000) -> np.ndarray | None:
+    def point(t: float) -> np.ndarray | None:
+        if representation == "explicit":
+            return ws.explicit.try_phi(a + t * (b - a))
+        res = ws.implicit.project((1 - t) * a + t * b)
+        return res.q if res.converged else None
+
+    qa, qb = point(0.0), point(1.0)
+    if qa is None or qb is None:
+        return None
+    k = max(2, int(np.ceil(2 * np.max(np.abs(qb - qa)) / resolution)))
+    while k <= max_states:
+        Q = []
+        for t in np.linspace(0.0, 1.0, k + 1):
+            q = point(float(t))
+            if q is None:
+                return None
+            Q.append(q)
+        Q = np.array(Q)
+        if np.max(np.abs(np.diff(Q, axis=0))) <= resolution:
+            return Q
+        k *= 2
+    return None
+
+
+def verify_path(ws: Workspace, representation: str, path: np.ndarray, resolution: float = 0.02) -> PathCheck:
+    """Re-check every state of a path (N, 8) of chart parameters or (N, 14) of configurations."""
+    robot = ws.robot
+    gm = ws.collision.geom_model
+    gd = pin.GeometryData(gm)
+    data = robot.model.createData()
+    total, worst_h, worst_gap = 0, 0.0, 0.0
+    for i, (a, b) in enumerate(zip(path[:-1], path[1:], strict=True)):
+        Q = _segment_states(ws, representation, a, b, resolution)
+        if Q is None:
+            return PathCheck(False, total, worst_h, worst_gap, f"segment {i} leaves the manifold's chart or basin")
+        worst_gap = max(worst_gap, float(np.max(np.abs(np.diff(Q, axis=0)))))
+        for q in Q:
+            total += 1
+            h = float(np.max(np.abs(ws.implicit.constraint(q))))
+            worst_h = max(worst_h, h)
+            if h > H_TOLERANCE:
+                return PathCheck(False, total, worst_h, worst_gap, f"segment {i}: grasp constraint |h| = {h:.2e}")
+            if not robot.within_limits(q):
+                return PathCheck(False, total, worst_h, worst_gap, f"segment {i}: a joint leaves its limits")
+            if pin.computeCollisions(robot.model, data, gm, gd, q, True):
+                return PathCheck(False, total, worst_h, worst_gap, f"segment {i}: collision")
+    return PathCheck(True, total, worst_h, worst_gap, "")
