@@ -19,3 +19,7 @@ class ProjectionError(WorkbenchError):
 
 class SessionError(WorkbenchError):
     """A session file is missing, malformed, inconsistent, or cannot be written."""
+
+
+class TimingError(WorkbenchError):
+    """A joint path cannot be time-parameterized: degenerate input, or TOPP-RA found no feasible profile."""
