@@ -139,6 +139,18 @@ class BimanualPanda:
         JR = pin.getFrameJacobian(self.model, self.data, self.tcp_frame["right"], pin.ReferenceFrame.LOCAL)
         return XL, XR, JL[:, :7], JR[:, 7:]
 
+    def tcp_poses_and_full_jacobians(self, q: np.ndarray) -> tuple[pin.SE3, pin.SE3, np.ndarray, np.ndarray]:
+        """As `tcp_poses_and_jacobians`, with each hand's body Jacobian over all 14 joints (6x14, zero columns for
+        the other arm)."""
+        pin.computeJointJacobians(self.model, self.data, q)
+        left, right = self.tcp_frame["left"], self.tcp_frame["right"]
+        return (
+            pin.updateFramePlacement(self.model, self.data, left),
+            pin.updateFramePlacement(self.model, self.data, right),
+            pin.getFrameJacobian(self.model, self.data, left, pin.ReferenceFrame.LOCAL),
+            pin.getFrameJacobian(self.model, self.data, right, pin.ReferenceFrame.LOCAL),
+        )
+
     def book_pose(self, q: np.ndarray) -> np.ndarray:
         """World pose (4x4) of the book's centre frame, carried by the left hand."""
         pin.forwardKinematics(self.model, self.data, q)

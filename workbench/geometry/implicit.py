@@ -55,14 +55,10 @@ class ImplicitManifold:
 
     def constraint_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """h(q) (6,) and H = Dh(q) (6x14), from one kinematics pass."""
-        XL, XR, JL, JR = self.robot.tcp_poses_and_jacobians(q)
+        XL, XR, JL, JR = self.robot.tcp_poses_and_full_jacobians(q)
         rel = XL.actInv(XR)
         E = self.grasp_inv * rel
-        Jlog = pin.Jlog6(E)
-        H = np.empty((6, 14))
-        H[:, :7] = -Jlog @ (rel.inverse().action @ JL)
-        H[:, 7:] = Jlog @ JR
-        return pin.log6(E).vector, H
+        return pin.log6(E).vector, pin.Jlog6(E) @ (JR - rel.inverse().action @ JL)
 
     def constraint_jacobian(self, q: np.ndarray) -> np.ndarray:
         """H = Dh(q) (6x14)."""
@@ -83,11 +79,12 @@ class ImplicitManifold:
         q0 = np.asarray(q, dtype=float)
         q = q0.copy()
         residual = np.inf
+        travelled = 0.0  # sum of step sizes: an upper bound of the displacement, checked exactly only when large
         for k in range(iters + 1):
             h, H = self.constraint_and_jacobian(q)
-            residual = max(h.max(), -h.min())
+            residual = max(map(abs, h.tolist()))  # scalar math: cheaper than numpy reductions on 6 entries
             if residual <= tol:
-                return ProjectionResult(q, True, k, float(residual))
+                return ProjectionResult(q, True, k, residual)
             if k == iters or not residual < 10.0:  # also catches NaN
                 break
             if metric is None:
@@ -95,13 +92,15 @@ class ImplicitManifold:
             else:
                 GinvHt = np.linalg.solve(metric.matrix(q), H.T)
                 step = GinvHt @ dposv(H @ GinvHt + self._damping6, h)[1]
-            norm = max(step.max(), -step.min())
+            norm = max(map(abs, step.tolist()))
             if norm > self.max_step:
                 step *= self.max_step / norm
+                norm = self.max_step
             q -= step
-            if max((q - q0).max(), (q0 - q).max()) > self.max_displacement:
+            travelled += norm
+            if travelled > self.max_displacement and np.max(np.abs(q - q0)) > self.max_displacement:
                 break
-        return ProjectionResult(q, False, k, float(residual))
+        return ProjectionResult(q, False, k, residual)
 
     def project_or_raise(self, q: np.ndarray, metric=None) -> np.ndarray:
         """Projected q (14,), or ProjectionError with the residual reached."""
@@ -143,7 +142,7 @@ class ImplicitManifold:
             if not res.converged:
                 return None
             err = q_target - res.q
-            if max(err.max(), -err.min()) <= tolerance:
+            if max(map(abs, err.tolist())) <= tolerance:
                 return v
             v += P @ err
         return None

@@ -22,7 +22,8 @@ from workbench.geometry.metrics import Flat
 class InducedGeometry:
     """The induced Riemannian geometry of one manifold representation under one metric."""
 
-    def __init__(self, manifold: ExplicitManifold | ImplicitManifold, metric) -> None:
+    def __init__(self, manifold: ExplicitManifold | ImplicitManifold, metric,
+                 inverse_retraction_tolerance: float = 1e-8) -> None:
         if isinstance(metric, Flat) and not isinstance(manifold, ExplicitManifold):
             raise WorkbenchError("the flat metric lives in the explicit chart's parameters: use --repr explicit")
         self.manifold = manifold
@@ -30,6 +31,9 @@ class InducedGeometry:
         self.explicit = isinstance(manifold, ExplicitManifold)
         self.flat = isinstance(metric, Flat)
         self.robot = manifold.robot
+        # max-abs error (rad) of the implicit inverse retractions inside a midpoint distance: far below the midpoint
+        # rule's own O(h^3) error, and each factor of 10 saves ~2 projections per retraction at planner edge lengths
+        self.inverse_retraction_tolerance = inverse_retraction_tolerance
 
     @property
     def name(self) -> str:
@@ -81,7 +85,8 @@ class InducedGeometry:
             Dd = self.manifold.dphi_at(q) @ d
             return float(np.sqrt(Dd @ self.metric.matrix(q) @ Dd))
         man = self.manifold
-        vx = man.inverse_retract(x, y)
+        tol = self.inverse_retraction_tolerance
+        vx = man.inverse_retract(x, y, tolerance=tol)
         if vx is None:
             return np.inf
         res = man.retract(x, 0.5 * vx)
@@ -89,8 +94,8 @@ class InducedGeometry:
             return np.inf
         mid = res.q
         Bm = man.tangent_basis(mid)
-        a = man.inverse_retract(mid, y, basis=Bm)
-        b = man.inverse_retract(mid, x, basis=Bm)
+        a = man.inverse_retract(mid, y, tolerance=tol, basis=Bm)
+        b = man.inverse_retract(mid, x, tolerance=tol, basis=Bm)
         if a is None or b is None:
             return np.inf
         d = a - b

@@ -7,6 +7,8 @@ the path's own representation on its local curves densified to at most 0.02 rad 
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from scipy.optimize import minimize
 
@@ -24,18 +26,18 @@ def edge_length(space: PlanningSpace, x: np.ndarray, y: np.ndarray) -> float:
     pts = [x] + [space.admit(x + (y - x) * (k / m)) for k in range(1, m)] + [y]
     if any(p is None for p in pts):
         return np.inf
-    return float(sum(space.cost(a, b) for a, b in zip(pts[:-1], pts[1:], strict=True)))
+    return float(sum(space.cost(a, b) for a, b in itertools.pairwise(pts)))
 
 
 def path_length(space: PlanningSpace, path: np.ndarray) -> float:
-    return float(sum(edge_length(space, a, b) for a, b in zip(path[:-1], path[1:], strict=True)))
+    return float(sum(edge_length(space, a, b) for a, b in itertools.pairwise(path)))
 
 
 def shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, attempts: int = 100) -> np.ndarray:
     """Randomized shortcutting: replace the sub-path between two random vertices by the direct local curve when it
     is valid and shorter under the induced cost."""
     path = [np.asarray(p, dtype=float) for p in path]
-    seg = [edge_length(space, a, b) for a, b in zip(path[:-1], path[1:], strict=True)]
+    seg = [edge_length(space, a, b) for a, b in itertools.pairwise(path)]
     for _ in range(attempts):
         if len(path) < 3:
             break
@@ -45,14 +47,14 @@ def shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, a
         direct = edge_length(space, path[i], path[j])
         if direct < sum(seg[i:j]) - 1e-9 and space.edge_valid(path[i], path[j]):
             path = path[: i + 1] + path[j:]
-            seg = seg[:i] + [direct] + seg[j:]
+            seg = [*seg[:i], direct, *seg[j:]]
     return np.array(path)
 
 
 def densify(space: PlanningSpace, path: np.ndarray, step: float) -> np.ndarray:
     """Insert points along each local curve so that no planning coordinate moves more than `step`."""
     out = [path[0]]
-    for a, b in zip(path[:-1], path[1:], strict=True):
+    for a, b in itertools.pairwise(path):
         m = max(1, int(np.ceil(np.max(np.abs(b - a)) / step)))
         for k in range(1, m + 1):
             p = b if k == m else space.admit(a + (b - a) * (k / m))
@@ -112,7 +114,7 @@ def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, iterations: int = 30, r
             P = points_of(z)
             if P is None:
                 return 1e6, np.zeros_like(z)
-            seg = np.array([step_cost(a, b) for a, b in zip(P[:-1], P[1:], strict=True)])
+            seg = np.array([step_cost(a, b) for a, b in itertools.pairwise(P)])
             if not np.all(np.isfinite(seg)):
                 return 1e6, np.zeros_like(z)
             g = np.zeros_like(z)
@@ -143,7 +145,7 @@ def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, iterations: int = 30, r
 
 
 def _path_valid(space: PlanningSpace, path: np.ndarray) -> bool:
-    return all(space.edge_valid(a, b) for a, b in zip(path[:-1], path[1:], strict=True))
+    return all(space.edge_valid(a, b) for a, b in itertools.pairwise(path))
 
 
 def postprocess(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, points: int = 60,
@@ -164,7 +166,7 @@ def measure_lengths(ws: Workspace, representation: str, path: np.ndarray) -> dic
 
     metrics = {"euclidean": Euclidean(), "kinetic": KineticEnergy(ws.robot)}
     out = dict.fromkeys(metrics, 0.0)
-    for a, b in zip(path[:-1], path[1:], strict=True):
+    for a, b in itertools.pairwise(path):
         if representation == "explicit":
             qa, qb = ws.explicit.phi(a), ws.explicit.phi(b)
         else:
@@ -173,14 +175,14 @@ def measure_lengths(ws: Workspace, representation: str, path: np.ndarray) -> dic
         t = np.linspace(0.0, 1.0, m + 1)
         if representation == "explicit":
             pts = a + t[:, None] * (b - a)
-            for p0, p1 in zip(pts[:-1], pts[1:], strict=True):
+            for p0, p1 in itertools.pairwise(pts):
                 q, D = ws.explicit.phi_dphi(0.5 * (p0 + p1))
                 v = D @ (p1 - p0)
                 for name, metric in metrics.items():
                     out[name] += float(np.sqrt(v @ metric.matrix(q) @ v))
         else:
             pts = [qa] + [ws.implicit.project_or_raise((1 - s) * a + s * b) for s in t[1:-1]] + [qb]
-            for p0, p1 in zip(pts[:-1], pts[1:], strict=True):
+            for p0, p1 in itertools.pairwise(pts):
                 mid = ws.implicit.project_or_raise(0.5 * (p0 + p1))
                 B = ws.implicit.tangent_basis(mid)
                 xi = B.T @ (p1 - p0)

@@ -244,10 +244,11 @@ class ImplicitSpace(PlanningSpace):
         self.lo, self.hi = self.robot.limits.q_lo, self.robot.limits.q_hi
 
     def _metric_bounds(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
-        # The induced length of a curve on Q is its ambient G-length; chord <= curve, so a constant A <= G(q) bounds it.
-        # The midpoint estimate is accurate only to third order, hence the safety factor.
+        # The induced length of a curve on Q is its ambient G-length, and a chord is never longer than the curve, so
+        # the Euclidean chord bounds the Euclidean induced distance; 0.95 absorbs the midpoint rule's O(h^3) error.
+        # For a configuration-dependent G, a constant A <= G(q) sampled over the joint box (times the safety).
         if self.geometry.metric.name == "euclidean":
-            return self.bound_safety * np.eye(14), np.eye(14)
+            return 0.95 * np.eye(14), np.eye(14)
         Q = rng.uniform(self.robot.limits.q_lo, self.robot.limits.q_hi, size=(n, 14))
         return metric_bounds(np.stack([self.geometry.metric.matrix(q) for q in Q]), self.bound_safety)
 

@@ -8,6 +8,7 @@ joint limits, and be collision-free under pinocchio's plain pair loop (not the p
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,7 +64,7 @@ def verify_path(ws: Workspace, representation: str, path: np.ndarray, resolution
     gd = pin.GeometryData(gm)
     data = robot.model.createData()
     total, worst_h, worst_gap = 0, 0.0, 0.0
-    for i, (a, b) in enumerate(zip(path[:-1], path[1:], strict=True)):
+    for i, (a, b) in enumerate(itertools.pairwise(path)):
         Q = _segment_states(ws, representation, a, b, resolution)
         if Q is None:
             return PathCheck(False, total, worst_h, worst_gap, f"segment {i} leaves the manifold's chart or basin")
