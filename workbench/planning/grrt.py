@@ -5,11 +5,12 @@ from the greedy informed set: points whose admissible estimate |x - start|_A + |
 such estimate over the states of the current solution; A is the space's constant lower-bound matrix, so the set is a
 prolate hyperspheroid sampled directly), extends the smaller tree towards it, chooses the new node's parent among its
 k nearest neighbours by cost-to-come, rewires them, and greedily connects the other tree to the new node
-(RRT-Connect style repeated extension). Nearest neighbours (within the local radius), parents and rewiring use the
-exact induced midpoint distance on candidates preselected under the typical (mean) metric, evaluated in ascending
-order of the admissible lower bound and stopped as soon as the bound cannot beat the best exact value
-(lower-bound-first pruning). Anytime:
-runs to the budget, keeping the best path and its history.
+(RRT-Connect style repeated extension). Until the first solution the trees grow greedily, each new node hanging from
+its nearest neighbour without rewiring; from then on every insertion chooses the best parent and rewires, so later
+samples keep improving the early nodes' costs. Nearest neighbours (within the local radius), parents and rewiring
+use the exact induced midpoint distance on candidates preselected under the typical (mean) metric, evaluated in
+ascending order of the admissible lower bound and stopped as soon as the bound cannot beat the best exact value
+(lower-bound-first pruning). Anytime: runs to the budget, keeping the best path and its cost history.
 """
 
 from __future__ import annotations
@@ -249,7 +250,12 @@ class GRRTStar:
             x_new = space.steer(ta.X[near], x_rand, s.range)
             if x_new is None or not space.point_valid(x_new):
                 continue
-            i = self._insert(ta, x_new)
+            if bridges:
+                i = self._insert(ta, x_new)
+            elif space.edge_valid(ta.X[near], x_new):  # greedy phase: extend like RRT-Connect
+                i = ta.add(x_new, near, space.cost(ta.X[near], x_new))
+            else:
+                i = None
             if i is None:
                 continue
             link = self._connect(tb, x_new)

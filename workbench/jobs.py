@@ -1,0 +1,136 @@
+"""Planning jobs in spawned worker processes: progress, cancellation and crash isolation.
+
+A `Job` runs `workbench.planning.pipeline.plan` in a fresh (spawn) process with single-threaded BLAS, so a long
+plan never holds the caller's GIL. The worker streams progress messages (best cost, iterations, elapsed); `cancel()`
+sets an event the planner polls every iteration; a worker that dies (crash, kill, out of memory) becomes a failed
+`JobResult` naming its exit code, never an exception in the caller. Messages travel over a multiprocessing queue
+between this process and the child it spawned; nothing is read from files.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import queue as queue_mod
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+_BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@dataclass
+class JobResult:
+    """A finished job: `ok` with the pipeline's PlanOutcome, or an error message (including crashes)."""
+
+    ok: bool
+    outcome: Any = None
+    error: str = ""
+    cancelled: bool = False
+
+
+@dataclass
+class Progress:
+    """Latest progress of a job."""
+
+    stage: str = "starting"
+    best_cost: float = float("inf")
+    iterations: int = 0
+    elapsed: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def _worker(request, messages, cancel_event) -> None:
+    for key in _BLAS_ENV:
+        os.environ[key] = "1"
+    from workbench.errors import WorkbenchError
+    from workbench.planning.pipeline import plan
+
+    def progress(info: dict) -> None:
+        messages.put(("progress", info))
+
+    try:
+        outcome = plan(request, progress=progress, cancel=cancel_event.is_set)
+        messages.put(("result", outcome))
+    except WorkbenchError as exc:
+        messages.put(("error", str(exc)))
+    except Exception as exc:  # a bug in the worker must reach the caller as a message, not a hang
+        messages.put(("error", f"worker failed: {type(exc).__name__}: {exc}"))
+
+
+class Job:
+    """One planning request in its own process. Not thread-safe: drive it from one thread."""
+
+    def __init__(self, request) -> None:
+        ctx = mp.get_context("spawn")
+        self.request = request
+        self._messages = ctx.Queue()
+        self._cancel = ctx.Event()
+        self._process = ctx.Process(target=_worker, args=(request, self._messages, self._cancel), daemon=True)
+        self.progress = Progress()
+        self._result: JobResult | None = None
+        self.started_at = 0.0
+
+    def start(self) -> Job:
+        self.started_at = time.monotonic()
+        self._process.start()
+        return self
+
+    @property
+    def pid(self) -> int | None:
+        return self._process.pid
+
+    def cancel(self) -> None:
+        """Ask the worker to stop; it returns the best path so far (or none) within one planner iteration."""
+        self._cancel.set()
+
+    def kill(self) -> None:
+        """Terminate the worker at once (its result becomes a failure)."""
+        if self._process.is_alive():
+            self._process.kill()
+
+    def poll(self) -> JobResult | None:
+        """Consume pending messages; the result once the job has finished, else None."""
+        if self._result is not None:
+            return self._result
+        while True:
+            try:
+                kind, payload = self._messages.get_nowait()
+            except queue_mod.Empty:
+                break
+            self._handle(kind, payload)
+            if self._result is not None:
+                return self._result
+        if not self._process.is_alive():
+            # drain what the worker wrote just before it exited, then decide
+            try:
+                kind, payload = self._messages.get(timeout=0.5)
+                self._handle(kind, payload)
+            except queue_mod.Empty:
+                pass
+            if self._result is None:
+                code = self._process.exitcode
+                self._result = JobResult(False, error=f"the planning worker died (exit code {code}) without a "
+                                                      f"result; nothing was lost in this process")
+        return self._result
+
+    def wait(self, timeout: float | None = None, interval: float = 0.05) -> JobResult | None:
+        """Block until the result (or the timeout)."""
+        end = None if timeout is None else time.monotonic() + timeout
+        while True:
+            res = self.poll()
+            if res is not None:
+                self._process.join(timeout=1.0)
+                return res
+            if end is not None and time.monotonic() >= end:
+                return None
+            time.sleep(interval)
+
+    def _handle(self, kind: str, payload) -> None:
+        if kind == "progress":
+            self.progress = Progress(payload.get("stage", "planning"), payload.get("best_cost", float("inf")),
+                                     payload.get("iterations", 0), payload.get("elapsed", 0.0), payload)
+        elif kind == "result":
+            self._result = JobResult(True, outcome=payload, cancelled=self._cancel.is_set())
+        else:
+            self._result = JobResult(False, error=str(payload), cancelled=self._cancel.is_set())
