@@ -9,6 +9,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 from workbench.errors import WorkbenchError
@@ -61,6 +62,62 @@ def cmd_bench_kernels(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plan(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from workbench.jobs import Job
+    from workbench.planning.pipeline import PlanRequest
+
+    request = PlanRequest(args.start, args.goal, args.repr, args.metric, args.budget, args.seed,
+                          postprocess=not args.no_postprocess, max_iterations=args.max_iterations,
+                          scene_path=args.scene)
+    request.validate()
+    job = Job(request).start()
+    bar = tqdm(total=round(args.budget, 1), desc=f"{args.start}->{args.goal} {args.repr}/{args.metric}",
+               bar_format="{l_bar}{bar}| {n:.1f}/{total} s {postfix}", file=sys.stderr)
+    try:
+        shown = None
+        while (result := job.poll()) is None:
+            p = job.progress
+            cost = "none yet" if p.best_cost == float("inf") else f"{p.best_cost:.3f}"
+            state = (min(round(p.elapsed, 1), bar.total), f"best {cost}, {p.iterations} it"
+                     + (" (post-processing)" if p.stage == "postprocess" else ""))
+            if state != shown:
+                bar.n = state[0]
+                bar.set_postfix_str(state[1], refresh=False)
+                bar.refresh()
+                shown = state
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        job.cancel()
+        result = job.wait(timeout=10) or job.poll()
+    finally:
+        bar.close()
+    if not result.ok:
+        print(f"error: {result.error}", file=sys.stderr)
+        return 2
+    out = result.outcome
+    print(f"success: {out.success} ({out.message})")
+    if out.iterations:
+        print(f"first solution: {out.first_solution_time:.3f} s, iterations: {out.iterations}, "
+              f"planning {out.planning_time:.2f} s, post-processing {out.postprocess_time:.2f} s")
+    if out.success:
+        print(f"length under the planning metric ({args.metric}): raw {out.raw_cost:.4f}, final {out.cost:.4f}")
+        print(f"induced lengths: euclidean {out.lengths['euclidean']:.4f} rad, "
+              f"kinetic {out.lengths['kinetic']:.4f} sqrt(kg) m")
+        print(f"verification: {out.verification}")
+    if args.out and out.success:
+        from workbench.scene import load_scene
+        from workbench.session import save_session, session_from_plan
+
+        target = Path(args.out)
+        session = session_from_plan(out, load_scene(args.scene), name=target.stem)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        path = save_session(session, target.parent)
+        print(f"wrote {path}")
+    return 0 if out.success else 1
+
+
 def cmd_scene_resolve(args: argparse.Namespace) -> int:
     from workbench.resolve import resolve_scene
     from workbench.scene import load_scene, write_resolved
@@ -108,6 +165,18 @@ def build_parser() -> argparse.ArgumentParser:
     kern.add_argument("--repeats", type=int, default=2000)
     kern.add_argument("--seed", type=int, default=0)
     kern.set_defaults(func=cmd_bench_kernels)
+
+    plan = sub.add_parser("plan", help="plan one problem with G-RRT* (in a worker process)")
+    plan.add_argument("--start", required=True, choices=["B", "M", "T"])
+    plan.add_argument("--goal", required=True, choices=["B", "M", "T"])
+    plan.add_argument("--repr", default="explicit", choices=["explicit", "implicit"])
+    plan.add_argument("--metric", default="euclidean", choices=["flat", "euclidean", "kinetic"])
+    plan.add_argument("--budget", type=float, default=10.0, help="anytime budget (s)")
+    plan.add_argument("--seed", type=int, default=0)
+    plan.add_argument("--max-iterations", type=int, default=None, help="stop after this many iterations")
+    plan.add_argument("--no-postprocess", action="store_true", help="skip shortcutting and smoothing")
+    plan.add_argument("--out", help="save the result as a session (FILE.json, with FILE.npz beside it)")
+    plan.set_defaults(func=cmd_plan)
 
     scene = sub.add_parser("scene", help="scene files").add_subparsers(dest="what", required=True)
     res = scene.add_parser("resolve", help="recompute each compartment's configuration and store it in the file")

@@ -600,3 +600,25 @@ def _read_npz(raw: bytes, expected: dict[str, tuple], where: str) -> dict[str, n
         raise
     except Exception as exc:  # a hostile archive can make zipfile, zlib or numpy raise almost anything
         raise SessionError(f"{where}: corrupt NPZ archive ({type(exc).__name__}: {exc})") from None
+
+
+def session_from_plan(outcome: Any, scene: Scene, name: str = "session") -> Session:
+    """A session holding one planner result (`workbench.planning.pipeline.PlanOutcome`) as the 'planned' motion."""
+    req = outcome.request
+    explicit = req.representation == "explicit"
+    first = outcome.first_solution_time
+    result = MotionResult(
+        label="planned",
+        q=np.ascontiguousarray(outcome.configurations, dtype=np.float64),
+        u=np.ascontiguousarray(outcome.path, dtype=np.float64) if explicit else None,
+        lengths={k: float(v) for k, v in outcome.lengths.items()},
+        timings={"plan": float(outcome.planning_time), "postprocess": float(outcome.postprocess_time),
+                 **({"first_solution": float(first)} if np.isfinite(first) else {})},
+    )
+    settings = {"budget": float(req.budget), "postprocess": bool(req.postprocess),
+                "iterations": int(outcome.iterations)}
+    if req.max_iterations is not None:
+        settings["max_iterations"] = int(req.max_iterations)
+    return Session(scene_path=str(scene.path), scene_hash=scene.content_hash(), start=req.start, goal=req.goal,
+                   representation=req.representation, metric=req.metric, settings=settings, seed=int(req.seed),
+                   results=[result], name=name)

@@ -6,8 +6,9 @@ such estimate over the states of the current solution; A is the space's constant
 prolate hyperspheroid sampled directly), extends the smaller tree towards it, chooses the new node's parent among its
 k nearest neighbours by cost-to-come, rewires them, and greedily connects the other tree to the new node
 (RRT-Connect style repeated extension). Until the first solution the trees grow greedily, each new node hanging from
-its nearest neighbour without rewiring; from then on every insertion chooses the best parent and rewires, so later
-samples keep improving the early nodes' costs. Nearest neighbours (within the local radius), parents and rewiring
+its nearest neighbour (typical metric) without rewiring and with its edge cost deferred; at the first solution the
+deferred costs are computed, and from then on every insertion chooses the best parent and rewires, so later samples
+keep improving the early nodes' costs. Nearest neighbours (within the local radius), parents and rewiring
 use the exact induced midpoint distance on candidates preselected under the typical (mean) metric, evaluated in
 ascending order of the admissible lower bound and stopped as soon as the bound cannot beat the best exact value
 (lower-bound-first pruning). Anytime: runs to the budget, keeping the best path and its cost history.
@@ -79,7 +80,7 @@ class _Tree:
         self.X[i] = x
         self.parent[i] = parent
         self.edge[i] = edge_cost
-        self.g[i] = 0.0 if parent < 0 else self.g[parent] + edge_cost
+        self.g[i] = 0.0 if parent < 0 else self.g[parent] + edge_cost  # NaN while the edge cost is deferred
         self.children.append(set())
         if parent >= 0:
             self.children[parent].add(i)
@@ -178,20 +179,34 @@ class GRRTStar:
                 tree.reparent(node, i, float(c))
         return i
 
-    def _connect(self, tree: _Tree, target: np.ndarray) -> tuple[int, float] | None:
+    def _connect(self, tree: _Tree, target: np.ndarray, greedy: bool) -> tuple[int, float] | None:
         """Greedily extend `tree` towards `target` until it reaches it (returns the last node and the cost of the
-        final edge onto target) or is blocked (None)."""
-        near, _ = self._nearest(tree, target)
+        final edge onto target, NaN in the greedy phase) or is blocked (None)."""
+        near = self._nearest_typical(tree, target) if greedy else self._nearest(tree, target)[0]
         while True:
             x = tree.X[near]
             step = self.space.steer(x, target, self.settings.range)
             if step is None or not self.space.edge_valid(x, step):
                 return None
             if np.array_equal(step, target):
-                return near, self.space.cost(x, target)
+                return near, math.nan if greedy else self.space.cost(x, target)
             if tree.n >= len(tree.X):
                 return None
-            near = tree.add(step, near, self.space.cost(x, step))
+            near = tree.add(step, near, math.nan if greedy else self.space.cost(x, step))
+
+    def _nearest_typical(self, tree: _Tree, x: np.ndarray) -> int:
+        return int(self._candidates(tree, x, 1)[0])
+
+    def _fill_costs(self, trees: list[_Tree], bridges: list[tuple[int, int, float]]) -> None:
+        """Compute the exact edge costs deferred during the greedy phase (parents precede children)."""
+        for tree in trees:
+            for i in range(1, tree.n):
+                if math.isnan(tree.edge[i]):
+                    tree.edge[i] = self.space.cost(tree.X[tree.parent[i]], tree.X[i])
+                tree.g[i] = tree.g[tree.parent[i]] + tree.edge[i]
+        for k, (a, b, c) in enumerate(bridges):
+            if math.isnan(c):
+                bridges[k] = (a, b, self.space.cost(trees[0].X[a], trees[1].X[b]))
 
     # --------------------------------------------------------------------------------------------- solve
     def solve(self, start: np.ndarray, goal: np.ndarray, rng: np.random.Generator,
@@ -215,6 +230,7 @@ class GRRTStar:
         history: list[tuple[float, float]] = []
         it = 0
         last_report = 0.0
+        greedy = True  # until the first solution: RRT-Connect growth, edge costs deferred
         if space.edge_valid(start, goal):
             bridges.append((0, 0, space.cost(start, goal)))
         while True:
@@ -222,6 +238,9 @@ class GRRTStar:
             if elapsed >= s.budget or (cancel and cancel()) or (max_iterations is not None and it >= max_iterations):
                 break
             # best solution so far (rewiring may have lowered any bridge's cost)
+            if bridges and greedy:
+                greedy = False
+                self._fill_costs(trees, bridges)
             if bridges:
                 costs = [trees[0].g[a] + c + trees[1].g[b] for a, b, c in bridges]
                 k = int(np.argmin(costs))
@@ -246,19 +265,19 @@ class GRRTStar:
                 x_rand = space.sample_uniform(rng)
             if x_rand is None or ta.n >= s.max_nodes - 1:
                 continue
-            near, _ = self._nearest(ta, x_rand)
+            near = self._nearest_typical(ta, x_rand) if greedy else self._nearest(ta, x_rand)[0]
             x_new = space.steer(ta.X[near], x_rand, s.range)
             if x_new is None or not space.point_valid(x_new):
                 continue
-            if bridges:
+            if not greedy:
                 i = self._insert(ta, x_new)
             elif space.edge_valid(ta.X[near], x_new):  # greedy phase: extend like RRT-Connect
-                i = ta.add(x_new, near, space.cost(ta.X[near], x_new))
+                i = ta.add(x_new, near, math.nan)
             else:
                 i = None
             if i is None:
                 continue
-            link = self._connect(tb, x_new)
+            link = self._connect(tb, x_new, greedy)
             if link is not None:
                 j, c = link
                 bridges.append((i, j, c) if a == 0 else (j, i, c))

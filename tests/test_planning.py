@@ -1,0 +1,98 @@
+import time
+
+import numpy as np
+import pytest
+
+from workbench.jobs import Job
+from workbench.planning.grrt import GRRTStar, PlannerSettings, PlanningError
+from workbench.planning.pipeline import PlanRequest, plan
+from workbench.planning.space import make_space
+from workbench.planning.verify import verify_path
+from workbench.scene import PROBLEMS
+
+BUDGET = 2.0
+
+
+@pytest.mark.parametrize("representation", ["explicit", "implicit"])
+@pytest.mark.parametrize(("start", "goal"), PROBLEMS)
+def test_every_problem_yields_an_independently_valid_path(ws, representation, start, goal):
+    out = plan(PlanRequest(start, goal, representation, "euclidean", budget=BUDGET, seed=3, postprocess=False), ws)
+    assert out.success, out.message
+    check = verify_path(ws, representation, out.path)  # again, apart from the pipeline's own check
+    assert check.valid, check.failure
+    assert check.max_constraint <= 1e-8 and check.max_gap <= 0.02
+    np.testing.assert_allclose(out.configurations[0], ws.scene.compartments[start].q, atol=1e-12)
+    np.testing.assert_allclose(out.configurations[-1], ws.scene.compartments[goal].q, atol=1e-12)
+
+
+def test_verification_catches_a_colliding_path(ws):
+    u = [ws.explicit.chart(ws.scene.compartments[c].q) for c in "BT"]
+    check = verify_path(ws, "explicit", np.stack(u))  # the chord collides (scene check)
+    assert not check.valid and check.failure
+
+
+def test_fixed_seed_reproduces_the_path(ws):
+    geo = ws.geometry("explicit", "kinetic")
+    space = make_space(geo, ws.collision, seed=0)
+    start, goal = (space.point_of(ws.scene.compartments[c].q) for c in "MT")
+    runs = [GRRTStar(space, PlannerSettings(budget=60)).solve(start, goal, np.random.default_rng(5),
+                                                               max_iterations=1500) for _ in range(2)]
+    assert runs[0].success
+    np.testing.assert_array_equal(runs[0].path, runs[1].path)
+    assert runs[0].cost == runs[1].cost
+
+
+def test_goal_in_collision_or_outside_the_chart_is_a_clear_error(ws):
+    geo = ws.geometry("explicit", "euclidean")
+    space = make_space(geo, ws.collision)
+    planner = GRRTStar(space, PlannerSettings(budget=1))
+    start = space.point_of(ws.scene.compartments["B"].q)
+    q_bad = ws.scene.compartments["M"].q.copy()
+    lowered = None
+    for dz in np.linspace(0.0, -0.6, 61):  # push the leader's shoulder down until the book hits a board
+        u = space.point_of(q_bad).copy()
+        u[1] += dz
+        q = ws.explicit.try_phi(u)
+        if q is not None and not ws.collision.valid(q):
+            lowered = u
+            break
+    assert lowered is not None
+    with pytest.raises(PlanningError, match="goal configuration collides"):
+        planner.solve(start, lowered, np.random.default_rng(0))
+    outside = start.copy()
+    outside[3] = 0.5
+    with pytest.raises(PlanningError, match="outside the explicit chart"):
+        planner.solve(start, outside, np.random.default_rng(0))
+
+
+def test_pipeline_postprocesses_and_measures(ws):
+    out = plan(PlanRequest("M", "T", "explicit", "euclidean", budget=1.5, seed=1), ws)
+    assert out.success and out.verified
+    assert out.cost <= out.raw_cost + 1e-9
+    assert set(out.lengths) == {"euclidean", "kinetic"} and all(v > 0 for v in out.lengths.values())
+
+
+def test_cancellation_stops_the_worker_quickly():
+    job = Job(PlanRequest("B", "T", "explicit", "euclidean", budget=60, seed=0)).start()
+    deadline = time.monotonic() + 60
+    while job.progress.iterations < 50 and time.monotonic() < deadline:  # wait until it is really planning
+        assert job.poll() is None
+        time.sleep(0.05)
+    t0 = time.monotonic()
+    job.cancel()
+    result = job.wait(timeout=30)
+    assert result is not None and result.cancelled
+    assert time.monotonic() - t0 < 1.0
+
+
+def test_killed_worker_is_a_failure_result():
+    job = Job(PlanRequest("B", "T", "explicit", "euclidean", budget=60, seed=0)).start()
+    time.sleep(0.5)
+    job.kill()
+    result = job.wait(timeout=30)
+    assert result is not None and not result.ok and "died" in result.error
+
+
+def test_bad_request_in_worker_is_an_error_result():
+    result = Job(PlanRequest("B", "B", "explicit", "euclidean", budget=1)).start().wait(timeout=60)
+    assert result is not None and not result.ok and "same compartment" in result.error
