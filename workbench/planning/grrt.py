@@ -34,16 +34,17 @@ class PlanningError(WorkbenchError):
 @dataclass
 class PlannerSettings:
     """G-RRT* settings. `range` is the steering step (rad: Euclidean norm in u for explicit, max-abs in q for
-    implicit); `rewire_factor` scales k = rewire_factor * 2e(1 + 1/d) log n; `goal_bias` is the probability of
-    sampling the other tree's root before a solution exists."""
+    implicit; None takes the space's default, measured best for first solutions: 0.5 and 0.3); `rewire_factor` scales k = rewire_factor * 2e(1 + 1/d) log n; `goal_bias` is the probability of
+    sampling the other tree's root before a solution exists; `stop_at_first` ends the run at the first solution."""
 
     budget: float = 10.0
-    range: float = 0.3
+    range: float | None = None
     rewire_factor: float = 1.0
     goal_bias: float = 0.05
     max_nodes: int = 200_000
     nearest_candidates: int = 3
     progress_interval: float = 0.1
+    stop_at_first: bool = False
 
 
 @dataclass
@@ -112,7 +113,10 @@ class GRRTStar:
 
     def __init__(self, space: PlanningSpace, settings: PlannerSettings | None = None) -> None:
         self.space = space
-        self.settings = settings or PlannerSettings()
+        settings = settings or PlannerSettings()
+        if settings.range is None:
+            settings = PlannerSettings(**{**settings.__dict__, "range": space.default_range})
+        self.settings = settings
 
     # --------------------------------------------------------------------------------------------- queries
     def _candidates(self, tree: _Tree, x: np.ndarray, m: int) -> np.ndarray:
@@ -214,6 +218,7 @@ class GRRTStar:
               max_iterations: int | None = None) -> PlanResult:
         """Plan from start to goal (planning coordinates). Raises PlanningError for an invalid start or goal."""
         space, s = self.space, self.settings
+        space.reset()
         for name, x in (("start", start), ("goal", goal)):
             q = space.configuration(x)
             if q is None:
@@ -235,7 +240,8 @@ class GRRTStar:
             bridges.append((0, 0, space.cost(start, goal)))
         while True:
             elapsed = time.perf_counter() - t0
-            if elapsed >= s.budget or (cancel and cancel()) or (max_iterations is not None and it >= max_iterations):
+            if elapsed >= s.budget or (cancel and cancel()) or (max_iterations is not None and it >= max_iterations) \
+                    or (s.stop_at_first and best_bridge is not None):
                 break
             # best solution so far (rewiring may have lowered any bridge's cost)
             if bridges and greedy:

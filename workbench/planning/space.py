@@ -35,6 +35,7 @@ class PlanningSpace:
 
     geometry: InducedGeometry
     dim: int
+    default_range: float
 
     def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, resolution: float = 0.02,
                  bound_samples: int = 300, bound_safety: float = 0.5, seed: int = 0) -> None:
@@ -47,6 +48,10 @@ class PlanningSpace:
         self.L = np.linalg.cholesky(self.A)  # A = L L^T; whitened coordinates y = L^T x
         self._typical = np.linalg.cholesky(typical)
         self.stats = {"edges_checked": 0, "states_checked": 0, "cost_evaluations": 0}
+
+    def reset(self) -> None:
+        """Forget per-run state (sample buffers, counters) so that a run depends only on its seed."""
+        self.stats = dict.fromkeys(self.stats, 0)
 
     # ---------------------------------------------------------------------------------------------- costs
     def lower_bounds(self, x: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -175,12 +180,18 @@ class PlanningSpace:
 class ExplicitSpace(PlanningSpace):
     """Planning in the chart's parameters u: samples in the domain box, straight chords in u."""
 
+    default_range = 0.5  # rad, Euclidean norm in u
+
     def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, **kw) -> None:
         assert isinstance(geometry.manifold, ExplicitManifold)
         self.manifold: ExplicitManifold = geometry.manifold
         self.dim = 8
         self._pending: list[np.ndarray] = []
         super().__init__(geometry, checker, **kw)
+
+    def reset(self) -> None:
+        super().reset()
+        self._pending = []
 
     def _metric_bounds(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
         if isinstance(self.geometry.metric, Flat):
@@ -234,6 +245,8 @@ class ExplicitSpace(PlanningSpace):
 
 class ImplicitSpace(PlanningSpace):
     """Planning on Q in joint space: joint-box samples projected onto Q, projected chords (CBiRRT style)."""
+
+    default_range = 0.3  # rad, max-abs in q
 
     def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, sample_displacement: float = 3.0,
                  **kw) -> None:
