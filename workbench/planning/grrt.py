@@ -33,9 +33,12 @@ class PlanningError(WorkbenchError):
 
 @dataclass
 class PlannerSettings:
-    """G-RRT* settings. `range` is the steering step (rad: Euclidean norm in u for explicit, max-abs in q for
-    implicit; None takes the space's default, measured best for first solutions: 0.5 and 0.3); `rewire_factor` scales k = rewire_factor * 2e(1 + 1/d) log n; `goal_bias` is the probability of
-    sampling the other tree's root before a solution exists; `stop_at_first` ends the run at the first solution."""
+    """G-RRT* settings.
+
+    `range`: the steering step (rad; Euclidean norm in u for explicit, max-abs in q for implicit; None takes the
+    space's default, measured best for first solutions: 0.5 and 0.3). `rewire_factor` scales the neighbour count
+    k = rewire_factor * 2e(1 + 1/d) log n. `goal_bias`: probability of sampling the other tree's root before a
+    solution exists. `stop_at_first`: end the run at the first solution."""
 
     budget: float = 10.0
     range: float | None = None
