@@ -118,6 +118,28 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return 0 if out.success else 1
 
 
+def cmd_bench_planning(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from workbench.bench import planning
+
+    total = len(planning.trials(args.trials, args.budget, not args.no_peers))
+    bar = tqdm(total=total, desc="planning trials", file=sys.stderr)
+
+    def progress(done: int, total: int, record: dict) -> None:
+        bar.update(1)
+        bar.set_postfix_str(f"{record['variant']} {record['problem']} {'ok' if record.get('success') else 'FAIL'}")
+
+    records = planning.run(args.trials, args.budget, workers=args.workers, peers=not args.no_peers,
+                           progress=progress)
+    bar.close()
+    summary = planning.aggregate(records)
+    print(planning.format_tables(summary))
+    _write_json(args.json, {**summary, "trials": args.trials, "budget": args.budget, "records": records,
+                            "finished": planning.timestamp()})
+    return 0
+
+
 def cmd_scene_resolve(args: argparse.Namespace) -> int:
     from workbench.resolve import resolve_scene
     from workbench.scene import load_scene, write_resolved
@@ -177,6 +199,14 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--no-postprocess", action="store_true", help="skip shortcutting and smoothing")
     plan.add_argument("--out", help="save the result as a session (FILE.json, with FILE.npz beside it)")
     plan.set_defaults(func=cmd_plan)
+
+    bp = bench.add_parser("planning", help="Table II planning rows and OMPL peers")
+    bp.add_argument("--trials", type=int, default=20)
+    bp.add_argument("--budget", type=float, default=10.0)
+    bp.add_argument("--workers", type=int, default=1, help="parallel worker processes (timings compete for cores)")
+    bp.add_argument("--no-peers", action="store_true", help="skip the OMPL peers")
+    bp.add_argument("--json", help="write results (and every trial record) as JSON to this file")
+    bp.set_defaults(func=cmd_bench_planning)
 
     scene = sub.add_parser("scene", help="scene files").add_subparsers(dest="what", required=True)
     res = scene.add_parser("resolve", help="recompute each compartment's configuration and store it in the file")

@@ -64,15 +64,17 @@ def densify(space: PlanningSpace, path: np.ndarray, step: float) -> np.ndarray:
     return np.array(out)
 
 
-def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, iterations: int = 30, rounds: int = 4,
-                 points: int = 24) -> np.ndarray:
-    """L-BFGS on the discrete induced length of the path resampled at `points` vertices.
+def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, iterations: int = 25, rounds: int = 2,
+                 points: int = 32) -> np.ndarray:
+    """L-BFGS on the discrete induced length of the path resampled at `points` vertices (pass a path whose steps
+    are short enough for midpoint distances, e.g. densified to SUBSTEP).
 
     Explicit: the interior u_i are the variables and a step costs the midpoint distance |du|_g(mid). Implicit: each
     interior q_i moves in tangent coordinates, q_i = R_{q_i0}(B_i xi_i), so every iterate stays on Q, and a step
     costs its chord's length |dq|_G at the chord midpoint (equal to the induced length to second order, and cheap).
-    Gradients are forward differences over the two steps each vertex touches. After each round of `iterations`
-    L-BFGS steps the whole path is re-checked; an invalid result is pulled halfway back towards the last valid path
+    Gradients are forward differences over the two steps each vertex touches. A step that makes a vertex invalid
+    gets an infinite-like cost, so the line search rejects it. After each round of `iterations` L-BFGS steps the
+    whole path (its edges too) is re-checked; an invalid result is pulled halfway back towards the last valid path
     (up to 4 times) and otherwise rejected, which ends the smoothing.
     """
     geo = space.geometry
@@ -112,7 +114,8 @@ def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, iterations: int = 30, r
 
         def fun_and_grad(z: np.ndarray, points_of=points_of, vertex=vertex, eps: float = 1e-6):
             P = points_of(z)
-            if P is None:
+            # a step that turns a vertex invalid is rejected: the line search sees a wall and backs off
+            if P is None or not all(space.point_valid(p) for p in P[1:-1]):
                 return 1e6, np.zeros_like(z)
             seg = np.array([step_cost(a, b) for a, b in itertools.pairwise(P)])
             if not np.all(np.isfinite(seg)):
@@ -150,10 +153,11 @@ def _path_valid(space: PlanningSpace, path: np.ndarray) -> bool:
 
 def postprocess(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, points: int = 60,
                 smooth: bool = True) -> np.ndarray:
-    """Shortcut, smooth, then resample uniformly in induced arclength under the planning metric."""
-    out = shortcut(space, path, rng)
+    """Shortcut, smooth, then resample uniformly in induced arclength under the planning metric. Between the
+    stages the path is densified to steps of <= SUBSTEP, where a single midpoint distance measures a step."""
+    out = densify(space, shortcut(space, path, rng), SUBSTEP)
     if smooth:
-        out = smooth_lbfgs(space, out)
+        out = densify(space, smooth_lbfgs(space, out), SUBSTEP)
     final = space.geometry.reparameterize(out, points)
     return final if _path_valid(space, final) else out
 

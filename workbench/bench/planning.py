@@ -1,0 +1,201 @@
+"""`workbench bench planning`: the paper's planning rows of Table II on our scene, plus OMPL peers.
+
+Five variants (implicit Euclidean and kinetic-energy; explicit flat, Euclidean and kinetic-energy) on the six
+problems, `trials` seeds each, anytime budget `budget`; each trial runs in its own spawned worker process with
+single-threaded BLAS, through the same pipeline as `workbench plan` (post-processing, independent verification,
+lengths under both induced measures). The OMPL peers (RRTConnect, RRT*, InformedRRT*, BIT*) plan on OMPL's
+ProjectedStateSpace with OMPL's Euclidean path-length objective, then get the same post-processing under the
+implicit Euclidean geometry and the same verification and measures.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from workbench.scene import PROBLEMS
+
+VARIANTS = ("implicit-euclidean", "implicit-kinetic", "explicit-flat", "explicit-euclidean", "explicit-kinetic")
+PEERS = ("RRTConnect", "RRTstar", "InformedRRTstar", "BITstar")
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One run: `variant` is a VARIANTS entry or `ompl-<Planner>`; `problem` like 'B->T'."""
+
+    variant: str
+    problem: str
+    seed: int
+    budget: float
+
+
+def run_trial(trial: Trial) -> dict:
+    """Plan one trial in this process; returns a JSON-able record (never raises for planning failures)."""
+    for key in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[key] = "1"
+    from workbench.context import Workspace
+    from workbench.errors import WorkbenchError
+
+    start, goal = trial.problem.split("->")
+    ws = Workspace.load()
+    record = {"variant": trial.variant, "problem": trial.problem, "seed": trial.seed, "budget": trial.budget}
+    try:
+        if trial.variant.startswith("ompl-"):
+            record.update(_run_peer(ws, trial.variant[5:], start, goal, trial))
+        else:
+            from workbench.planning.pipeline import PlanRequest, plan
+
+            representation, metric = trial.variant.split("-")
+            out = plan(PlanRequest(start, goal, representation, metric, trial.budget, trial.seed), ws)
+            record.update(success=bool(out.success), first_solution_s=_num(out.first_solution_time),
+                          length_euclidean=_num(out.lengths.get("euclidean", math.nan)),
+                          length_kinetic=_num(out.lengths.get("kinetic", math.nan)),
+                          iterations=int(out.iterations), message=out.message)
+    except WorkbenchError as exc:
+        record.update(success=False, message=str(exc))
+    return record
+
+
+def _run_peer(ws, name: str, start: str, goal: str, trial: Trial) -> dict:
+    from workbench.planning.ompl_bridge import run_peer
+    from workbench.planning.postprocess import measure_lengths, postprocess
+    from workbench.planning.space import make_space
+    from workbench.planning.verify import verify_path
+
+    qa, qb = ws.scene.compartments[start].q, ws.scene.compartments[goal].q
+    peer = run_peer(ws, name, qa, qb, trial.budget, seed=trial.seed)
+    if not peer.success:
+        return {"success": False, "message": f"{name}: no solution in {trial.budget} s"}
+    space = make_space(ws.geometry("implicit", "euclidean"), ws.collision, seed=trial.seed)
+    path = postprocess(space, peer.path, np.random.default_rng(trial.seed))
+    check = verify_path(ws, "implicit", path)
+    lengths = measure_lengths(ws, "implicit", path)
+    return {"success": bool(check.valid), "first_solution_s": _num(peer.first_solution_time),
+            "length_euclidean": lengths["euclidean"], "length_kinetic": lengths["kinetic"],
+            "message": "solved" if check.valid else check.failure}
+
+
+def _num(x: float) -> float | None:
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
+def trials(n: int, budget: float, peers: bool) -> list[Trial]:
+    names = list(VARIANTS) + ([f"ompl-{p}" for p in PEERS] if peers else [])
+    return [Trial(v, f"{a}->{b}", seed, budget) for v in names for a, b in PROBLEMS for seed in range(n)]
+
+
+def run(n: int, budget: float, workers: int = 1, peers: bool = True,
+        progress: Callable[[int, int, dict], None] | None = None) -> list[dict]:
+    """Run every trial in a pool of spawned workers (one trial per worker at a time; a crash loses one trial)."""
+    todo = trials(n, budget, peers)
+    out: list[dict] = []
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(processes=workers, maxtasksperchild=1) as pool:
+        for k, record in enumerate(pool.imap_unordered(run_trial, todo)):
+            out.append(record)
+            if progress:
+                progress(k + 1, len(todo), record)
+    return out
+
+
+def aggregate(records: list[dict]) -> dict:
+    """results[variant][problem] with success_rate, median_first_solution_s and median lengths; peer ratios;
+    and whether the paper's Table II property holds on every problem."""
+    results: dict[str, dict[str, dict]] = {}
+    for r in records:
+        results.setdefault(r["variant"], {}).setdefault(r["problem"], []).append(r)
+    table: dict[str, dict[str, dict]] = {}
+    for variant, per in results.items():
+        table[variant] = {}
+        for problem, rs in per.items():
+            ok = [r for r in rs if r.get("success")]
+
+            def med(key: str, rows=ok) -> float | None:
+                vals = [r[key] for r in rows if r.get(key) is not None]
+                return float(np.median(vals)) if vals else None
+
+            table[variant][problem] = {
+                "trials": len(rs), "success_rate": len(ok) / len(rs), "median_first_solution_s": med("first_solution_s"),
+                "median_length_euclidean": med("length_euclidean"), "median_length_kinetic": med("length_kinetic"),
+            }
+    problems = [f"{a}->{b}" for a, b in PROBLEMS]
+    prop = {}
+    for problem in problems:
+        rows = {v: table.get(v, {}).get(problem) for v in VARIANTS}
+        if any(r is None or r["median_length_euclidean"] is None for r in rows.values()):
+            prop[problem] = None
+            continue
+        checks = []
+        for rep in ("implicit", "explicit"):
+            e, k = rows[f"{rep}-euclidean"], rows[f"{rep}-kinetic"]
+            checks.append(e["median_length_euclidean"] <= k["median_length_euclidean"])
+            checks.append(k["median_length_kinetic"] <= e["median_length_kinetic"])
+        flat = rows["explicit-flat"]
+        for measure in ("median_length_euclidean", "median_length_kinetic"):
+            checks.append(all(flat[measure] >= rows[v][measure] for v in ("explicit-euclidean", "explicit-kinetic")))
+        prop[problem] = all(checks)
+    ratios = {}
+    peer_names = [v for v in table if v.startswith("ompl-")]
+    for problem in problems:
+        best_t = _best(table, peer_names, problem, "median_first_solution_s")
+        best_l = _best(table, peer_names, problem, "median_length_euclidean")
+        ratios[problem] = {
+            v: {"first_solution": _ratio(table.get(v, {}).get(problem, {}).get("median_first_solution_s"), best_t),
+                "length_euclidean": _ratio(table.get(v, {}).get(problem, {}).get("median_length_euclidean"), best_l)}
+            for v in ("explicit-euclidean", "implicit-euclidean")
+        }
+    return {"results": table, "table_ii_property": prop, "peer_ratios": ratios}
+
+
+def _best(table: dict, names: list[str], problem: str, key: str) -> float | None:
+    vals = [table[n][problem][key] for n in names if problem in table[n] and table[n][problem][key] is not None]
+    return min(vals) if vals else None
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return None if a is None or b is None or b == 0 else a / b
+
+
+def format_tables(summary: dict) -> str:
+    """Markdown: success/first-solution table, Table II (lengths under both measures), peer ratios."""
+    problems = [f"{a}->{b}" for a, b in PROBLEMS]
+    res = summary["results"]
+    names = [v for v in (*VARIANTS, *(f"ompl-{p}" for p in PEERS)) if v in res]
+
+    def cell(v, p, key, fmt):
+        x = res[v].get(p, {}).get(key)
+        return "-" if x is None else fmt.format(x)
+
+    lines = ["Success rate / median time to first solution (s)", "",
+             "| variant | " + " | ".join(problems) + " |", "|---|" + "---:|" * len(problems)]
+    for v in names:
+        lines.append(f"| {v} | " + " | ".join(
+            f"{cell(v, p, 'success_rate', '{:.0%}')} / {cell(v, p, 'median_first_solution_s', '{:.2f}')}"
+            for p in problems) + " |")
+    for key, title in (("median_length_euclidean", "Induced Euclidean length (median, rad)"),
+                       ("median_length_kinetic", "Induced kinetic-energy length (median)")):
+        lines += ["", title, "", "| variant | " + " | ".join(problems) + " |", "|---|" + "---:|" * len(problems)]
+        for v in names:
+            lines.append(f"| {v} | " + " | ".join(cell(v, p, key, "{:.3f}") for p in problems) + " |")
+    lines += ["", "Table II property (own measure lowest, flat worst under both): "
+              + ", ".join(f"{p}: {summary['table_ii_property'][p]}" for p in problems)]
+    lines += ["", "Ours / best OMPL peer (first solution time, final induced Euclidean length)", "",
+              "| variant | " + " | ".join(problems) + " |", "|---|" + "---:|" * len(problems)]
+    for v in ("explicit-euclidean", "implicit-euclidean"):
+        row = []
+        for p in problems:
+            r = summary["peer_ratios"][p][v]
+            row.append(" / ".join("-" if r[k] is None else f"{r[k]:.2f}" for k in ("first_solution",
+                                                                                   "length_euclidean")))
+        lines.append(f"| {v} | " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def timestamp() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%S")
