@@ -153,9 +153,13 @@ def _path_valid(space: PlanningSpace, path: np.ndarray) -> bool:
 
 def postprocess(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, points: int = 60,
                 smooth: bool = True) -> np.ndarray:
-    """Shortcut, smooth, then resample uniformly in induced arclength under the planning metric. Between the
+    """Shortcut (on the planner's vertices, then twice on the path densified to SUBSTEP, so that shortcuts may start
+    and end mid-edge), smooth, then resample uniformly in induced arclength under the planning metric. Between the
     stages the path is densified to steps of <= SUBSTEP, where a single midpoint distance measures a step."""
-    out = densify(space, shortcut(space, path, rng), SUBSTEP)
+    out = shortcut(space, path, rng)
+    for _ in range(2):
+        out = shortcut(space, densify(space, out, SUBSTEP), rng, attempts=300)
+    out = densify(space, out, SUBSTEP)
     if smooth:
         out = densify(space, smooth_lbfgs(space, out), SUBSTEP)
     final = space.geometry.reparameterize(out, points)
