@@ -123,14 +123,15 @@ def cmd_bench_planning(args: argparse.Namespace) -> int:
 
     from workbench.bench import planning
 
-    total = len(planning.trials(args.trials, args.budget, not args.no_peers))
-    bar = tqdm(total=total, desc="planning trials", file=sys.stderr)
+    bar = tqdm(desc="planning trials", file=sys.stderr)
 
     def progress(done: int, total: int, record: dict) -> None:
+        bar.total = total
         bar.update(1)
         bar.set_postfix_str(f"{record['variant']} {record['problem']} {'ok' if record.get('success') else 'FAIL'}")
 
-    records = planning.run(args.trials, args.budget, workers=args.workers, peers=not args.no_peers,
+    results = Path(args.results or f"bench-planning-{args.trials}x{args.budget:g}s.jsonl")
+    records = planning.run(args.trials, args.budget, results, workers=args.workers, peers=not args.no_peers,
                            progress=progress)
     bar.close()
     summary = planning.aggregate(records)
@@ -206,6 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--workers", type=int, default=1, help="parallel worker processes (timings compete for cores)")
     bp.add_argument("--no-peers", action="store_true", help="skip the OMPL peers")
     bp.add_argument("--json", help="write results (and every trial record) as JSON to this file")
+    bp.add_argument("--results", help="JSON-lines file of finished trials (resumed on rerun)")
     bp.set_defaults(func=cmd_bench_planning)
 
     scene = sub.add_parser("scene", help="scene files").add_subparsers(dest="what", required=True)

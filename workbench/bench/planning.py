@@ -11,14 +11,15 @@ implicit Euclidean geometry and the same verification and measures.
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from workbench.bench.sweep import run_sweep
 from workbench.scene import PROBLEMS
 
 VARIANTS = ("implicit-euclidean", "implicit-kinetic", "explicit-flat", "explicit-euclidean", "explicit-kinetic")
@@ -90,18 +91,16 @@ def trials(n: int, budget: float, peers: bool) -> list[Trial]:
     return [Trial(v, f"{a}->{b}", seed, budget) for v in names for a, b in PROBLEMS for seed in range(n)]
 
 
-def run(n: int, budget: float, workers: int = 1, peers: bool = True,
+def trial_key(t: Trial) -> str:
+    return f"{t.variant}|{t.problem}|{t.seed}|{t.budget}"
+
+
+def run(n: int, budget: float, results: Path, workers: int = 1, peers: bool = True,
         progress: Callable[[int, int, dict], None] | None = None) -> list[dict]:
-    """Run every trial in a pool of spawned workers (one trial per worker at a time; a crash loses one trial)."""
+    """Run every trial not yet in `results` (JSON lines) in spawned workers; returns this sweep's records."""
     todo = trials(n, budget, peers)
-    out: list[dict] = []
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(processes=workers, maxtasksperchild=1) as pool:
-        for k, record in enumerate(pool.imap_unordered(run_trial, todo)):
-            out.append(record)
-            if progress:
-                progress(k + 1, len(todo), record)
-    return out
+    done = run_sweep(run_trial, todo, trial_key, results, workers=workers, progress=progress)
+    return [done[trial_key(t)] for t in todo if trial_key(t) in done]
 
 
 def aggregate(records: list[dict]) -> dict:
@@ -121,7 +120,8 @@ def aggregate(records: list[dict]) -> dict:
                 return float(np.median(vals)) if vals else None
 
             table[variant][problem] = {
-                "trials": len(rs), "success_rate": len(ok) / len(rs), "median_first_solution_s": med("first_solution_s"),
+                "trials": len(rs), "success_rate": len(ok) / len(rs),
+                "median_first_solution_s": med("first_solution_s"),
                 "median_length_euclidean": med("length_euclidean"), "median_length_kinetic": med("length_kinetic"),
             }
     problems = [f"{a}->{b}" for a, b in PROBLEMS]

@@ -1,0 +1,112 @@
+"""Resumable parallel sweeps: tasks -> one JSON line each, on a local process pool or a Ray cluster.
+
+Every finished task appends one line `{"key": ..., ...}` to `results.jsonl` (flushed and fsynced), so a rerun skips
+the keys already there and an interruption loses only the tasks in flight; a torn last line (a crash mid-write) is
+ignored and redone. The executors run the same picklable function: `local` uses a spawn process pool (default: all
+cores, one task per worker process so a crash loses one task), `ray` uses the same function as a Ray remote task, so
+a cluster address (`ray.init(address=...)`, or RAY_ADDRESS) is the only change.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+from typing import Any
+
+from workbench.errors import WorkbenchError
+
+
+def read_done(path: Path) -> dict[str, dict]:
+    """Records already in a JSON-lines file, by key (torn or corrupt lines are skipped)."""
+    done: dict[str, dict] = {}
+    if not path.exists():
+        return done
+    with path.open("r", encoding="utf-8") as fh:
+        for line in fh:
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(record, dict) and isinstance(record.get("key"), str):
+                done[record["key"]] = record
+    return done
+
+
+def append_record(path: Path, record: dict) -> None:
+    """Append one record as a line, flushed and fsynced (the line is the unit of durability)."""
+    line = json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n"
+    with path.open("a", encoding="utf-8") as fh:
+        if fh.tell() > 0:
+            _ensure_newline(path)
+        fh.write(line)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _ensure_newline(path: Path) -> None:
+    with path.open("rb") as fh:
+        fh.seek(-1, os.SEEK_END)
+        last = fh.read(1)
+    if last != b"\n":  # a torn line from a crash: end it so the next record starts on its own line
+        with path.open("a", encoding="utf-8") as fh:
+            fh.write("\n")
+
+
+def run_sweep(fn: Callable[[Any], dict], tasks: Iterable[Any], key: Callable[[Any], str], results: Path,
+              workers: int | None = None, executor: str = "local",
+              progress: Callable[[int, int, dict], None] | None = None) -> dict[str, dict]:
+    """Run `fn` on every task whose key is not yet in `results`; returns all records by key."""
+    results.parent.mkdir(parents=True, exist_ok=True)
+    done = read_done(results)
+    todo = [t for t in tasks if key(t) not in done]
+    total = len(todo)
+    finished = 0
+
+    def record(task: Any, rec: dict) -> None:
+        nonlocal finished
+        rec = {**rec, "key": key(task)}
+        append_record(results, rec)
+        done[rec["key"]] = rec
+        finished += 1
+        if progress:
+            progress(finished, total, rec)
+
+    if not todo:
+        return done
+    if executor == "local":
+        workers = workers or os.cpu_count() or 1
+        for _attempt in range(3):  # a crashed worker breaks the pool: restart it for what is left, twice at most
+            left = [t for t in todo if key(t) not in done]
+            if not left:
+                break
+            ctx = mp.get_context("spawn")
+            try:
+                with ProcessPoolExecutor(max_workers=min(workers, len(left)), mp_context=ctx,
+                                         max_tasks_per_child=1) as pool:
+                    futures = {pool.submit(fn, t): t for t in left}
+                    for fut in as_completed(futures):
+                        record(futures[fut], fut.result())
+            except BrokenProcessPool:
+                continue
+    elif executor == "ray":
+        try:
+            import ray
+        except ImportError as exc:
+            raise WorkbenchError('the Ray executor needs Ray: pip install "workbench[ray]"') from exc
+        if not ray.is_initialized():
+            ray.init(num_cpus=workers, ignore_reinit_error=True, include_dashboard=False, log_to_driver=False)
+        remote = ray.remote(num_cpus=1, max_retries=0)(fn)
+        refs = {remote.remote(t): t for t in todo}
+        remaining = list(refs)
+        while remaining:
+            ready, remaining = ray.wait(remaining, num_returns=1)
+            for ref in ready:
+                record(refs[ref], ray.get(ref))
+    else:
+        raise WorkbenchError(f"unknown executor {executor!r}: choose local or ray")
+    return done
