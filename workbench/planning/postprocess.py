@@ -51,6 +51,40 @@ def shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, a
     return np.array(path)
 
 
+def partial_shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator,
+                     attempts: int = 200) -> np.ndarray:
+    """Partial shortcutting (as OMPL's partialShortcutPath): between two random vertices, replace a random subset of
+    the coordinates by their straight interpolation (re-admitting each changed point onto the manifold), and keep
+    the change when every new edge is valid and the path gets shorter. Removes joint wiggles that a full
+    shortcut cannot, because the full chord collides."""
+    path = np.array(path, dtype=float)
+    n, dim = path.shape
+    seg = np.array([edge_length(space, a, b) for a, b in zip(path[:-1], path[1:], strict=True)])
+    for _ in range(attempts):
+        if n < 3:
+            break
+        i, j = sorted(rng.choice(n, size=2, replace=False))
+        if j - i < 2:
+            continue
+        mask = rng.uniform(size=dim) < 0.5
+        if not mask.any():
+            continue
+        t = (np.arange(i, j + 1) - i) / (j - i)
+        cand = path[i:j + 1].copy()
+        cand[:, mask] = path[i, mask] + t[:, None] * (path[j, mask] - path[i, mask])
+        admitted = [cand[0]] + [space.admit(p) for p in cand[1:-1]] + [cand[-1]]
+        if any(p is None for p in admitted):
+            continue
+        cand = np.array(admitted)
+        new = np.array([edge_length(space, a, b) for a, b in zip(cand[:-1], cand[1:], strict=True)])
+        if new.sum() >= seg[i:j].sum() - 1e-9:
+            continue
+        if all(space.edge_valid(a, b) for a, b in zip(cand[:-1], cand[1:], strict=True)):
+            path[i:j + 1] = cand
+            seg[i:j] = new
+    return path
+
+
 def densify(space: PlanningSpace, path: np.ndarray, step: float) -> np.ndarray:
     """Insert points along each local curve so that no planning coordinate moves more than `step`."""
     out = [path[0]]
@@ -154,11 +188,12 @@ def _path_valid(space: PlanningSpace, path: np.ndarray) -> bool:
 def postprocess(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, points: int = 60,
                 smooth: bool = True) -> np.ndarray:
     """Shortcut (on the planner's vertices, then twice on the path densified to SUBSTEP, so that shortcuts may start
-    and end mid-edge), smooth, then resample uniformly in induced arclength under the planning metric. Between the
+    and end mid-edge, each round followed by partial shortcuts), smooth, then resample uniformly in induced arclength under the planning metric. Between the
     stages the path is densified to steps of <= SUBSTEP, where a single midpoint distance measures a step."""
     out = shortcut(space, path, rng)
     for _ in range(2):
         out = shortcut(space, densify(space, out, SUBSTEP), rng, attempts=300)
+        out = partial_shortcut(space, densify(space, out, SUBSTEP), rng, attempts=200)
     out = densify(space, out, SUBSTEP)
     if smooth:
         out = densify(space, smooth_lbfgs(space, out), SUBSTEP)
