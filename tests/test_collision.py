@@ -5,7 +5,9 @@ import pinocchio as pin
 
 def test_agrees_with_pinocchio_compute_collisions(ws, rng):
     """valid() against pinocchio's computeCollisions on a fresh GeometryData, and against coal called pair by pair."""
-    cc = ws.collision
+    from workbench.collision import CollisionChecker
+
+    cc = CollisionChecker(ws.robot, margin=0.0)  # fresh GeometryData requests have no security margin
     gd = pin.GeometryData(cc.geom_model)
     data = ws.robot.model.createData()
     lim = ws.robot.limits

@@ -1,3 +1,4 @@
+import re
 import subprocess
 import sys
 
@@ -12,7 +13,7 @@ GOOD = DEFAULT_SCENE.read_text()
 # (description, transform of the good file's text, key the message must name)
 MALFORMED = [
     ("toml syntax", lambda s: s.replace("[book]", "[book"), "TOML syntax"),
-    ("missing table", lambda s: s.replace("[collision]\nmargin = 0.0\n", ""), "'collision'"),
+    ("missing table", lambda s: re.sub(r"\[collision\]\nmargin = [^\n]*\n", "", s), "'collision'"),
     ("wrong version", lambda s: s.replace("schema_version = 1", "schema_version = 7"), "schema_version"),
     ("short vector", lambda s: s.replace("size = [0.17, 0.24, 0.03]", "size = [0.17, 0.24]"), "book.size"),
     ("negative mass", lambda s: s.replace("mass = 0.6", "mass = -1.0"), "book.mass"),
@@ -23,13 +24,12 @@ MALFORMED = [
      "robot.urdf"),
     ("missing urdf", lambda s: s.replace("urdf/panda.urdf", "urdf/nope.urdf"), "robot.urdf"),
     ("bad branch sign", lambda s: s.replace("shoulder_sign = 1", "shoulder_sign = 0"), "chart.shoulder_sign"),
-    ("string for number", lambda s: s.replace("\nmargin = 0.0", '\nmargin = "small"'), "collision.margin"),
-    ("nan in vector", lambda s: s.replace("book_xyz = [0.44, 0.0, 0.175]", "book_xyz = [nan, 0.0, 0.175]"),
+    ("string for number", lambda s: re.sub(r"\nmargin = [0-9.]+", '\nmargin = "small"', s), "collision.margin"),
+    ("nan in vector", lambda s: re.sub(r"book_xyz = \[[^,]+,", "book_xyz = [nan,", s, count=1),
      "compartments.B.book_xyz"),
-    ("short q", lambda s: s.replace("q = [-1.8", "q = [-1.8", 1).replace(", 2.7261382978723412]", "]"),
-     "compartments.B.q"),
+    ("short q", lambda s: re.sub(r"(q = \[[^\]]*), [^,\]]+\]", r"\1]", s, count=1), "compartments.B.q"),
     ("duplicate box", lambda s: s.replace('name = "board_1"', 'name = "board_0"'), "shelf.boxes"),
-    ("opening inverted", lambda s: s.replace("opening_hi = [0.68, 0.23, 0.31]", "opening_hi = [0.68, 0.23, 0.0]"),
+    ("opening inverted", lambda s: re.sub(r"opening_hi = \[[^\]]+\]", "opening_hi = [0.68, 0.23, 0.0]", s, count=1),
      "compartments.B.opening_hi"),
     ("hands on top of each other", lambda s: s.replace("right_tcp_xyz = [0.0, -0.10, 0.0]",
                                                        "right_tcp_xyz = [0.0, 0.09, 0.0]"), "grasp.right_tcp_xyz"),

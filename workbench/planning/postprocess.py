@@ -18,15 +18,25 @@ from workbench.planning.space import PlanningSpace
 SUBSTEP = 0.1  # rad: longest parameter step over which one midpoint distance measures a post-processing edge
 
 
+def step_cost(space: PlanningSpace, a: np.ndarray, b: np.ndarray) -> float:
+    """Induced length of one short step (<= SUBSTEP). Explicit: the midpoint distance |b - a|_g(mid). Implicit: the
+    G-length of the joint chord at its midpoint, equal to the induced length to second order and free of the
+    inverse retractions that make the implicit midpoint distance ~20x dearer."""
+    if space.geometry.explicit:
+        return space.cost(a, b)
+    d = b - a
+    return float(np.sqrt(d @ space.geometry.metric.matrix(0.5 * (a + b)) @ d))
+
+
 def edge_length(space: PlanningSpace, x: np.ndarray, y: np.ndarray) -> float:
-    """Induced length of the local curve x -> y, as a sum of midpoint distances over sub-steps of <= SUBSTEP."""
+    """Induced length of the local curve x -> y, summed over sub-steps of <= SUBSTEP."""
     m = max(1, int(np.ceil(np.max(np.abs(y - x)) / SUBSTEP)))
     if m == 1:
-        return space.cost(x, y)
+        return step_cost(space, x, y)
     pts = [x] + [space.admit(x + (y - x) * (k / m)) for k in range(1, m)] + [y]
     if any(p is None for p in pts):
         return np.inf
-    return float(sum(space.cost(a, b) for a, b in itertools.pairwise(pts)))
+    return float(sum(step_cost(space, a, b) for a, b in itertools.pairwise(pts)))
 
 
 def path_length(space: PlanningSpace, path: np.ndarray) -> float:
@@ -59,7 +69,7 @@ def partial_shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Gene
     shortcut cannot, because the full chord collides."""
     path = np.array(path, dtype=float)
     n, dim = path.shape
-    seg = np.array([edge_length(space, a, b) for a, b in zip(path[:-1], path[1:], strict=True)])
+    seg = np.array([edge_length(space, a, b) for a, b in itertools.pairwise(path)])
     for _ in range(attempts):
         if n < 3:
             break
@@ -76,10 +86,10 @@ def partial_shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Gene
         if any(p is None for p in admitted):
             continue
         cand = np.array(admitted)
-        new = np.array([edge_length(space, a, b) for a, b in zip(cand[:-1], cand[1:], strict=True)])
+        new = np.array([edge_length(space, a, b) for a, b in itertools.pairwise(cand)])
         if new.sum() >= seg[i:j].sum() - 1e-9:
             continue
-        if all(space.edge_valid(a, b) for a, b in zip(cand[:-1], cand[1:], strict=True)):
+        if all(space.edge_valid(a, b) for a, b in itertools.pairwise(cand)):
             path[i:j + 1] = cand
             seg[i:j] = new
     return path
@@ -124,11 +134,8 @@ def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, iterations: int = 25, r
     explicit = geo.explicit
     dim = 8
 
-    def step_cost(a: np.ndarray, b: np.ndarray) -> float:
-        if explicit:
-            return geo.distance(a, b)
-        d = b - a
-        return float(np.sqrt(d @ geo.metric.matrix(0.5 * (a + b)) @ d))
+    def cost(a: np.ndarray, b: np.ndarray) -> float:
+        return step_cost(space, a, b)
 
     for _ in range(rounds):
         anchor = current
@@ -151,7 +158,7 @@ def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, iterations: int = 25, r
             # a step that turns a vertex invalid is rejected: the line search sees a wall and backs off
             if P is None or not all(space.point_valid(p) for p in P[1:-1]):
                 return 1e6, np.zeros_like(z)
-            seg = np.array([step_cost(a, b) for a, b in itertools.pairwise(P)])
+            seg = np.array([cost(a, b) for a, b in itertools.pairwise(P)])
             if not np.all(np.isfinite(seg)):
                 return 1e6, np.zeros_like(z)
             g = np.zeros_like(z)
@@ -163,7 +170,7 @@ def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, iterations: int = 25, r
                     v = vertex(i, xi)
                     if v is None:
                         continue
-                    g[i * dim + k] = (step_cost(P[i], v) + step_cost(v, P[i + 2]) - seg[i] - seg[i + 1]) / eps
+                    g[i * dim + k] = (cost(P[i], v) + cost(v, P[i + 2]) - seg[i] - seg[i + 1]) / eps
             return float(seg.sum()), g
 
         res = minimize(fun_and_grad, np.zeros(n * dim), jac=True, method="L-BFGS-B",
@@ -175,7 +182,7 @@ def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, iterations: int = 25, r
                 accepted = candidate
                 break
             step = 0.5 * step
-        if accepted is None or geo.length(accepted) >= geo.length(current) - 1e-9:
+        if accepted is None or path_length(space, accepted) >= path_length(space, current) - 1e-9:
             break
         current = accepted
     return current
@@ -187,9 +194,10 @@ def _path_valid(space: PlanningSpace, path: np.ndarray) -> bool:
 
 def postprocess(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, points: int = 60,
                 smooth: bool = True) -> np.ndarray:
-    """Shortcut (on the planner's vertices, then twice on the path densified to SUBSTEP, so that shortcuts may start
-    and end mid-edge, each round followed by partial shortcuts), smooth, then resample uniformly in induced arclength under the planning metric. Between the
-    stages the path is densified to steps of <= SUBSTEP, where a single midpoint distance measures a step."""
+    """Shortcut (on the planner's vertices, then twice on the path densified to SUBSTEP so that shortcuts may start
+    and end mid-edge, each round followed by partial shortcuts), smooth, then resample uniformly in induced
+    arclength under the planning metric. Between the stages the path is densified to steps of <= SUBSTEP, where a
+    single midpoint distance measures a step."""
     out = shortcut(space, path, rng)
     for _ in range(2):
         out = shortcut(space, densify(space, out, SUBSTEP), rng, attempts=300)
