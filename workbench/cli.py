@@ -141,6 +141,29 @@ def cmd_bench_planning(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_paper(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from workbench.bench import paper
+
+    trials, budget = (2, 1.5) if args.quick else (args.trials, args.budget)
+    out_dir = Path(args.out or ("bench-paper-quick" if args.quick else "bench-paper"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    todo = paper.trials_for(trials, budget, scene_path=args.scene)
+    bar = tqdm(desc="paper trials", unit="trial", file=sys.stderr)
+
+    def progress(done: int, total: int, record: dict) -> None:
+        bar.total = total
+        bar.update(1)
+        bar.set_postfix_str(f"{record['problem']} #{record['trial']}")
+
+    records = paper.run(todo, out_dir, workers=args.workers, executor=args.executor, progress=progress)
+    bar.close()
+    print(paper.report(out_dir, records))
+    print(f"wrote {out_dir / 'tables.md'}, {out_dir / 'summary.json'}, plots and {out_dir / 'results.jsonl'}")
+    return 0
+
+
 def cmd_scene_resolve(args: argparse.Namespace) -> int:
     from workbench.resolve import resolve_scene
     from workbench.scene import load_scene, write_resolved
@@ -209,6 +232,15 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--json", help="write results (and every trial record) as JSON to this file")
     bp.add_argument("--results", help="JSON-lines file of finished trials (resumed on rerun)")
     bp.set_defaults(func=cmd_bench_planning)
+
+    bpp = bench.add_parser("paper", help="the paper's Tables I-IV as a resumable sweep")
+    bpp.add_argument("--trials", type=int, default=50)
+    bpp.add_argument("--budget", type=float, default=10.0)
+    bpp.add_argument("--workers", type=int, default=None, help="parallel workers (default: all cores)")
+    bpp.add_argument("--executor", choices=["local", "ray"], default="local")
+    bpp.add_argument("--out", help="output folder (results.jsonl is resumed on rerun)")
+    bpp.add_argument("--quick", action="store_true", help="2 trials, 1.5 s budgets: a smoke run")
+    bpp.set_defaults(func=cmd_bench_paper)
 
     scene = sub.add_parser("scene", help="scene files").add_subparsers(dest="what", required=True)
     res = scene.add_parser("resolve", help="recompute each compartment's configuration and store it in the file")

@@ -1,0 +1,307 @@
+"""`workbench bench paper`: the paper's Tables I-IV on our scene, as one resumable, parallel sweep.
+
+A trial is one (problem, seed). It plans the five variants (implicit Euclidean and kinetic-energy; explicit flat,
+Euclidean and kinetic-energy), measures every explicit motion in both representations (Table I), smooths the
+explicit motions under every objective and the implicit motions (carried into the chart) under the two ambient
+objectives (Tables II and III), and retimes the motions smoothed from the Euclidean seed under each objective
+with TOPP-RA to get executed duration, joint-space path length and integrated kinetic energy (Table IV). Seeds:
+trial k of problem p uses seed 1000 p + k, distinct per trial. One JSON line per finished trial (`sweep.py`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from workbench.bench.sweep import read_done, run_sweep
+from workbench.scene import PROBLEMS
+
+PLANNERS = ("implicit-euclidean", "implicit-kinetic", "explicit-flat", "explicit-euclidean", "explicit-kinetic")
+OBJECTIVES = ("flat", "euclidean", "kinetic")
+PROBLEM_NAMES = tuple(f"{a}->{b}" for a, b in PROBLEMS)
+
+
+@dataclass(frozen=True)
+class PaperTrial:
+    """One (problem, seed). `max_iterations` caps each planner for exactly repeatable runs (budget still bounds)."""
+
+    problem: str
+    trial: int
+    budget: float
+    max_iterations: int | None = None
+    scene_path: str | None = None
+
+    @property
+    def seed(self) -> int:
+        return 1000 * PROBLEM_NAMES.index(self.problem) + self.trial
+
+    @property
+    def key(self) -> str:
+        return f"{self.problem}|{self.trial}|{self.budget:g}|{self.max_iterations}"
+
+
+def trial_key(t: PaperTrial) -> str:
+    return t.key
+
+
+def _num(x) -> float | None:
+    return float(x) if x is not None and math.isfinite(float(x)) else None
+
+
+def run_trial(t: PaperTrial) -> dict:
+    """Everything for one (problem, seed); JSON-able. Failures are recorded, never raised."""
+    for key in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[key] = "1"
+    from workbench.bench.equivalence import measure
+    from workbench.context import Workspace
+    from workbench.errors import WorkbenchError
+    from workbench.planning.pipeline import PlanRequest, plan
+    from workbench.planning.postprocess import measure_lengths
+    from workbench.smoothing.scp import smooth_explicit
+    from workbench.timing import retime
+
+    ws = Workspace.load(t.scene_path)
+    start, goal = t.problem.split("->")
+    out: dict = {"problem": t.problem, "trial": t.trial, "seed": t.seed, "planners": {}, "equivalence": {},
+                 "smoothing": {}, "execution": {}}
+    seeds_u: dict[str, np.ndarray] = {}
+    for name in PLANNERS:
+        rep, metric = name.split("-")
+        rec: dict = {"success": False}
+        try:
+            o = plan(PlanRequest(start, goal, rep, metric, t.budget, t.seed, max_iterations=t.max_iterations), ws)
+            rec = {"success": bool(o.success), "first_solution_s": _num(o.first_solution_time),
+                   "planning_s": _num(o.planning_time), "postprocess_s": _num(o.postprocess_time),
+                   "length_euclidean": _num(o.lengths.get("euclidean")), "length_kinetic": _num(o.lengths.get("kinetic")),
+                   "history": [[_num(a), _num(b)] for a, b in o.history], "message": o.message}
+            if o.success:
+                if rep == "explicit":
+                    seeds_u[name] = o.path
+                    lengths, _ = measure(ws, o.path, step=1e-3)
+                    out["equivalence"][metric] = {m: {"explicit": v[0], "implicit": v[1]} for m, v in lengths.items()}
+                else:
+                    try:  # the implicit motion in the chart's coordinates, if it stays on the chart's branch
+                        U = np.array([ws.explicit.chart(q) for q in o.configurations])
+                        if all(ws.explicit.is_valid(u) for u in U):
+                            seeds_u[name] = U
+                    except WorkbenchError:
+                        pass
+        except WorkbenchError as exc:
+            rec = {"success": False, "message": str(exc)}
+        out["planners"][name] = rec
+    for seed_name, U in seeds_u.items():
+        objectives = OBJECTIVES if seed_name.startswith("explicit") else OBJECTIVES[1:]
+        for objective in objectives:
+            key = f"{seed_name}>{objective}"
+            try:
+                res = smooth_explicit(ws, U, objective)
+            except WorkbenchError as exc:
+                out["smoothing"][key] = {"success": False, "message": str(exc)}
+                continue
+            lengths = measure_lengths(ws, "explicit", res.path)
+            rec = {"success": bool(res.verified), "solve_s": res.solve_time, "status": res.status,
+                   "iterations": res.iterations, "objective": _num(res.objective),
+                   "length_euclidean": lengths["euclidean"], "length_kinetic": lengths["kinetic"]}
+            out["smoothing"][key] = rec
+            if seed_name == "explicit-euclidean" and res.verified:
+                out["execution"][objective] = _execute(ws, res.path, retime)
+    return out
+
+
+def _execute(ws, U: np.ndarray, retime) -> dict:
+    """Retime a smoothed chart path; the paper's Table IV figures from the 1 kHz trajectory."""
+    from workbench.errors import WorkbenchError
+
+    Q, _ = ws.explicit.phi_batch(U)
+    try:
+        traj = retime(Q, ws.robot.limits)
+    except WorkbenchError as exc:
+        return {"success": False, "message": str(exc)}
+    dq = np.diff(traj.q, axis=0)
+    path_length = float(np.sum(np.linalg.norm(dq, axis=1)))
+    dt = np.diff(traj.t)
+    ke = np.array([0.5 * v @ ws.robot.mass_matrix(q) @ v for q, v in zip(traj.q[::10], traj.dq[::10], strict=True)])
+    energy = float(np.trapezoid(ke, traj.t[::10]))
+    return {"success": True, "duration_s": float(traj.duration), "joint_path_length": path_length,
+            "integrated_kinetic_energy": energy, "samples": len(traj.t), "dt": float(np.median(dt))}
+
+
+# -------------------------------------------------------------------------------------------------- the sweep
+def trials_for(n: int, budget: float, problems: tuple[str, ...] = PROBLEM_NAMES, max_iterations: int | None = None,
+               scene_path: str | None = None) -> list[PaperTrial]:
+    return [PaperTrial(p, k, budget, max_iterations, scene_path) for p in problems for k in range(n)]
+
+
+def run(trials: list[PaperTrial], out_dir: Path, workers: int | None = None, executor: str = "local",
+        progress=None) -> list[dict]:
+    """Run the trials not yet in `out_dir/results.jsonl`; returns the records of `trials`."""
+    done = run_sweep(run_trial, trials, trial_key, out_dir / "results.jsonl", workers=workers, executor=executor,
+                     progress=progress)
+    return [done[t.key] for t in trials if t.key in done]
+
+
+def load_records(out_dir: Path) -> list[dict]:
+    return list(read_done(out_dir / "results.jsonl").values())
+
+
+# -------------------------------------------------------------------------------------------------- aggregation
+def _median(values) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(np.median(vals)) if vals else None
+
+
+def aggregate(records: list[dict]) -> dict:
+    """Medians per table cell."""
+    by_problem = {p: [r for r in records if r["problem"] == p] for p in PROBLEM_NAMES}
+    table_i = {}
+    for metric in OBJECTIVES:
+        table_i[metric] = {}
+        for measure in ("euclidean", "kinetic"):
+            for rep in ("explicit", "implicit"):
+                total = 0.0
+                for p, rs in by_problem.items():
+                    med = _median(r["equivalence"].get(metric, {}).get(measure, {}).get(rep) for r in rs)
+                    total += med or 0.0
+                table_i[metric][f"{measure}_{rep}"] = total
+    rows = {}
+    for name in PLANNERS:
+        rows[f"planner:{name}"] = {p: {m: _median(r["planners"].get(name, {}).get(f"length_{m}")
+                                                  for r in rs if r["planners"].get(name, {}).get("success"))
+                                       for m in ("euclidean", "kinetic")} for p, rs in by_problem.items()}
+    for seed_rep in ("explicit", "implicit"):
+        for objective in OBJECTIVES:
+            seed_name = f"{seed_rep}-{objective}"
+            rows[f"smoothed:{seed_rep}:{objective}"] = {
+                p: {m: _median(r["smoothing"].get(f"{seed_name}>{objective}", {}).get(f"length_{m}") for r in rs)
+                    for m in ("euclidean", "kinetic")} for p, rs in by_problem.items()}
+    table_iii = {s: {o: _median(r["smoothing"].get(f"explicit-{s}>{o}", {}).get("solve_s") for r in records)
+                     for o in OBJECTIVES} for s in OBJECTIVES}
+    table_iv = {o: {p: {k: _median(r["execution"].get(o, {}).get(k) for r in rs)
+                        for k in ("duration_s", "joint_path_length", "integrated_kinetic_energy")}
+                    for p, rs in by_problem.items()} for o in OBJECTIVES}
+    planning = {name: {p: {"success_rate": (sum(bool(r["planners"].get(name, {}).get("success")) for r in rs)
+                                            / len(rs)) if rs else None,
+                           "median_first_solution_s": _median(r["planners"].get(name, {}).get("first_solution_s")
+                                                              for r in rs)}
+                       for p, rs in by_problem.items()} for name in PLANNERS}
+    return {"table_i": table_i, "table_ii": rows, "table_iii": table_iii, "table_iv": table_iv,
+            "planning": planning, "trials": len(records)}
+
+
+def _fmt(x, spec="{:.2f}") -> str:
+    return "-" if x is None else spec.format(x)
+
+
+def format_markdown(s: dict) -> str:
+    """Tables I-IV laid out like the paper's."""
+    P = PROBLEM_NAMES
+    lines = [f"Trials: {s['trials']}", "", "**Table I.** Induced length of the explicit planners' solution paths, "
+             "measured in each representation, summed over the problems (medians per problem).", "",
+             "| Planned under | Euclidean explicit | Euclidean implicit | kinetic explicit | kinetic implicit |",
+             "|---|---:|---:|---:|---:|"]
+    for m in OBJECTIVES:
+        r = s["table_i"][m]
+        lines.append(f"| {m} | " + " | ".join(f"{r[k]:.4f}" for k in ("euclidean_explicit", "euclidean_implicit",
+                                                                     "kinetic_explicit", "kinetic_implicit")) + " |")
+    lines += ["", "**Table II.** Median induced lengths (Euclidean | kinetic-energy) per problem.", "",
+              "| Metric | " + " | ".join(P) + " | " + " | ".join(P) + " |", "|---|" + "---:|" * (2 * len(P))]
+    for name, row in s["table_ii"].items():
+        if all(row[p]["euclidean"] is None for p in P):
+            continue
+        lines.append(f"| {name} | " + " | ".join(_fmt(row[p]["euclidean"]) for p in P) + " | "
+                     + " | ".join(_fmt(row[p]["kinetic"]) for p in P) + " |")
+    lines += ["", "**Table III.** Median smoother solve time (s): initial guess (rows) x objective (columns).", "",
+              "| Initial guess | flat | Euclidean | kinetic-energy |", "|---|---:|---:|---:|"]
+    for seed in OBJECTIVES:
+        lines.append(f"| {seed} | " + " | ".join(_fmt(s["table_iii"][seed][o]) for o in OBJECTIVES) + " |")
+    lines += ["", "**Table IV.** Retimed motions smoothed from the Euclidean plan: duration (s) | joint-space path "
+              "length (rad) | integrated kinetic energy (J s).", "",
+              "| Metric | " + " | ".join(f"{p} T" for p in P) + " | " + " | ".join(f"{p} L" for p in P) + " | "
+              + " | ".join(f"{p} E" for p in P) + " |", "|---|" + "---:|" * (3 * len(P))]
+    for o in OBJECTIVES:
+        r = s["table_iv"][o]
+        lines.append(f"| {o} | " + " | ".join(_fmt(r[p]["duration_s"]) for p in P) + " | "
+                     + " | ".join(_fmt(r[p]["joint_path_length"]) for p in P) + " | "
+                     + " | ".join(_fmt(r[p]["integrated_kinetic_energy"], "{:.3f}") for p in P) + " |")
+    lines += ["", "Planning: success rate / median time to first solution (s).", "",
+              "| Planner | " + " | ".join(P) + " |", "|---|" + "---:|" * len(P)]
+    for name in PLANNERS:
+        lines.append(f"| {name} | " + " | ".join(
+            f"{_fmt(s['planning'][name][p]['success_rate'], '{:.0%}')} / "
+            f"{_fmt(s['planning'][name][p]['median_first_solution_s'])}" for p in P) + " |")
+    return "\n".join(lines)
+
+
+def plot(records: list[dict], out_dir: Path) -> list[Path]:
+    """Anytime cost against time per planner (median over trials, B->T panel per problem) and box plots of
+    lengths; PNG and SVG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7), sharex=True)
+    for ax, problem in zip(axes.ravel(), PROBLEM_NAMES, strict=True):
+        for name in PLANNERS:
+            curves = [r["planners"].get(name, {}).get("history") or [] for r in records if r["problem"] == problem]
+            curves = [c for c in curves if c]
+            if not curves:
+                continue
+            tmax = max(c[-1][0] for c in curves)
+            grid = np.linspace(0, max(tmax, 1e-3), 100)
+            vals = []
+            for c in curves:
+                t = np.array([p[0] for p in c])
+                v = np.array([p[1] for p in c])
+                idx = np.searchsorted(t, grid, side="right") - 1
+                vals.append(np.where(idx >= 0, v[np.clip(idx, 0, None)], np.nan))
+            ax.step(grid, np.nanmedian(np.array(vals), axis=0), where="post", label=name)
+        ax.set_title(problem)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("best cost (planning metric)")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    for ext in ("png", "svg"):
+        path = out_dir / f"anytime.{ext}"
+        fig.savefig(path, dpi=110)
+        written.append(path)
+    plt.close(fig)
+    fig, axes = plt.subplots(2, 1, figsize=(13, 7))
+    for ax, measure in zip(axes, ("euclidean", "kinetic"), strict=True):
+        data, labels = [], []
+        for problem in PROBLEM_NAMES:
+            for name in PLANNERS:
+                vals = [r["planners"][name][f"length_{measure}"] for r in records
+                        if r["problem"] == problem and r["planners"].get(name, {}).get(f"length_{measure}")]
+                data.append(vals or [np.nan])
+                labels.append(f"{problem}\n{name.replace('-', ' ')}")
+        ax.boxplot(data, tick_labels=labels)
+        ax.tick_params(axis="x", labelsize=5, rotation=90)
+        ax.set_ylabel(f"induced {measure} length")
+    fig.tight_layout()
+    for ext in ("png", "svg"):
+        path = out_dir / f"lengths.{ext}"
+        fig.savefig(path, dpi=110)
+        written.append(path)
+    plt.close(fig)
+    return written
+
+
+def report(out_dir: Path, records: list[dict]) -> str:
+    """Write tables.md, summary.json and the plots; returns the Markdown."""
+    import json
+
+    from workbench.scene import atomic_write_text
+
+    summary = aggregate(records)
+    md = format_markdown(summary)
+    atomic_write_text(out_dir / "tables.md", md + "\n")
+    atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    plot(records, out_dir)
+    return md
+
