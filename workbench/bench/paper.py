@@ -76,7 +76,8 @@ def run_trial(t: PaperTrial) -> dict:
             o = plan(PlanRequest(start, goal, rep, metric, t.budget, t.seed, max_iterations=t.max_iterations), ws)
             rec = {"success": bool(o.success), "first_solution_s": _num(o.first_solution_time),
                    "planning_s": _num(o.planning_time), "postprocess_s": _num(o.postprocess_time),
-                   "length_euclidean": _num(o.lengths.get("euclidean")), "length_kinetic": _num(o.lengths.get("kinetic")),
+                   "length_euclidean": _num(o.lengths.get("euclidean")),
+                   "length_kinetic": _num(o.lengths.get("kinetic")),
                    "history": [[_num(a), _num(b)] for a, b in o.history], "message": o.message}
             if o.success:
                 if rep == "explicit":
@@ -163,7 +164,7 @@ def aggregate(records: list[dict]) -> dict:
         for measure in ("euclidean", "kinetic"):
             for rep in ("explicit", "implicit"):
                 total = 0.0
-                for p, rs in by_problem.items():
+                for rs in by_problem.values():
                     med = _median(r["equivalence"].get(metric, {}).get(measure, {}).get(rep) for r in rs)
                     total += med or 0.0
                 table_i[metric][f"{measure}_{rep}"] = total
