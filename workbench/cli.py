@@ -164,6 +164,30 @@ def cmd_bench_paper(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_smoothing(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from workbench.bench import paper
+
+    out_dir = Path(args.out or "bench-smoothing")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    bar = tqdm(desc="smoothing trials", unit="trial", file=sys.stderr)
+
+    def progress(done: int, total: int, record: dict) -> None:
+        bar.total = total
+        bar.update(1)
+
+    records = paper.run(paper.trials_for(args.trials, args.budget, scene_path=args.scene), out_dir,
+                        workers=args.workers, progress=progress)
+    bar.close()
+    summary = paper.smoothing_summary(records)
+    print(paper.format_markdown(paper.aggregate(records)))
+    print("median solve time per objective (s): " + ", ".join(
+        f"{o} {v:.2f}" if v is not None else f"{o} -" for o, v in summary["median_solve_s"].items()))
+    _write_json(args.json, summary)
+    return 0
+
+
 def cmd_scene_resolve(args: argparse.Namespace) -> int:
     from workbench.resolve import resolve_scene
     from workbench.scene import load_scene, write_resolved
@@ -241,6 +265,14 @@ def build_parser() -> argparse.ArgumentParser:
     bpp.add_argument("--out", help="output folder (results.jsonl is resumed on rerun)")
     bpp.add_argument("--quick", action="store_true", help="2 trials, 1.5 s budgets: a smoke run")
     bpp.set_defaults(func=cmd_bench_paper)
+
+    bs = bench.add_parser("smoothing", help="the smoother on planner seeds: Tables II (optimizer rows), III, IV")
+    bs.add_argument("--trials", type=int, default=20)
+    bs.add_argument("--budget", type=float, default=10.0, help="planner budget for the seeds (s)")
+    bs.add_argument("--workers", type=int, default=None)
+    bs.add_argument("--out", help="output folder (results.jsonl is resumed on rerun)")
+    bs.add_argument("--json", help="write the summary as JSON to this file")
+    bs.set_defaults(func=cmd_bench_smoothing)
 
     scene = sub.add_parser("scene", help="scene files").add_subparsers(dest="what", required=True)
     res = scene.add_parser("resolve", help="recompute each compartment's configuration and store it in the file")

@@ -306,3 +306,29 @@ def report(out_dir: Path, records: list[dict]) -> str:
     plot(records, out_dir)
     return md
 
+
+
+def smoothing_summary(records: list[dict]) -> dict:
+    """`workbench bench smoothing`'s JSON: results[objective][problem] with the median solve time over every seed
+    smoothed under that objective, median lengths of the motion smoothed from the same metric's explicit plan, and
+    the retimed figures of the motion smoothed from the Euclidean plan; plus the Table III matrix."""
+    out: dict[str, dict] = {}
+    for o in OBJECTIVES:
+        out[o] = {}
+        for p in PROBLEM_NAMES:
+            rs = [r for r in records if r["problem"] == p]
+            times = [v.get("solve_s") for r in rs for k, v in r["smoothing"].items() if k.endswith(f">{o}")]
+            same = [r["smoothing"].get(f"explicit-{o}>{o}", {}) for r in rs]
+            execs = [r["execution"].get(o, {}) for r in rs]
+            out[o][p] = {
+                "median_solve_s": _median(times),
+                "median_length_euclidean": _median(s.get("length_euclidean") for s in same),
+                "median_length_kinetic": _median(s.get("length_kinetic") for s in same),
+                "median_duration_s": _median(e.get("duration_s") for e in execs),
+                "median_joint_path_length": _median(e.get("joint_path_length") for e in execs),
+                "median_integrated_kinetic_energy": _median(e.get("integrated_kinetic_energy") for e in execs),
+            }
+    table_iii = aggregate(records)["table_iii"]
+    per_objective = {o: _median(v.get("solve_s") for r in records for k, v in r["smoothing"].items()
+                                if k.endswith(f">{o}")) for o in OBJECTIVES}
+    return {"results": out, "table_iii": table_iii, "median_solve_s": per_objective}
