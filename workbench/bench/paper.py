@@ -34,6 +34,8 @@ class PaperTrial:
     budget: float
     max_iterations: int | None = None
     scene_path: str | None = None
+    planners: tuple[str, ...] = PLANNERS
+    smooth: bool = True
 
     @property
     def seed(self) -> int:
@@ -41,7 +43,8 @@ class PaperTrial:
 
     @property
     def key(self) -> str:
-        return f"{self.problem}|{self.trial}|{self.budget:g}|{self.max_iterations}"
+        scope = "" if (self.planners, self.smooth) == (PLANNERS, True) else f"|{','.join(self.planners)}|{self.smooth}"
+        return f"{self.problem}|{self.trial}|{self.budget:g}|{self.max_iterations}{scope}"
 
 
 def trial_key(t: PaperTrial) -> str:
@@ -61,7 +64,6 @@ def run_trial(t: PaperTrial) -> dict:
     from workbench.errors import WorkbenchError
     from workbench.planning.pipeline import PlanRequest, plan
     from workbench.planning.postprocess import measure_lengths
-    from workbench.smoothing.scp import smooth_explicit
     from workbench.timing import retime
 
     ws = Workspace.load(t.scene_path)
@@ -69,7 +71,7 @@ def run_trial(t: PaperTrial) -> dict:
     out: dict = {"problem": t.problem, "trial": t.trial, "seed": t.seed, "planners": {}, "equivalence": {},
                  "smoothing": {}, "execution": {}}
     seeds_u: dict[str, np.ndarray] = {}
-    for name in PLANNERS:
+    for name in t.planners:
         rep, metric = name.split("-")
         rec: dict = {"success": False}
         try:
@@ -94,7 +96,9 @@ def run_trial(t: PaperTrial) -> dict:
         except WorkbenchError as exc:
             rec = {"success": False, "message": str(exc)}
         out["planners"][name] = rec
-    for seed_name, U in seeds_u.items():
+    if t.smooth:
+        from workbench.smoothing.scp import smooth_explicit
+    for seed_name, U in (seeds_u if t.smooth else {}).items():
         objectives = OBJECTIVES if seed_name.startswith("explicit") else OBJECTIVES[1:]
         for objective in objectives:
             key = f"{seed_name}>{objective}"

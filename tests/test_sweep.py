@@ -1,0 +1,90 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+from workbench.bench import paper
+from workbench.bench.sweep import append_record, read_done, run_sweep
+
+HERE = Path(__file__).resolve().parent
+
+
+def test_torn_lines_are_ignored_and_completed(tmp_path):
+    path = tmp_path / "r.jsonl"
+    append_record(path, {"key": "a", "v": 1})
+    with path.open("a") as fh:
+        fh.write('{"key": "b", "v"')  # a crash mid-write
+    assert set(read_done(path)) == {"a"}
+    append_record(path, {"key": "c", "v": 3})
+    assert set(read_done(path)) == {"a", "c"}
+
+
+def test_killed_sweep_resumes_without_redoing_finished_trials(tmp_path):
+    results = tmp_path / "results.jsonl"
+    script = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(HERE)!r})
+        from pathlib import Path
+        from sweep_tasks import key, slow_square
+        from workbench.bench.sweep import run_sweep
+        if __name__ == "__main__":
+            run_sweep(slow_square, list(range(12)), key, Path({str(results)!r}), workers=2)
+    """)
+    runner = tmp_path / "run.py"
+    runner.write_text(script)
+    env = {**os.environ, "PYTHONPATH": str(HERE) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen([sys.executable, str(runner)], env=env, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while len(read_done(results)) < 3 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    first = read_done(results)
+    assert 3 <= len(first) < 12
+    lines_before = results.read_text().count("\n")
+    subprocess.run([sys.executable, str(runner)], env=env, check=True, timeout=300)
+    done = read_done(results)
+    assert set(done) == {f"task-{i}" for i in range(12)}
+    keys = [json.loads(line)["key"] for line in results.read_text().splitlines() if line.strip().endswith("}")]
+    assert len(keys) == len(set(keys)) == 12  # nothing finished was redone
+    assert results.read_text().count("\n") >= lines_before
+
+
+def test_ray_executor_matches_local(tmp_path):
+    import ray
+
+    trials = [paper.PaperTrial(p, 0, budget=120.0, max_iterations=400, planners=("explicit-euclidean",),
+                               smooth=False) for p in ("M->T", "T->M")]
+    local = paper.run(trials, tmp_path / "local", workers=2)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = paper.run(trials, tmp_path / "ray", workers=2, executor="ray")
+    finally:
+        ray.shutdown()
+
+    def stable(record):
+        rec = json.loads(json.dumps(record))
+        for planner in rec["planners"].values():
+            for key in ("first_solution_s", "planning_s", "postprocess_s", "history"):
+                planner.pop(key, None)
+        return rec
+
+    assert len(local) == len(remote) == 2
+    assert [stable(r) for r in local] == [stable(r) for r in remote]
+    assert all(r["planners"]["explicit-euclidean"]["success"] for r in local)
+
+
+def test_run_sweep_skips_done_keys(tmp_path):
+    import sys as _sys
+
+    _sys.path.insert(0, str(HERE))
+    from sweep_tasks import key, slow_square
+
+    results = tmp_path / "r.jsonl"
+    append_record(results, {"key": "task-0", "x": 0, "y": 0, "marker": True})
+    done = run_sweep(slow_square, [0, 1], key, results, workers=1)
+    assert done["task-0"]["marker"] is True and done["task-1"]["y"] == 1
