@@ -130,6 +130,12 @@ class BimanualPanda:
             pin.updateFramePlacement(self.model, self.data, self.tcp_frame["right"]).homogeneous,
         )
 
+    def tcp_placements(self, q: np.ndarray) -> tuple[pin.SE3, pin.SE3]:
+        """World poses (pin.SE3) of the left and right `panda_hand_tcp` frames."""
+        pin.forwardKinematics(self.model, self.data, q)
+        return (pin.updateFramePlacement(self.model, self.data, self.tcp_frame["left"]),
+                pin.updateFramePlacement(self.model, self.data, self.tcp_frame["right"]))
+
     def tcp_poses_and_jacobians(self, q: np.ndarray) -> tuple[pin.SE3, pin.SE3, np.ndarray, np.ndarray]:
         """World TCP poses (pin.SE3) and body (LOCAL) Jacobians (6x7 each, (v; w) order) of both hands."""
         pin.computeJointJacobians(self.model, self.data, q)

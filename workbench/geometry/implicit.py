@@ -49,9 +49,8 @@ class ImplicitManifold:
     # ------------------------------------------------------------------------------------------ constraint
     def constraint(self, q: np.ndarray) -> np.ndarray:
         """h(q) (6,): grasp error, translation (m) then rotation (rad), in the right TCP's frame."""
-        XL, XR = self.robot.tcp_poses(q)
-        E = self.grasp_inv * pin.SE3(np.linalg.solve(XL, XR))
-        return pin.log6(E).vector
+        XL, XR = self.robot.tcp_placements(q)
+        return pin.log6(self.grasp_inv * XL.actInv(XR)).vector
 
     def constraint_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """h(q) (6,) and H = Dh(q) (6x14), from one kinematics pass."""
@@ -81,6 +80,11 @@ class ImplicitManifold:
         residual = np.inf
         travelled = 0.0  # sum of step sizes: an upper bound of the displacement, checked exactly only when large
         for k in range(iters + 1):
+            if k:  # after a step, test convergence on h alone: the Jacobian is only needed for another step
+                h = self.constraint(q)
+                residual = max(map(abs, h.tolist()))
+                if residual <= tol:
+                    return ProjectionResult(q, True, k, residual)
             h, H = self.constraint_and_jacobian(q)
             residual = max(map(abs, h.tolist()))  # scalar math: cheaper than numpy reductions on 6 entries
             if residual <= tol:
