@@ -1,0 +1,169 @@
+"""Clearance rows of the collision pairs near a configuration, with their gradients in joint space.
+
+Every row is the separation n^T (p_b - p_a) (m) of two points fixed to bodies along a world-frame unit normal n held
+constant. Moving the points with their bodies gives the first-order change n^T (J_pb - J_pa) dq, where J_p (3x14)
+is the world-frame linear velocity Jacobian of a point p fixed to its body's parent joint: J_p = J_v - [p - o]_x J_w
+from the joint's LOCAL_WORLD_ALIGNED Jacobian (J_v; J_w) with origin o. Geometry fixed to the world (the shelf,
+joint 0) has J_p = 0.
+
+- WITNESS rows: the pair's signed distance itself, with coal's witness points p_a on a, p_b on b and the normal n
+  from a to b (the distance's gradient wherever the closest features are unique).
+- SUPPORT rows: a flat box contact (the book above a shelf board) makes the witness linearization blind to the
+  corners that rotate towards the plane, so each corner of a moving box in a pair gets a row of its own: its
+  distance to the separating plane through the other body's witness point. At the query configuration every
+  support row is >= its pair's witness row. A fixed box needs none: its corner rows would share the witness row's
+  gradient with a larger value, so the witness row already implies them.
+
+Only pairs closer than `check_distance` get rows: a broad phase with that security margin (coal's dynamic AABB tree
+through pinocchio) flags them, then coal's exact distance query (GJK/EPA to `gjk_tolerance`) gives the witness
+points. This owns its own pinocchio Data and GeometryData, so it never disturbs the workspace's collision checker.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from workbench.collision import CollisionChecker
+
+WITNESS, SUPPORT = 0, 1
+
+
+@dataclass(frozen=True)
+class Clearance:
+    """Clearance rows at one configuration q, for the pairs closer than the check distance.
+
+    pairs (K,): index into the geometry model's collision pairs (repeated for support rows); kind (K,): WITNESS or
+    SUPPORT; value (K,): n^T (p_b - p_a) in m (the signed distance for witness rows); gradient (K, 14): d value / d q
+    (m/rad). The row's geometry, all world frame at q: normal (K, 3), point_a / point_b (K, 3) and the parent joints
+    joint_a / joint_b (K,) the points are fixed to (0 = the world)."""
+
+    pairs: np.ndarray
+    kind: np.ndarray
+    value: np.ndarray
+    gradient: np.ndarray
+    normal: np.ndarray
+    point_a: np.ndarray
+    point_b: np.ndarray
+    joint_a: np.ndarray
+    joint_b: np.ndarray
+
+    @staticmethod
+    def empty() -> Clearance:
+        z3 = np.zeros((0, 3))
+        zi = np.zeros(0, dtype=np.int64)
+        return Clearance(zi, np.zeros(0, dtype=np.int8), np.zeros(0), np.zeros((0, 14)), z3, z3, z3, zi, zi)
+
+
+class ClearanceModel:
+    """Near-pair clearance rows and their joint-space gradients for the workspace's collision model."""
+
+    def __init__(self, collision: CollisionChecker, check_distance: float = 0.05,
+                 gjk_tolerance: float = 1e-9) -> None:
+        self.model = collision.model
+        self.geom_model = collision.geom_model
+        self.check_distance = float(check_distance)
+        self.data = self.model.createData()
+        self.geom_data = pin.GeometryData(self.geom_model)
+        for req in self.geom_data.collisionRequests:
+            req.security_margin = self.check_distance
+            req.num_max_contacts = 1
+        for req in self.geom_data.distanceRequests:  # witness points to ~1e-9 m (coal's default 1e-6 is noisy)
+            req.gjk_tolerance = gjk_tolerance
+            req.epa_tolerance = gjk_tolerance
+        self._broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, self.geom_model,
+                                                                                 self.geom_data)
+        self._results = list(self.geom_data.collisionResults)
+        self._is_collision = [r.isCollision for r in self._results]
+        self._flagged: list[int] = []
+        objs = self.geom_model.geometryObjects
+        self.pair_geoms = np.array([(p.first, p.second) for p in self.geom_model.collisionPairs], dtype=np.int64)
+        self.pair_joints = np.array([(objs[int(a)].parentJoint, objs[int(b)].parentJoint) for a, b in self.pair_geoms],
+                                    dtype=np.int64)
+        # per pair (joint a, joint b, geometry a, geometry b) as Python ints: the hot loop indexes these
+        self._pair_info = [(int(ja), int(jb), int(ga), int(gb))
+                           for (ja, jb), (ga, gb) in zip(self.pair_joints, self.pair_geoms, strict=True)]
+        signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+        # local corners (8, 3) of every box geometry that moves, in its geometry frame
+        self.box_corners = {i: signs * np.asarray(go.geometry.halfSide, dtype=float)
+                            for i, go in enumerate(objs)
+                            if type(go.geometry).__name__ == "Box" and go.parentJoint != 0}
+
+    def near_pairs(self, q: np.ndarray) -> list[int]:
+        """Indices of the collision pairs closer than the check distance at q (14,) (broad phase + margin test).
+
+        The broad phase only refreshes the results of the pairs it visits, so the pairs flagged by the previous
+        query are cleared first; every other stored result is already negative."""
+        for k in self._flagged:
+            self._results[k].clear()
+        pin.computeCollisions(self.model, self.data, self._broadphase, q, False)
+        self._flagged = [k for k, flag in enumerate(self._is_collision) if flag()]
+        return self._flagged
+
+    def query(self, q: np.ndarray, support: bool = True) -> Clearance:
+        """Clearance rows (witness rows, plus box support rows when `support`) of the pairs closer than the check
+        distance at q (14,)."""
+        flagged = self.near_pairs(q)
+        if not flagged:
+            return Clearance.empty()
+        pin.computeJointJacobians(self.model, self.data, q)
+        pairs, kinds, normals, pas, pbs, jas, jbs, dist = [], [], [], [], [], [], [], []
+        for k in flagged:
+            res = pin.computeDistance(self.geom_model, self.geom_data, k)
+            n = res.normal
+            pa, pb = res.getNearestPoint1(), res.getNearestPoint2()
+            ja, jb, ga, gb = self._pair_info[k]
+            pairs.append(k)
+            kinds.append(WITNESS)
+            dist.append(res.min_distance)
+            normals.append(n)
+            pas.append(pa)
+            pbs.append(pb)
+            jas.append(ja)
+            jbs.append(jb)
+            if not support:
+                continue
+            for gid, on_b in ((gb, True), (ga, False)):
+                corners = self.box_corners.get(gid)
+                if corners is None:
+                    continue
+                M = self.geom_data.oMg[gid]
+                V = corners @ M.rotation.T + M.translation  # world corners (8, 3)
+                # b's corners above the plane through pa: n.(v - pa); a's corners below the plane through pb
+                val = (V - pa) @ n if on_b else (pb - V) @ n
+                V = V[val < self.check_distance]
+                m = len(V)
+                pairs.extend([k] * m)
+                kinds.extend([SUPPORT] * m)
+                dist.extend([np.nan] * m)
+                normals.extend([n] * m)
+                pas.extend(V if not on_b else [pa] * m)
+                pbs.extend(V if on_b else [pb] * m)
+                jas.extend([ja] * m)
+                jbs.extend([jb] * m)
+        N, PA, PB = np.array(normals), np.array(pas), np.array(pbs)
+        JA, JB = np.array(jas, dtype=np.int64), np.array(jbs, dtype=np.int64)
+        kind = np.array(kinds, dtype=np.int8)
+        value = np.array(dist)
+        sup = kind == SUPPORT
+        value[sup] = np.einsum("ki,ki->k", N[sup], PB[sup] - PA[sup])
+        grad = self.normal_rows(JB, PB, N) - self.normal_rows(JA, PA, N)
+        return Clearance(np.array(pairs, dtype=np.int64), kind, value, grad, N, PA, PB, JA, JB)
+
+    def normal_rows(self, joints: np.ndarray, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """n_k^T J_{p_k} (K, 14) for world points p_k (K, 3) fixed to joints (K,), along normals n_k (K, 3), at the
+        configuration of the last query: n^T J_v - (n x r)^T J_w with r = p - o_joint (zero rows for joint 0)."""
+        out = np.zeros((len(joints), 14))
+        for joint in set(joints.tolist()) - {0}:
+            sel = np.flatnonzero(joints == joint)
+            J = pin.getJointJacobian(self.model, self.data, joint, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            r = points[sel] - self.data.oMi[joint].translation
+            n = normals[sel]
+            nxr = np.empty_like(n)  # n x r, written out (np.cross is slow on small arrays)
+            nxr[:, 0] = n[:, 1] * r[:, 2] - n[:, 2] * r[:, 1]
+            nxr[:, 1] = n[:, 2] * r[:, 0] - n[:, 0] * r[:, 2]
+            nxr[:, 2] = n[:, 0] * r[:, 1] - n[:, 1] * r[:, 0]
+            out[sel] = n @ J[:3] - nxr @ J[3:]
+        return out
