@@ -18,23 +18,17 @@ from workbench.smoothing.scp import _ExplicitProblem, singularity_and_gradient
 
 @pytest.fixture(scope="module")
 def seeds(ws) -> dict[str, np.ndarray]:
-    """Explicit planner paths (N, 8) for M->T and B->T with 1.5 s budgets (any valid seed will do). A time budget
-    is at the mercy of the machine's load, so a failed plan is retried with the next seed (B->T may stay missing,
-    and its cases are then skipped: that is the planner's budget, not the smoother)."""
+    """Explicit planner paths (N, 8) for M->T and B->T, capped by iterations rather than time so the seeds are the
+    same on any machine."""
     out = {}
     for start, goal in (("M", "T"), ("B", "T")):
-        for seed in range(3):
-            result = plan(PlanRequest(start, goal, "explicit", "euclidean", budget=1.5, seed=seed), ws)
-            if result.success:
-                out[start + goal] = result.path
-                break
-    assert "MT" in out, "the planner found no M->T path in three 1.5 s attempts"
+        result = plan(PlanRequest(start, goal, "explicit", "euclidean", budget=600, seed=0, max_iterations=3000), ws)
+        assert result.success, result.message
+        out[start + goal] = result.path
     return out
 
 
 def _seed(seeds: dict[str, np.ndarray], problem: str) -> np.ndarray:
-    if problem not in seeds:
-        pytest.skip(f"no {problem} seed within the planner's 1.5 s budgets on this machine")
     return seeds[problem]
 
 

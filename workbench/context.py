@@ -33,6 +33,12 @@ class Workspace:
         return CollisionChecker(self.robot)
 
     @cached_property
+    def contact(self) -> CollisionChecker:
+        """A checker with no margin: true contact, for verification and dense checks (planning uses `collision`,
+        which keeps the scene's margin)."""
+        return CollisionChecker(self.robot, margin=0.0)
+
+    @cached_property
     def explicit(self) -> ExplicitManifold:
         return ExplicitManifold(self.robot)
 

@@ -38,7 +38,7 @@ added back as cutting planes) and solved with Clarabel's own API; a Clarabel fai
 rejected step.
 
 Validity. After convergence a dense check (>= 1,000 spline samples: chart or projection, joint limits, collisions
-through `CollisionChecker.valid`) turns violated parameters into new sample rows and resumes (`dense_rounds`
+through `Workspace.contact.valid`, true contact) turns violated parameters into new sample rows and resumes (`dense_rounds`
 rounds). The result is the cheapest iterate that passes the dense check and `verify_path` on its returned samples
 (the seed's spline included), never one costing more than the seed's spline; if there is none, the seed itself is
 returned (status 'seed'). An invalid path is never returned.
@@ -479,7 +479,7 @@ class _ExplicitProblem(_Problem):
         bad = np.zeros(len(X), dtype=bool)
         for j, x in enumerate(X):
             q = self.chart.try_phi(x)
-            bad[j] = q is None or not self.ws.collision.valid(q)
+            bad[j] = q is None or not self.ws.contact.valid(q)
         return bad
 
     def output(self, X: np.ndarray) -> np.ndarray | None:
@@ -549,7 +549,7 @@ class _ImplicitProblem(_Problem):
         bad = np.zeros(len(X), dtype=bool)
         for j, x in enumerate(X):
             p = self.project(x)
-            bad[j] = p is None or not self.ws.collision.valid(p)
+            bad[j] = p is None or not self.ws.contact.valid(p)
         return bad
 
     def output(self, X: np.ndarray) -> np.ndarray | None:
