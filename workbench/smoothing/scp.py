@@ -38,7 +38,8 @@ added back as cutting planes) and solved with Clarabel's own API; a Clarabel fai
 rejected step.
 
 Validity. After convergence a dense check (>= 1,000 spline samples: chart or projection, joint limits, collisions
-through `Workspace.contact.valid`, true contact) turns violated parameters into new sample rows and resumes (`dense_rounds`
+through `Workspace.contact.valid`, true contact) turns violated parameters into new sample rows and resumes
+(`dense_rounds`
 rounds). The result is the cheapest iterate that passes the dense check and `verify_path` on its returned samples
 (the seed's spline included), never one costing more than the seed's spline; if there is none, the seed itself is
 returned (status 'seed'). An invalid path is never returned.
