@@ -39,10 +39,9 @@ rejected step.
 
 Validity. After convergence a dense check (>= 1,000 spline samples: chart or projection, joint limits, collisions
 through `Workspace.contact.valid`, true contact) turns violated parameters into new sample rows and resumes
-(`dense_rounds`
-rounds). The result is the cheapest iterate that passes the dense check and `verify_path` on its returned samples
-(the seed's spline included), never one costing more than the seed's spline; if there is none, the seed itself is
-returned (status 'seed'). An invalid path is never returned.
+(`dense_rounds` rounds). The result is the cheapest iterate that passes the dense check and `verify_path` on its
+returned samples (the seed's spline included), never one costing more than the seed's spline; if there is none, the
+seed itself is returned (status 'seed'). An invalid path is never returned.
 
 Units: radians (joints, chart parameters), metres (distances), the objective is dimensionless (seed spline = 1).
 Frames: world frame for every witness point, normal and Jacobian. Deterministic: no randomness.
