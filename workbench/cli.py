@@ -106,16 +106,44 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print(f"induced lengths: euclidean {out.lengths['euclidean']:.4f} rad, "
               f"kinetic {out.lengths['kinetic']:.4f} sqrt(kg) m")
         print(f"verification: {out.verification}")
-    if args.out and out.success:
-        from workbench.scene import load_scene
-        from workbench.session import save_session, session_from_plan
+    if not out.success:
+        return 1
+    from workbench.scene import load_scene
+    from workbench.session import save_session, session_from_plan
 
+    session = session_from_plan(out, load_scene(args.scene), name=Path(args.out).stem if args.out else "session")
+    if args.smooth:
+        from workbench.context import Workspace
+        from workbench.motion import add_smoothed
+
+        session, res = add_smoothed(Workspace.load(args.scene), session)
+        smoothed = session.results[-1]
+        print(f"smoothed ({res.status}, {res.iterations} QPs, {res.solve_time:.2f} s): induced lengths euclidean "
+              f"{smoothed.lengths['euclidean']:.4f}, kinetic {smoothed.lengths['kinetic']:.4f}; retimed duration "
+              f"{smoothed.timings['duration']:.2f} s")
+    if args.out:
         target = Path(args.out)
-        session = session_from_plan(out, load_scene(args.scene), name=target.stem)
         target.parent.mkdir(parents=True, exist_ok=True)
-        path = save_session(session, target.parent)
-        print(f"wrote {path}")
-    return 0 if out.success else 1
+        print(f"wrote {save_session(session, target.parent)}")
+    return 0
+
+
+def cmd_smooth(args: argparse.Namespace) -> int:
+    from workbench.context import Workspace
+    from workbench.motion import add_smoothed
+    from workbench.session import load_session, save_session
+
+    path = Path(args.session)
+    ws = Workspace.load(args.scene)
+    session = load_session(path, scene=ws.scene)
+    session, res = add_smoothed(ws, session)
+    smoothed = session.results[-1]
+    print(f"smoothed ({res.status}: {res.message}) in {res.solve_time:.2f} s, {res.iterations} QPs")
+    print(f"induced lengths: euclidean {smoothed.lengths['euclidean']:.4f}, kinetic {smoothed.lengths['kinetic']:.4f};"
+          f" retimed duration {smoothed.timings['duration']:.2f} s")
+    session.name = path.stem
+    print(f"wrote {save_session(session, path.parent)}")
+    return 0
 
 
 def cmd_bench_planning(args: argparse.Namespace) -> int:
@@ -246,6 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--max-iterations", type=int, default=None, help="stop after this many iterations")
     plan.add_argument("--no-postprocess", action="store_true", help="skip shortcutting and smoothing")
     plan.add_argument("--out", help="save the result as a session (FILE.json, with FILE.npz beside it)")
+    plan.add_argument("--smooth", action="store_true", help="then SCP-smooth under the metric and retime")
     plan.set_defaults(func=cmd_plan)
 
     bp = bench.add_parser("planning", help="Table II planning rows and OMPL peers")
@@ -273,6 +302,10 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--out", help="output folder (results.jsonl is resumed on rerun)")
     bs.add_argument("--json", help="write the summary as JSON to this file")
     bs.set_defaults(func=cmd_bench_smoothing)
+
+    sm = sub.add_parser("smooth", help="SCP-smooth a session's planned motion under its metric and retime it")
+    sm.add_argument("session", help="session JSON file (rewritten in place, atomically)")
+    sm.set_defaults(func=cmd_smooth)
 
     scene = sub.add_parser("scene", help="scene files").add_subparsers(dest="what", required=True)
     res = scene.add_parser("resolve", help="recompute each compartment's configuration and store it in the file")
