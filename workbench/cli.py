@@ -174,10 +174,12 @@ def cmd_bench_paper(args: argparse.Namespace) -> int:
 
     from workbench.bench import paper
 
-    trials, budget = (2, 1.5) if args.quick else (args.trials, args.budget)
+    if args.quick:  # a smoke run of the whole protocol: 2 trials of the two quick problems, 1 s budgets
+        todo = paper.trials_for(2, 1.0, problems=("M->T", "T->M"), scene_path=args.scene)
+    else:
+        todo = paper.trials_for(args.trials, args.budget, scene_path=args.scene)
     out_dir = Path(args.out or ("bench-paper-quick" if args.quick else "bench-paper"))
     out_dir.mkdir(parents=True, exist_ok=True)
-    todo = paper.trials_for(trials, budget, scene_path=args.scene)
     bar = tqdm(desc="paper trials", unit="trial", file=sys.stderr)
 
     def progress(done: int, total: int, record: dict) -> None:
@@ -292,7 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     bpp.add_argument("--workers", type=int, default=None, help="parallel workers (default: all cores)")
     bpp.add_argument("--executor", choices=["local", "ray"], default="local")
     bpp.add_argument("--out", help="output folder (results.jsonl is resumed on rerun)")
-    bpp.add_argument("--quick", action="store_true", help="2 trials, 1.5 s budgets: a smoke run")
+    bpp.add_argument("--quick", action="store_true", help="smoke run: 2 trials of M->T and T->M, 1 s budgets")
     bpp.set_defaults(func=cmd_bench_paper)
 
     bs = bench.add_parser("smoothing", help="the smoother on planner seeds: Tables II (optimizer rows), III, IV")
