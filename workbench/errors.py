@@ -23,3 +23,7 @@ class SessionError(WorkbenchError):
 
 class TimingError(WorkbenchError):
     """A joint path cannot be time-parameterized: degenerate input, or TOPP-RA found no feasible profile."""
+
+
+class ExportError(WorkbenchError):
+    """A session cannot be exported, an export folder is unreadable, or writing would overwrite another export."""

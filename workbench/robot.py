@@ -1,9 +1,11 @@
 """BimanualPanda: one pinocchio model of both arms (fingers locked), its kinematics, mass matrix and limits.
 
-Both Pandas come from the example-robot-data URDF, renamed with `left_`/`right_` prefixes and fixed to the world at
-the scene's base poses, so one forward-kinematics call serves both arms and CRBA returns the block-diagonal mass
-matrix of the pair. Joint vector q (14,): left arm 0-6, then right arm 7-13, radians. Hand frame: `panda_hand_tcp`.
-The book is a frame (`book`, at its centre) carried by the left hand.
+The scene's `robot.model` picks the limits: "panda" (Franka Emika Panda, FER) or "fr3" (Franka Research 3: the same
+kinematics and meshes here, its own joint ranges and rate limits). Both arms come from the example-robot-data URDF,
+renamed with `left_`/`right_` prefixes and fixed to the world at the scene's base poses, so one forward-kinematics
+call serves both arms and CRBA returns the block-diagonal mass matrix of the pair. Joint vector q (14,): left arm
+0-6, then right arm 7-13, radians. Hand frame: `panda_hand_tcp`. The book is a frame (`book`, at its centre) carried
+by the left hand.
 """
 
 from __future__ import annotations
@@ -21,9 +23,39 @@ SIDES = ("left", "right")
 
 
 @dataclass(frozen=True)
+class VelocityEnvelope:
+    """Position-dependent joint velocity limits, as libfranka >= 0.10 computes them for the FR3 (per joint, (n,)):
+    `v_max` cap (rad/s), `v_offset` (rad/s), `deceleration` (rad/s^2), the position range `q_lo`, `q_hi` (rad) they
+    are measured from, and the `tolerance` (rad/s) subtracted from the result."""
+
+    v_max: np.ndarray
+    v_offset: np.ndarray
+    deceleration: np.ndarray
+    q_lo: np.ndarray
+    q_hi: np.ndarray
+    tolerance: float
+
+    def bounds(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) velocity limits (rad/s), each shaped like Q (..., n) rad, lower <= 0 <= upper: a velocity
+        dq is allowed at Q when lower <= dq <= upper.
+
+        upper = max(0, min(v_max, max(0, sqrt(2 deceleration (q_hi - q)) - v_offset)) - tolerance), lower its mirror
+        image: libfranka's formula, clamped to 0 at the ends of the range as franka_sim does (limits/tables.py
+        upper_joint_velocity_limits, lower_joint_velocity_limits).
+        """
+        Q = np.asarray(Q, dtype=float)
+        up = np.sqrt(np.maximum(0.0, 2.0 * self.deceleration * (self.q_hi - Q)))
+        down = np.sqrt(np.maximum(0.0, 2.0 * self.deceleration * (Q - self.q_lo)))
+        upper = np.minimum(self.v_max, np.maximum(0.0, up - self.v_offset)) - self.tolerance
+        lower = np.maximum(-self.v_max, np.minimum(0.0, self.v_offset - down)) + self.tolerance
+        return np.minimum(lower, 0.0), np.maximum(upper, 0.0)
+
+
+@dataclass(frozen=True)
 class JointLimits:
-    """Per-joint limits for the 14 joints (left then right): position (rad), velocity (rad/s),
-    acceleration (rad/s^2), jerk (rad/s^3) and torque (N m). Panda (FER) datasheet values."""
+    """Per-joint limits for the 14 joints (left then right) of one robot model (`panda_limits`, `fr3_limits`):
+    position (rad), velocity (rad/s), acceleration (rad/s^2), jerk (rad/s^3), torque (N m), and for the FR3 the
+    position-dependent velocity envelope (None: `dq_max` holds everywhere)."""
 
     q_lo: np.ndarray
     q_hi: np.ndarray
@@ -31,6 +63,7 @@ class JointLimits:
     ddq_max: np.ndarray
     dddq_max: np.ndarray
     tau_max: np.ndarray
+    velocity_envelope: VelocityEnvelope | None = None
 
 
 PANDA_LIMITS_7 = {
@@ -43,9 +76,59 @@ PANDA_LIMITS_7 = {
 }
 
 
+# FR3. Positions: Franka's FR3 datasheet, the same numbers as the `range` of MuJoCo Menagerie's franka_fr3/fr3.xml
+# (bundled in the franky-sim 1.0.4 wheel). franka_sim 1.1.7's limits/tables.py (JOINT_POSITION_LIMITS, read from the
+# fr3.urdf it serves over GetRobotModel) has slightly wider ranges, by 3.6-8.1 mrad: +-2.7501, +-1.7918, +-2.9065,
+# [-3.0481, -0.1458], +-2.8101, [0.54092, 4.5205], +-3.0196; the tighter datasheet values are kept here.
+# Velocity, acceleration, jerk and torque agree with tables.py (POSITION_BASED_VELOCITY_LIMITS max_velocity,
+# MAX_JOINT_ACCELERATION, MAX_JOINT_JERK = libfranka >= 0.10 kMaxJointAcceleration / kMaxJointJerk, MAX_TORQUE).
+FR3_LIMITS_7 = {
+    "q_lo": [-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159],
+    "q_hi": [2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159],
+    "dq_max": [2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26],
+    "ddq_max": [10.0] * 7,
+    "dddq_max": [5000.0] * 7,
+    "tau_max": [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0],
+}
+
+# The FR3's position-based velocity envelope (libfranka >= 0.10: JointVelocityLimitsConfig,
+# src/joint_velocity_limits.cpp getUpper/LowerJointVelocityLimits), ported from franka_sim 1.1.7 limits/tables.py:
+# per joint (max_velocity rad/s, velocity_offset rad/s, deceleration_limit rad/s^2) = POSITION_BASED_VELOCITY_LIMITS
+# (the served fr3.urdf's <position_based_velocity_limits>), the position limits it is measured from =
+# JOINT_POSITION_LIMITS (that URDF's <limit>), tolerance kJointVelocityLimitsTolerance = kLimitEps = 1e-3 rad/s (an
+# FR3 has no packet-loss term).
+FR3_ENVELOPE_7 = {
+    "v_max": [2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26],
+    "v_offset": [0.30, 0.20, 0.20, 0.30, 0.35, 0.35, 0.35],
+    "deceleration": [6.0, 2.585, 3.5, 4.0, 17.0, 5.5, 17.0],
+    "q_lo": [-2.7501, -1.7918, -2.9065, -3.0481, -2.8101, 0.54092, -3.0196],
+    "q_hi": [2.7501, 1.7918, 2.9065, -0.1458, 2.8101, 4.5205, 3.0196],
+}
+FR3_ENVELOPE_TOLERANCE = 1e-3
+ROBOT_MODELS = ("panda", "fr3")
+
+
 def panda_limits() -> JointLimits:
-    """Panda limits tiled for both arms."""
+    """Panda (FER) limits tiled for both arms (libfranka 0.9 rate_limiting.h, franka_ros joint_limits.yaml)."""
     return JointLimits(**{k: np.tile(np.array(v, dtype=float), 2) for k, v in PANDA_LIMITS_7.items()})
+
+
+def fr3_limits() -> JointLimits:
+    """FR3 limits tiled for both arms, with the FR3's position-dependent velocity envelope (sources: FR3_LIMITS_7,
+    FR3_ENVELOPE_7)."""
+    envelope = VelocityEnvelope(**{k: np.tile(np.array(v, dtype=float), 2) for k, v in FR3_ENVELOPE_7.items()},
+                                tolerance=FR3_ENVELOPE_TOLERANCE)
+    return JointLimits(**{k: np.tile(np.array(v, dtype=float), 2) for k, v in FR3_LIMITS_7.items()},
+                       velocity_envelope=envelope)
+
+
+def limits_for(model: str) -> JointLimits:
+    """The JointLimits of robot model `model` ("panda" or "fr3"); ValueError for anything else."""
+    if model == "panda":
+        return panda_limits()
+    if model == "fr3":
+        return fr3_limits()
+    raise ValueError(f"unknown robot model {model!r}; expected one of {', '.join(ROBOT_MODELS)}")
 
 
 def bimanual_urdf(scene: Scene) -> str:
@@ -119,7 +202,7 @@ class BimanualPanda:
             inertia = pin.Inertia(scene.book_mass, np.zeros(3), np.diag(scene.book_inertia))
             self.model.appendBodyToJoint(self.joint7["left"], inertia, book_in_joint)
         self.data = self.model.createData()
-        self.limits = panda_limits()
+        self.limits = limits_for(scene.robot_model)
 
     # ----------------------------------------------------------------------------------------------- kinematics
     def tcp_poses(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

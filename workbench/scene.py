@@ -1,6 +1,7 @@
 """Scene files: load and validate `scenes/*.toml`.
 
-A scene names the two Pandas (URDF from the installed `example-robot-data` wheel, base poses in the world frame),
+A scene names the robot model (`panda`, the default, or `fr3`: the same kinematics and meshes, the FR3's limits), the
+two arms (URDF from the installed `example-robot-data` wheel, base poses in the world frame),
 the shelf (boxes, world frame), the book (size, mass, inertia about its centre, book frame), the grasp (each hand's
 `panda_hand_tcp` pose in the book frame), the explicit chart's IK branch, and one book pose per compartment with its
 resolved 14-joint configuration. Units: metres, radians, kilograms. Every problem with a file is reported as a
@@ -217,7 +218,7 @@ def _parse(path: Path, data: dict[str, Any]) -> Scene:
 
     robot = top.table("robot")
     robot.unknown({"model", "urdf", "finger_opening"})
-    model = robot.string("model", ("panda",), default="panda")
+    model = robot.string("model", ("panda", "fr3"), default="panda")
     urdf_rel = robot.string("urdf", default="panda_description/urdf/panda.urdf")
     if Path(urdf_rel).is_absolute() or ".." in Path(urdf_rel).parts:
         raise robot.fail("urdf", "must be a path inside example-robot-data's robots/ folder (no absolute path, no ..)")

@@ -17,6 +17,9 @@ jerk limits scaled by `safety` at every sample:
    only at the gridpoints, the filter averages over a moving window, a kinked path adds jerk at any timing), the
    TOPP-RA velocity or acceleration limit is lowered, or the whole motion slowed down uniformly (jerk), or the
    ramp lengthened (rest), and the loop repeats.
+
+With a position-dependent velocity envelope in the limits (the FR3's, `JointLimits.velocity_envelope`), TOPP-RA gets
+the envelope along the path as a varying velocity constraint, and `check` measures it at every sample too.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ import toppra.constraint as tc
 from scipy.interpolate import PPoly
 
 from workbench.errors import TimingError
-from workbench.robot import JointLimits
+from workbench.robot import JointLimits, VelocityEnvelope
 
 _MARGIN = 1.002  # aim this much below a target: TOPP-RA and the filter overshoot by up to ~0.2 % between samples
 
@@ -58,7 +61,9 @@ class TimingReport:
     Ratios are max over joints and samples of |derivative| / limit (dimensionless); `position_violation` is the
     largest excursion beyond [q_lo, q_hi] in rad (0 if none). Each `*_at` is (joint index, time in s) of that worst
     value (for positions without violation: the closest approach to a limit). `starts_at_rest` / `ends_at_rest`:
-    velocity and acceleration at the first / last sample within tolerance.
+    velocity and acceleration at the first / last sample within tolerance. `envelope_ratio`: max of velocity over
+    the position-dependent velocity limit in the direction of motion, at the stricter of the step's two samples
+    (0 when the limits have no envelope).
     """
 
     vel_ratio: float
@@ -71,6 +76,8 @@ class TimingReport:
     acc_at: tuple[int, float]
     jerk_at: tuple[int, float]
     position_at: tuple[int, float]
+    envelope_ratio: float = 0.0
+    envelope_at: tuple[int, float] = (0, 0.0)
 
     @property
     def ok(self) -> bool:
@@ -88,6 +95,10 @@ class TimingReport:
             )
             if ratio > 1.0
         ]
+        if self.envelope_ratio > 1.0:
+            j, t = self.envelope_at
+            out.append(f"position-dependent velocity limit exceeded: max |dq|/limit(q) = {self.envelope_ratio:.3f} "
+                       f"(joint {j}, t = {t:.3f} s)")
         if self.position_violation > 0.0:
             j, t = self.position_at
             out.append(f"position limit exceeded by {self.position_violation:.3g} rad (joint {j}, t = {t:.3f} s)")
@@ -107,13 +118,15 @@ def retime(
 ) -> Trajectory:
     """Time-parameterize the joint path Q (N, 14), rad, into a rest-to-rest trajectory sampled at `rate_hz` (Hz).
 
-    Velocity, acceleration and jerk stay within `safety` times `limits.dq_max`, `ddq_max`, `dddq_max` at every
-    sample, as measured by `check`, and the motion starts and ends at rest. It follows the cubic spline through Q's
+    Velocity, acceleration and jerk stay within `safety` times `limits.dq_max`, `ddq_max`, `dddq_max` (and the
+    velocity within `safety` times the velocity envelope, if the limits have one) at every sample, as measured by
+    `check`, and the motion starts and ends at rest. It follows the cubic spline through Q's
     waypoints, from Q[0] to Q[-1]; positions are not altered, so position limits are the path's business.
     Waypoints closer than `min_step` x the median waypoint spacing (Euclidean in R^14) to the previous kept one
     are dropped: near-duplicates only kink the spline. `n_grid`: TOPP-RA gridpoints, uniform in arc length; `max_iter`
     bounds the tighten-and-retry loop. Raises TimingError on degenerate Q (wrong shape, NaN/inf, fewer than 2
-    distinct waypoints), when TOPP-RA fails, or when the loop does not reach compliance.
+    distinct waypoints), when TOPP-RA fails (also where the envelope allows no motion along the path: within a few
+    mrad of an FR3 joint's end, moving towards it), or when the loop does not reach compliance.
     """
     if not 0.0 < safety <= 1.0 or not rate_hz > 0.0:
         raise TimingError(f"need 0 < safety <= 1 and rate_hz > 0, got safety {safety}, rate_hz {rate_hz}")
@@ -125,11 +138,12 @@ def retime(
     tau_r = tau_j
     slow = 1.0
     for _ in range(max_iter):
-        s0, T0 = _toppra_profile(path, scale_v * limits.dq_max, scale_a * limits.ddq_max, n_grid)
+        s0, T0 = _toppra_profile(path, _velocity_constraint(path, limits, scale_v), scale_a * limits.ddq_max, n_grid)
         s = _moving_average(_moving_average(s0, tau_j), tau_r)
         traj = _sample(path, s, T0 + tau_j + tau_r, slow, rate_hz)
         report = check(traj, limits)
-        r_v, r_a, r_j = (r / safety for r in (report.vel_ratio, report.acc_ratio, report.jerk_ratio))
+        r_v, r_a, r_j = (r / safety for r in (max(report.vel_ratio, report.envelope_ratio), report.acc_ratio,
+                                              report.jerk_ratio))
         at_rest = report.starts_at_rest and report.ends_at_rest
         if max(r_v, r_a, r_j) <= 1.0 and at_rest:
             return traj
@@ -140,8 +154,8 @@ def retime(
             tau_r *= 2.0
     raise TimingError(
         f"no trajectory within {safety:g} x the limits after {max_iter} iterations; last ratios to the limits: "
-        f"velocity {report.vel_ratio:.4f}, acceleration {report.acc_ratio:.4f}, jerk {report.jerk_ratio:.4f}, "
-        f"at rest {at_rest}"
+        f"velocity {max(report.vel_ratio, report.envelope_ratio):.4f}, acceleration {report.acc_ratio:.4f}, "
+        f"jerk {report.jerk_ratio:.4f}, at rest {at_rest}"
     )
 
 
@@ -176,6 +190,9 @@ def check(
         return bool(np.all(np.abs(v0) <= rest_vel_tol) and np.all(np.abs(a0) <= rest_acc_tol))
 
     vel, vel_at = worst(np.abs(v) / limits.dq_max, 0.5)
+    envelope, envelope_at = 0.0, (0, 0.0)
+    if limits.velocity_envelope is not None:
+        envelope, envelope_at = worst(envelope_ratios(q, v, limits.velocity_envelope), 0.5)
     acc, acc_at = worst(np.abs(a) / limits.ddq_max, 1.0)
     jerk, jerk_at = worst(np.abs(j) / limits.dddq_max, 1.5)
     pos, pos_at = worst(excess, 0.0)
@@ -190,7 +207,35 @@ def check(
         acc_at=acc_at,
         jerk_at=jerk_at,
         position_at=pos_at,
+        envelope_ratio=envelope,
+        envelope_at=envelope_at,
     )
+
+
+def envelope_ratios(q: np.ndarray, v: np.ndarray, envelope: VelocityEnvelope) -> np.ndarray:
+    """(M-1, n) ratios of the step velocities v (M-1, n) rad/s between samples q (M, n) rad to the envelope's limit in
+    their direction, the stricter of the limits at the step's two ends (0 for no motion, inf where the limit is 0)."""
+    ratio = np.zeros_like(v)
+    for Q in (q[:-1], q[1:]):
+        lower, upper = envelope.bounds(Q)
+        limit = np.where(v > 0.0, upper, -lower)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(v != 0.0, np.abs(v) / limit, 0.0)
+        ratio = np.maximum(ratio, r)
+    return ratio
+
+
+def _velocity_constraint(path: ta.SplineInterpolator, limits: JointLimits, scale: float) -> tc.LinearConstraint:
+    """TOPP-RA velocity constraint: `scale` times dq_max, and times the velocity envelope at q(s) if there is one."""
+    if limits.velocity_envelope is None:
+        return tc.JointVelocityConstraint(scale * limits.dq_max)
+    envelope, cap = limits.velocity_envelope, scale * limits.dq_max
+
+    def vlim(s: float) -> np.ndarray:
+        lower, upper = envelope.bounds(path(s))
+        return np.column_stack([np.maximum(scale * lower, -cap), np.minimum(scale * upper, cap)])
+
+    return tc.JointVelocityConstraintVarying(vlim)
 
 
 def _path(Q: np.ndarray, n_joints: int, min_step: float) -> ta.SplineInterpolator:
@@ -222,13 +267,13 @@ def _path(Q: np.ndarray, n_joints: int, min_step: float) -> ta.SplineInterpolato
 
 
 def _toppra_profile(
-    path: ta.SplineInterpolator, vmax: np.ndarray, amax: np.ndarray, n_grid: int
+    path: ta.SplineInterpolator, velocity: tc.LinearConstraint, amax: np.ndarray, n_grid: int
 ) -> tuple[PPoly, float]:
-    """TOPP-RA rest-to-rest profile s0(t), s(0) = 0 to s(T0) = L, and T0 (s). Piecewise quadratic (constant path
-    acceleration between gridpoints), C1, held constant before 0 and after T0."""
+    """TOPP-RA rest-to-rest profile s0(t), s(0) = 0 to s(T0) = L, and T0 (s), under the `velocity` constraint and
+    the acceleration limits `amax` (rad/s^2). Piecewise quadratic (constant path acceleration between gridpoints),
+    C1, held constant before 0 and after T0."""
     grid = np.linspace(*path.path_interval, n_grid)
-    inst = ta_alg.TOPPRA([tc.JointVelocityConstraint(vmax), tc.JointAccelerationConstraint(amax)], path,
-                         gridpoints=grid)
+    inst = ta_alg.TOPPRA([velocity, tc.JointAccelerationConstraint(amax)], path, gridpoints=grid)
     inst.compute_parameterization(0.0, 0.0)
     data = inst.problem_data
     sd = data.sd_vec

@@ -121,7 +121,8 @@ def aggregate(records: list[dict]) -> dict:
                 return float(np.median(vals)) if vals else None
 
             table[variant][problem] = {
-                "trials": len(rs), "success_rate": len(ok) / len(rs), "median_first_solution_s": med("first_solution_s"),
+                "trials": len(rs), "success_rate": len(ok) / len(rs),
+                "median_first_solution_s": med("first_solution_s"),
                 "median_length_euclidean": med("length_euclidean"), "median_length_kinetic": med("length_kinetic"),
             }
     problems = [f"{a}->{b}" for a, b in PROBLEMS]

@@ -10,6 +10,12 @@ the chart. Dphi (14x8) is closed form by the inverse function theorem:
     Dphi = [[I_7, 0], [J6^-1 Ad(X_grasp^-1) J_L^b, -J6^-1 j7], [0, 1]],
 
 with J^b the body (LOCAL) Jacobians of the TCPs and J6, j7 the follower's first six and seventh columns.
+
+frankik's IK is called with is_fr3=False for either robot model (same kinematics): it then drops solutions outside
+the Panda's joint ranges, and the model's own limits are applied after it. is_fr3=True would filter with much
+narrower ranges (measured: q1 within +-2.29, q6 within [0.85, 4.21]; apparently the FR3's published ranges for
+Cartesian motion generators), so for an FR3 the chart keeps the intersection of the Panda's and the FR3's ranges
+(follower q6 <= 3.7525 rather than 4.5169).
 """
 
 from __future__ import annotations
