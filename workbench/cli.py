@@ -218,6 +218,18 @@ def cmd_bench_smoothing(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from workbench.export import cmd_export as run
+
+    return run(args.session, args.out, force=args.force)
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from workbench.export import cmd_validate as run
+
+    return run(args.path)
+
+
 def cmd_scene_resolve(args: argparse.Namespace) -> int:
     from workbench.resolve import resolve_scene
     from workbench.scene import load_scene, write_resolved
@@ -308,6 +320,15 @@ def build_parser() -> argparse.ArgumentParser:
     sm = sub.add_parser("smooth", help="SCP-smooth a session's planned motion under its metric and retime it")
     sm.add_argument("session", help="session JSON file (rewritten in place, atomically)")
     sm.set_defaults(func=cmd_smooth)
+
+    ex = sub.add_parser("export", help="per-arm 1 kHz trajectories, metadata and a validation report")
+    ex.add_argument("session", help="session JSON file")
+    ex.add_argument("--out", required=True, help="output folder")
+    ex.add_argument("--force", action="store_true", help="overwrite another session's export in --out")
+    ex.set_defaults(func=cmd_export)
+    va = sub.add_parser("validate", help="re-check a session or an export on its own; non-zero exit on violations")
+    va.add_argument("path", help="session JSON file or export folder")
+    va.set_defaults(func=cmd_validate)
 
     scene = sub.add_parser("scene", help="scene files").add_subparsers(dest="what", required=True)
     res = scene.add_parser("resolve", help="recompute each compartment's configuration and store it in the file")

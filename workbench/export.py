@@ -21,15 +21,16 @@ for, exporting is refused unless `force`; other files in `out_dir` are left alon
 
 `validate(path)` checks a session JSON (the motion as export would write it) or an export folder, computing
 everything itself, against the robot model's limits (`robot.limits_for`; the FR3 also with its position-dependent
-velocity envelope). At every 1 kHz sample, from differences of q over the 1 ms cycle, per arm: max |dq|/dq_max,
-max |dq|/envelope(q) (FR3), max |ddq|/ddq_max, max |dddq|/dddq_max, the position excursion beyond the joint range
-(and the margin when inside), at rest at the first and last sample (`timing.check`'s tolerances). Both arms: the
-grasp drift |h_v| (mm) and |h_w| (degrees) of h(q) (`ImplicitManifold.constraint`) at every sample, against
-GRASP_MM and GRASP_DEG; the clearance (`CollisionChecker.min_distance`, signed, m) against the scene's collision
-margin, evaluated at the first and last sample, every CLEARANCE_STRIDE samples (10 ms), and at every sample where
-some tracked point (joint origins, both TCPs, the book's corners) has moved more than CLEARANCE_MOVE (5 mm) since
-the last evaluation. For an export folder also: the time column is the 1 kHz grid, every file matches the sha256
-in metadata.json, and each CSV holds exactly its NPZ's numbers.
+velocity envelope). At every 1 kHz sample, from differences of q over the 1 ms cycle, per arm: max |dq|/dq_max, max
+|dq|/envelope(q) (FR3), max |ddq|/ddq_max, max |dddq|/dddq_max, the position excursion beyond the joint range (and
+the margin when inside), at rest at the first and last sample (`timing.check`'s tolerances). Both arms: the grasp
+drift |h_v| (mm) and |h_w| (degrees) of h(q) (`ImplicitManifold.constraint`) at every sample, against GRASP_MM and
+GRASP_DEG; the clearance (`CollisionChecker.min_distance`, signed, m), which must stay positive (no contact: the
+scene's collision margin is a planning buffer, which smoothing may spend down to contact), evaluated at the first
+and last sample, every CLEARANCE_STRIDE samples (10 ms), and at every sample where some tracked point (joint
+origins, both TCPs, the book's corners) has moved more than CLEARANCE_MOVE (5 mm) since the last evaluation. For an
+export folder also: the time column is the 1 kHz grid, every file matches the sha256 in metadata.json, and each CSV
+holds exactly its NPZ's numbers.
 """
 
 from __future__ import annotations
@@ -208,7 +209,7 @@ def check_samples(t: np.ndarray, q: np.ndarray, ws: Workspace, source: str, prob
         violations += _arm_violations(side, report, arm_limits)
     drift_mm, drift_deg, clearance, clearance_at, evaluations = _along_motion(q, ws)
     k_mm, k_deg = int(np.argmax(drift_mm)), int(np.argmax(drift_deg))
-    margin = ws.collision.margin
+    margin = 0.0  # true contact; the scene's margin is the planners' buffer
     if drift_mm[k_mm] > grasp_mm:
         violations.append(f"grasp drift: the hands move {drift_mm[k_mm]:.3f} mm apart from the grasp (tolerance "
                           f"{grasp_mm:g} mm) at t = {k_mm * DT:.3f} s")
@@ -216,8 +217,7 @@ def check_samples(t: np.ndarray, q: np.ndarray, ws: Workspace, source: str, prob
         violations.append(f"grasp drift: the hands turn {drift_deg[k_deg]:.3f} degrees from the grasp (tolerance "
                           f"{grasp_deg:g} degrees) at t = {k_deg * DT:.3f} s")
     if clearance < margin:
-        violations.append(f"collision: clearance {clearance * 1e3:.2f} mm, below the scene's margin "
-                          f"{margin * 1e3:g} mm, at t = {clearance_at:.3f} s")
+        violations.append(f"collision: signed clearance {clearance * 1e3:.2f} mm (contact) at t = {clearance_at:.3f} s")
     return ValidationReport(
         source=source, robot_model=robot.scene.robot_model, samples=len(t), duration=float(nominal[-1]), arms=arms,
         grasp_mm=float(drift_mm[k_mm]), grasp_mm_at=k_mm * DT, grasp_deg=float(drift_deg[k_deg]),
