@@ -6,6 +6,7 @@ import pytest
 
 from workbench import export
 from workbench.errors import ExportError
+from workbench.motion import dense_configurations
 from workbench.planning.pipeline import PlanRequest, plan
 from workbench.session import load_session, save_session, session_from_plan
 from workbench.timing import retime
@@ -26,7 +27,7 @@ def saved(ws, planned, tmp_path_factory):
     """The plan saved as a session with its motion retimed at 1 kHz (json path), and as one without (json path)."""
     folder = tmp_path_factory.mktemp("sessions")
     timed = session_from_plan(planned, ws.scene, name="timed")
-    traj = retime(planned.configurations, ws.robot.limits)
+    traj = retime(dense_configurations(ws, "explicit", planned.path), ws.robot.limits)
     timed.results[0] = dataclasses.replace(timed.results[0], trajectory_t=traj.t, trajectory_q=traj.q,
                                            trajectory_dq=traj.dq, trajectory_ddq=traj.ddq)
     return save_session(timed, folder), save_session(session_from_plan(planned, ws.scene, name="untimed"), folder)

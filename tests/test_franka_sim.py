@@ -27,6 +27,7 @@ import pytest
 
 from workbench import export
 from workbench.context import Workspace
+from workbench.motion import dense_configurations
 from workbench.planning.pipeline import PlanRequest, plan
 from workbench.session import save_session, session_from_plan
 from workbench.timing import retime
@@ -101,7 +102,7 @@ def sim(tmp_path_factory):
     for metric in SEEDS:
         out = plan_bt(ws, metric)
         session = session_from_plan(out, ws.scene, name=f"bt_{metric}")
-        traj = retime(out.configurations, sim_limits, safety=SIM_SAFETY)
+        traj = retime(dense_configurations(ws, "explicit", out.path), sim_limits, safety=SIM_SAFETY)
         session.results[0] = dataclasses.replace(session.results[0], trajectory_t=traj.t, trajectory_q=traj.q,
                                                  trajectory_dq=traj.dq, trajectory_ddq=traj.ddq)
         exports[metric] = export.export_session(save_session(session, folder), folder / f"export_{metric}")

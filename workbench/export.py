@@ -180,7 +180,7 @@ def validate(path: str | os.PathLike[str], grasp_mm: float = GRASP_MM,
         return _validate_export(folder, grasp_mm, grasp_deg)
     _, scene, result, retimed = _load_motion(path)
     ws = Workspace(scene)
-    t, q, _, _ = _motion_arrays(result, ws.robot.limits, retimed)
+    t, q, _, _ = _motion_arrays(result, ws, retimed)
     return check_samples(t, q, ws, str(path), grasp_mm=grasp_mm, grasp_deg=grasp_deg)
 
 
@@ -337,11 +337,14 @@ def _scene_path(session: Session, session_json: Path) -> Path:
                       f"{session_json.parent}); run from the folder the session was planned in")
 
 
-def _motion_arrays(result: MotionResult, limits: JointLimits, retimed: bool) -> tuple[np.ndarray, ...]:
+def _motion_arrays(result: MotionResult, ws: Workspace, retimed: bool) -> tuple[np.ndarray, ...]:
     """(t (M,) s, q, dq, ddq (M, 14) rad, rad/s, rad/s^2) of the motion: its stored trajectory, or with `retimed`
-    its path retimed at 1 kHz now (`timing.retime`, default safety)."""
+    its path, densified along its own local curves, retimed at 1 kHz now (`timing.retime`, default safety)."""
     if retimed:
-        traj = retime(result.q, limits, rate_hz=RATE_HZ)
+        from workbench.motion import dense_configurations
+
+        path, rep = (result.u, "explicit") if result.u is not None else (result.q, "implicit")
+        traj = retime(dense_configurations(ws, rep, path), ws.robot.limits, rate_hz=RATE_HZ)
         return traj.t, traj.q, traj.dq, traj.ddq
     return result.trajectory_t, result.trajectory_q, result.trajectory_dq, result.trajectory_ddq
 
@@ -366,7 +369,7 @@ def _export(json_path: Path, out: Path, force: bool) -> tuple[Path, ValidationRe
     session, scene, result, retimed = _load_motion(json_path)
     ws = Workspace(scene)
     limits = ws.robot.limits
-    t, q, dq, ddq = _motion_arrays(result, limits, retimed)
+    t, q, dq, ddq = _motion_arrays(result, ws, retimed)
     if problems := _grid_problems(t):
         raise ExportError(f"{json_path}: motion {result.label!r}: {problems[0]}; retime it at rate_hz=1000")
     identity = {"name": session.name, "file": str(json_path.resolve()),

@@ -33,13 +33,32 @@ def configurations(ws: Workspace, representation: str, path: np.ndarray) -> np.n
     return np.asarray(path, dtype=float)
 
 
+def dense_configurations(ws: Workspace, representation: str, path: np.ndarray, step: float = 0.01) -> np.ndarray:
+    """Joint configurations (K, 14) along the path's own local curves (chords in u through phi, or projected
+    chords), no joint moving more than `step` (rad) between consecutive states: what a retimer's spline may
+    interpolate without leaving the grasp manifold by more than O(step^2)."""
+    path = np.asarray(path, dtype=float)
+    Q = configurations(ws, representation, path)
+    out = [Q[0]]
+    for a, b, qa, qb in zip(path[:-1], path[1:], Q[:-1], Q[1:], strict=True):
+        k = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / step)))
+        for t in np.arange(1, k + 1) / k:
+            if t == 1.0:
+                out.append(qb)
+            elif representation == "explicit":
+                out.append(ws.explicit.phi(a + t * (b - a)))
+            else:
+                out.append(ws.implicit.project_or_raise((1 - t) * a + t * b))
+    return np.array(out)
+
+
 def smoothed_result(ws: Workspace, representation: str, metric: str, path: np.ndarray,
                     label: str = "smoothed") -> tuple[MotionResult, object]:
     """Smooth and retime a path; the session record (trajectory attached) and the SCPResult."""
     res = smooth(ws, representation, metric, path)
     Q = configurations(ws, representation, res.path)
     t0 = time.perf_counter()
-    traj = retime(Q, ws.robot.limits)
+    traj = retime(dense_configurations(ws, representation, res.path), ws.robot.limits)
     retime_s = time.perf_counter() - t0
     lengths = measure_lengths(ws, representation, res.path)
     record = MotionResult(

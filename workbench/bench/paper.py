@@ -120,10 +120,10 @@ def run_trial(t: PaperTrial) -> dict:
 def _execute(ws, U: np.ndarray, retime) -> dict:
     """Retime a smoothed chart path; the paper's Table IV figures from the 1 kHz trajectory."""
     from workbench.errors import WorkbenchError
+    from workbench.motion import dense_configurations
 
-    Q, _ = ws.explicit.phi_batch(U)
     try:
-        traj = retime(Q, ws.robot.limits)
+        traj = retime(dense_configurations(ws, "explicit", U), ws.robot.limits)
     except WorkbenchError as exc:
         return {"success": False, "message": str(exc)}
     dq = np.diff(traj.q, axis=0)
