@@ -1,0 +1,378 @@
+"""The App: what the panel's buttons do. Owns the motions, the job runner, playback and the overlays.
+
+Threads: panel callbacks (viser's pool, or the caller's thread when a handle is set from Python), the runner's
+monitor thread (progress and results) and the playback thread. `_lock` guards the motion list; `robot_lock`
+guards pinocchio's shared scratch data (FK for timelines, ellipsoids), which is not thread-safe.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from pathlib import Path
+
+import viser
+
+from workbench.errors import SessionError, WorkbenchError
+from workbench.planning.pipeline import PlanRequest
+from workbench.session import MAX_RESULTS, check_name
+
+from . import export, smoothing
+from .motions import Motion, motion_from_output, table_html
+from .overlays import Drawing, Overlays, prepare_drawing
+from .panel import EXPLICIT_METRICS, IMPLICIT_METRICS, NO_MOTION, Panel
+from .playback import Playback
+from .runner import JobRunner, Task
+from .scene_view import SceneView, UrdfModel
+
+STAGE_PROGRESS = {"postprocess": 0.88, "smoothing": 0.92, "retiming": 0.97}
+
+
+class App:
+    def __init__(self, server: viser.ViserServer, ws, sessions_dir: Path | None = None, test_lighting: bool = False,
+                 model: UrdfModel | None = None, ghost_model: UrdfModel | None = None, job_factory=None) -> None:
+        self.server, self.ws = server, ws
+        self.sessions_dir = Path(sessions_dir) if sessions_dir is not None else export.default_sessions_dir()
+        self.test_lighting = test_lighting
+        scene = ws.scene
+        self.robot_lock = threading.RLock()
+        self._lock = threading.RLock()
+        self._export_lock = threading.Lock()
+        self.model = model or UrdfModel.load(scene.urdf_path, scene.finger_opening)
+        self.ghost_model = ghost_model or UrdfModel.load(scene.urdf_path, scene.finger_opening, collision=True)
+        self.view = SceneView(server, scene, self.model, test_lighting)
+        self.overlays = Overlays(server, self.ghost_model)
+        self.overlays.set_bases(scene.base_left, scene.base_right)
+        self.playback = Playback(self.view)
+        self.motions: list[Motion] = []
+        self.drawings: dict[str, Drawing] = {}
+        self.selected: str | None = None
+        self.notifications: list[tuple[str, str, str]] = []
+        self.measurements: dict[str, float] = {}
+        self._next_index = 1
+        self._clicked_at = 0.0
+        self._first_drawn = False
+        self.last_export: export.ExportResult | None = None
+        self.runner = JobRunner(self._on_progress, self._on_finish, lambda msg: self.error(msg),
+                                self._on_idle, job_factory=job_factory, warm_scene=str(scene.path))
+        self.panel = Panel(server, self)
+        self.playback.on_time = self._on_playback_time
+        self.panel.refresh_sessions()
+        self.problem_changed(None)
+
+    # ------------------------------------------------------------------------------------------ messages
+    def notify(self, title: str, body: str, color: str = "blue", client: viser.ClientHandle | None = None) -> None:
+        """A notification to `client`, or to every connected browser when the event came from Python."""
+        self.notifications.append((title, body, color))
+        clients = [client] if client is not None else list(self.server.get_clients().values())
+        for c in clients:
+            with contextlib.suppress(Exception):  # a browser that just left
+                c.add_notification(title, body, color=color, auto_close_seconds=8.0, with_close_button=True)
+
+    def error(self, message: str, client: viser.ClientHandle | None = None) -> None:
+        self.set_status(f"**Error:** {message}")
+        self.notify("Error", message, "red", client)
+
+    def set_status(self, text: str) -> None:
+        self.panel.status.content = text
+
+    def table_html(self) -> str:
+        with self._lock:
+            return table_html(list(self.motions))
+
+    # ------------------------------------------------------------------------------------------- planning
+    def _request(self, metric: str | None = None) -> tuple[PlanRequest, bool]:
+        p = self.panel.problem()
+        metric = metric or p["metric"]
+        if p["start"] == p["goal"]:
+            raise WorkbenchError("start and goal are the same compartment: pick two different ones")
+        if metric == "flat" and p["representation"] != "explicit":
+            raise WorkbenchError("the flat metric needs the explicit representation")
+        request = PlanRequest(p["start"], p["goal"], p["representation"], metric, p["budget"], p["seed"],
+                              postprocess=True, scene_path=str(self.ws.scene.path))
+        request.validate()
+        smooth = p["smooth"]
+        return request, smooth
+
+    def plan(self, client: viser.ClientHandle | None = None) -> bool:
+        """Plan the panel's problem; False (with a notification) when a job already runs."""
+        request, smooth = self._request()
+        return self._submit([Task(request, smooth)], client)
+
+    def compare(self, client: viser.ClientHandle | None = None) -> bool:
+        """Plan every metric of the chosen representation for the chosen problem, one after the other."""
+        rep = self.panel.representation.value
+        metrics = EXPLICIT_METRICS if rep == "explicit" else IMPLICIT_METRICS
+        order = [m for m in ("flat", "euclidean", "kinetic") if m in metrics]
+        requests = [self._request(m) for m in order]
+        tasks = [Task(r, s, i, len(requests)) for i, (r, s) in enumerate(requests)]
+        return self._submit(tasks, client)
+
+    def _submit(self, tasks: list[Task], client) -> bool:
+        if self.runner.busy:
+            self.notify("Busy", "a plan is already running: wait for it or press Cancel", "yellow", client)
+            return False
+        if tasks[0].smooth and not smoothing.available():
+            self.notify("Smoothing", f"{smoothing.UNAVAILABLE}: planning without it", "yellow", client)
+        self._clicked_at = time.monotonic()
+        self._first_drawn = False
+        if not self.runner.submit(tasks):
+            self.notify("Busy", "a plan is already running: wait for it or press Cancel", "yellow", client)
+            return False
+        self.panel.set_busy(True)
+        self.panel.progress.value = 0.0
+        r = tasks[0].request
+        self.set_status(f"Starting {r.start}→{r.goal} {r.representation}/{r.metric} "
+                        f"({'1 job' if len(tasks) == 1 else f'{len(tasks)} jobs, one after the other'})…")
+        return True
+
+    def cancel(self, client: viser.ClientHandle | None = None) -> bool:
+        if not self.runner.cancel():
+            self.notify("Cancel", "nothing is running", "gray", client)
+            return False
+        self.set_status("Cancelling…")
+        return True
+
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        return self.runner.wait_idle(timeout)
+
+    def _on_progress(self, task: Task, progress) -> None:
+        r = task.request
+        stage = progress.stage
+        if stage in STAGE_PROGRESS:
+            frac = STAGE_PROGRESS[stage]
+        else:
+            frac = 0.85 * min(progress.elapsed / r.budget, 1.0) if r.budget > 0 else 0.0
+        self.panel.progress.value = round(100.0 * (task.position + frac) / task.count, 1)
+        best = "no solution yet" if progress.best_cost == float("inf") else f"best cost {progress.best_cost:.3f}"
+        what = {"starting": "starting worker", "planning": "planning", "postprocess": "post-processing",
+                "smoothing": "smoothing", "retiming": "retiming"}.get(stage, stage)
+        batch = f" ({task.position + 1}/{task.count})" if task.count > 1 else ""
+        self.set_status(f"**{what}**{batch} {r.start}→{r.goal} {r.representation}/{r.metric}: "
+                        f"{progress.elapsed:.1f}/{r.budget:.1f} s, {best}, {progress.iterations} iterations")
+
+    def _on_finish(self, task: Task, result) -> None:
+        r = task.request
+        name = f"{r.start}→{r.goal} {r.representation}/{r.metric}"
+        if result.cancelled:
+            self.set_status(f"Cancelled {name}.")
+            return
+        if not result.ok:
+            self.error(f"{name}: {result.error}")
+            return
+        out = result.outcome
+        if not out.outcome.success:
+            self.error(f"{name}: {out.outcome.message}")
+            return
+        with self._lock:
+            taken = {m.label for m in self.motions}
+            while True:
+                index = self._next_index
+                self._next_index += 1
+                motion = motion_from_output(out, index, r, task.smooth)
+                if motion.label not in taken:
+                    break
+        self.add_motion(motion)
+        if not self._first_drawn:
+            self._first_drawn = True
+            self.measurements["click_to_first_path_s"] = time.monotonic() - self._clicked_at
+        for note in motion.notes:
+            self.notify("Note", f"{name}: {note}", "yellow")
+        d = motion.duration
+        self.set_status(f"Done {name}: L Euclid. {motion.lengths['euclidean']:.3f}, L kinetic "
+                        f"{motion.lengths['kinetic']:.3f}" + ("" if d is None else f", duration {d:.2f} s"))
+
+    def _on_idle(self, cancelled: bool) -> None:
+        self.panel.set_busy(False)
+        self.panel.progress.value = 0.0 if cancelled else 100.0
+
+    # -------------------------------------------------------------------------------------------- motions
+    def add_motion(self, motion: Motion, select: bool = True) -> None:
+        """Keep a finished motion: overlays, table row, visibility toggle, playback entry."""
+        with self.robot_lock:
+            drawing = prepare_drawing(self.ws, motion)
+        with self._lock:
+            while len(self.motions) >= MAX_RESULTS:
+                old = self.motions[0]
+                self.notify("Results", f"keeping at most {MAX_RESULTS} motions: dropped {old.label}", "yellow")
+                self._remove(old.label)
+            self.motions.append(motion)
+            self.drawings[motion.label] = drawing
+            self.overlays.add(motion, drawing)
+            self.panel.add_motion(motion)
+            self.panel.table.content = table_html(self.motions)
+            labels = [m.label for m in self.motions]
+        if select:
+            self.panel.set_motion_options(labels, motion.label)
+            self.select_playback(motion.label)
+        else:
+            self.panel.set_motion_options(labels, self.selected)
+
+    def _remove(self, label: str) -> None:
+        self.motions = [m for m in self.motions if m.label != label]
+        self.drawings.pop(label, None)
+        self.overlays.remove(label)
+        self.panel.remove_motion(label)
+
+    def clear(self, client: viser.ClientHandle | None = None) -> None:
+        with self._lock:
+            for m in list(self.motions):
+                self._remove(m.label)
+            self.panel.table.content = table_html(self.motions)
+        self.selected = None
+        self.playback.load(None)
+        self.panel.set_motion_options([], None)
+        self.overlays.show_ghosts(None, 0)
+        self.show_start()
+
+    def set_visible(self, label: str, visible: bool) -> None:
+        with self._lock:
+            for m in self.motions:
+                if m.label == label:
+                    m.visible = visible
+            self.overlays.set_visible(label, visible)
+            self.panel.table.content = table_html(self.motions)
+
+    def motion(self, label: str | None) -> Motion | None:
+        with self._lock:
+            return next((m for m in self.motions if m.label == label), None)
+
+    def select_playback(self, label: str | None) -> None:
+        motion = self.motion(label)
+        if motion is None:
+            if label not in (None, NO_MOTION):
+                raise WorkbenchError(f"no motion {label!r}")
+            return
+        if label == self.selected and self.playback.timeline is self.drawings[label].timeline:
+            return
+        self.selected = label
+        timeline = self.drawings[label].timeline
+        self.playback.pause()
+        self.playback.load(timeline)
+        self.panel.set_duration(timeline.duration)
+        if self.panel.play_motion.value != label:
+            self.panel.play_motion.value = label
+        self.update_ghosts()
+        self.update_play_status()
+
+    def update_ghosts(self) -> None:
+        motion = self.motion(self.selected)
+        on = self.panel.show_ghosts.value and motion is not None
+        self.overlays.set_layer("ghosts", on)
+        if on:
+            self.overlays.show_ghosts(motion, int(self.panel.ghost_count.value))
+
+    def _on_playback_time(self, t: float) -> None:
+        self.panel.time.value = round(t, 2)
+        self.update_play_status()
+
+    def update_play_status(self) -> None:
+        pb, motion = self.playback, self.motion(self.selected)
+        if pb.timeline is None or motion is None:
+            self.panel.play_status.content = "No motion selected."
+            return
+        kind = "retimed trajectory" if motion.trajectory is not None else "geometric path, constant joint speed"
+        state = "playing" if pb.playing else "paused"
+        self.panel.play_status.content = (f"{motion.title}: t = {pb.time:.2f} / {pb.timeline.duration:.2f} s, "
+                                          f"{state} ({kind})")
+
+    def problem_changed(self, client: viser.ClientHandle | None = None) -> None:
+        start, goal = self.panel.start.value, self.panel.goal.value
+        self.view.mark_problem(start, goal)
+        if start == goal:
+            self.set_status("Start and goal are the same compartment: pick two different ones.")
+        self.playback.pause()
+        self.show_start()
+
+    def show_start(self) -> None:
+        """Pose the arms at the chosen start compartment's configuration."""
+        q = self.ws.scene.compartments[self.panel.start.value].q
+        if q is None:
+            raise WorkbenchError(f"compartment {self.panel.start.value} has no resolved configuration: run "
+                                 "`workbench scene resolve`")
+        with self.robot_lock:
+            pose = self.ws.robot.book_pose(q)
+        self.view.show(q, pose)
+
+    # ------------------------------------------------------------------------------------------- sessions
+    def saved_sessions(self) -> list[str]:
+        return export.list_sessions(self.sessions_dir)
+
+    def session_results(self) -> list:
+        with self._lock:
+            return [m.result() for m in self.motions]
+
+    def export(self, client: viser.ClientHandle | None = None) -> export.ExportResult | None:
+        """Save the session (files, recording, HTML replay) and offer it as a download."""
+        name = self.panel.session_name.value.strip()
+        check_name(name)
+        if not self._export_lock.acquire(blocking=False):
+            self.notify("Export", "an export is already running", "yellow", client)
+            return None
+        try:
+            with self._lock:
+                motions, drawings = list(self.motions), dict(self.drawings)
+            if not motions:
+                raise SessionError("nothing to export: plan a motion first")
+            p = self.panel.problem()
+            problem = {k: p[k] for k in ("start", "goal", "representation", "metric")}
+            if problem["start"] == problem["goal"] or (problem["metric"] == "flat"
+                                                       and problem["representation"] != "explicit"):
+                problem = None
+            self.set_status(f"Exporting {name}…")
+            result = export.export_session(self.ws, self.model, motions, drawings, self.sessions_dir, name, problem,
+                                           test_lighting=self.test_lighting)
+            self.last_export = result
+            self.panel.refresh_sessions(select=name)
+            self.set_status(f"Exported **{name}** to `{result.json_path.parent}` ({len(motions)} motions, "
+                            f"recording and HTML replay) in {result.seconds:.1f} s.")
+            self.notify("Exported", f"{result.json_path.parent}", "green", client)
+            if client is not None:
+                client.send_file_download(result.zip_name, result.zip_bytes)
+            return result
+        finally:
+            self._export_lock.release()
+
+    def load_saved(self, name: str, client: viser.ClientHandle | None = None) -> bool:
+        if name in (None, "", NO_MOTION):
+            raise SessionError(f"no saved session selected (sessions live in {self.sessions_dir})")
+        return self.load_path(export.session_json(self.sessions_dir, name), client)
+
+    def load_upload(self, filename: str, content: bytes, client: viser.ClientHandle | None = None) -> bool:
+        try:
+            path = export.read_upload(filename, content, self.sessions_dir)
+        except WorkbenchError as exc:
+            self.error(f"cannot load the upload: {exc}", client)
+            return False
+        return self.load_path(path, client)
+
+    def load_path(self, json_path: Path, client: viser.ClientHandle | None = None) -> bool:
+        """Replace the results with a saved session's. Errors become a notification and the status line."""
+        if self.runner.busy:
+            self.notify("Busy", "wait for the running plan (or Cancel it) before loading a session", "yellow",
+                        client)
+            return False
+        try:
+            with self.robot_lock:
+                session, motions = export.load_motions(Path(json_path), self.ws)
+        except WorkbenchError as exc:
+            self.error(f"cannot load the session: {exc}", client)
+            return False
+        self.clear()
+        for m in motions:
+            self.add_motion(m, select=False)
+        with self._lock:
+            last = self.motions[-1].label if self.motions else None
+        self.panel.set_problem(session.start, session.goal, session.representation, session.metric)
+        if last is not None:
+            self.select_playback(last)
+        self.panel.session_name.value = session.name
+        self.set_status(f"Loaded **{session.name}**: {len(motions)} motions.")
+        self.notify("Loaded", f"{session.name}: {len(motions)} motions", "green", client)
+        return True
+
+    # ---------------------------------------------------------------------------------------------- close
+    def close(self) -> None:
+        self.runner.close()
+        self.playback.close()

@@ -1,0 +1,309 @@
+"""Export and load sessions; viser recordings and self-contained HTML replays; the replay server.
+
+An export of session `<name>` writes, into `sessions/<name>/`:
+
+- the session files (`workbench.session.save_session`: `<name>.json`, `<name>.npz`, trajectory CSVs);
+- `<name>.viser`: a recording made by replaying every motion into a private loopback viser server through its scene
+  serializer (static scene and overlays, then each motion's timeline at RECORD_FPS);
+- `<name>.html`: the same recording as one self-contained HTML file (`StateSerializer.as_html()`), which opens
+  from disk;
+
+and returns the folder as a ZIP for the browser download. `read_upload` accepts that ZIP back (member names are
+checked; nothing is extracted outside a fresh folder). `replay(session_json, host, port)` serves `static/`'s
+viewer (viser's client build) and the session's recording with the standard library's http.server on loopback.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import http.server
+import io
+import ipaddress
+import os
+import re
+import sys
+import tempfile
+import threading
+import time
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from urllib.parse import quote
+
+from workbench.errors import SessionError, WorkbenchError
+from workbench.session import check_name, load_session, save_session
+
+from .motions import Motion, motions_of, session_of
+from .overlays import Drawing, Overlays, prepare_drawing
+
+RECORD_FPS = 30.0
+PAUSE_BETWEEN = 0.6  # s of stillness between motions in a recording
+STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
+MAX_UPLOAD_BYTES = 300 * 1024 * 1024
+_MEMBER = re.compile(r"[A-Za-z0-9_-]{1,64}(\.[A-Za-z0-9_-]{1,64})?\.(json|npz|csv|viser|html)")
+
+
+@dataclass
+class ExportResult:
+    json_path: Path
+    viser_path: Path
+    html_path: Path
+    zip_name: str
+    zip_bytes: bytes
+    seconds: float
+
+
+def default_sessions_dir() -> Path:
+    return Path.cwd() / "sessions"
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+# -------------------------------------------------------------------------------------------------- recording
+
+
+def record(ws, model, motions: list[Motion], drawings: dict[str, Drawing], fps: float = RECORD_FPS,
+           test_lighting: bool = False) -> tuple[bytes, str]:
+    """(.viser bytes, self-contained HTML) of the scene with every visible motion's overlays, playing each one.
+    `test_lighting`: the live app's cheap lighting (the recording keeps the lighting it was made with)."""
+    import viser
+
+    from .scene_view import SceneView
+
+    shown = [m for m in motions if m.visible] or list(motions)
+    with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner even with verbose=False
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        view = SceneView(server, ws.scene, model, test_lighting)
+        view.mark_problem(shown[0].start, shown[0].goal)
+        overlays = Overlays(server)
+        for m in shown:
+            overlays.add(m, drawings[m.label])
+        first = drawings[shown[0].label].timeline
+        view.show(first.q[0], first.book[0])
+        serializers = [server.get_scene_serializer(), server.get_scene_serializer()]  # serialize() runs once each
+        dt = 1.0 / fps
+        for m in shown:
+            tl = drawings[m.label].timeline
+            for t in _frame_times(tl.duration, dt):
+                i = tl.index(t)
+                view.show(tl.q[i], tl.book[i])
+                for s in serializers:
+                    s.insert_sleep(dt)
+            for s in serializers:
+                s.insert_sleep(PAUSE_BETWEEN)
+        data = serializers[0].serialize()
+        html = serializers[1].as_html()
+    finally:
+        with contextlib.redirect_stdout(io.StringIO()):
+            server.stop()
+    return data, html
+
+
+def _frame_times(duration: float, dt: float):
+    n = max(1, int(duration / dt))
+    for k in range(n + 1):
+        yield min(k * dt, duration)
+
+
+# ---------------------------------------------------------------------------------------------------- export
+
+
+def export_session(ws, model, motions: list[Motion], drawings: dict[str, Drawing], sessions_dir: Path, name: str,
+                   problem: dict[str, str] | None = None, test_lighting: bool = False) -> ExportResult:
+    """Save `motions` as session `name` under `sessions_dir/name/`, with its recording and HTML replay."""
+    t0 = time.perf_counter()
+    session = session_of(motions, ws.scene, name, problem)
+    folder = Path(sessions_dir) / check_name(name)
+    json_path = save_session(session, folder)
+    try:
+        data, html = record(ws, model, motions, drawings, test_lighting=test_lighting)
+        viser_path, html_path = folder / f"{name}.viser", folder / f"{name}.html"
+        _atomic_write(viser_path, data)
+        _atomic_write(html_path, html.encode("utf-8"))
+    except OSError as exc:
+        raise SessionError(f"{folder}: cannot write the recording ({exc.strerror or exc})") from exc
+    return ExportResult(json_path, viser_path, html_path, f"{name}.zip", bundle(folder, name),
+                        time.perf_counter() - t0)
+
+
+def bundle(folder: Path, name: str) -> bytes:
+    """The session folder's files of session `name` as a ZIP (flat member names)."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=3) as zf:
+        for path in sorted(folder.iterdir()):
+            if path.is_file() and path.name.startswith(f"{name}.") and _MEMBER.fullmatch(path.name):
+                zf.write(path, arcname=path.name)
+    return buf.getvalue()
+
+
+def list_sessions(sessions_dir: Path) -> list[str]:
+    """Names of saved sessions: folders `sessions_dir/<name>/` holding `<name>.json`."""
+    root = Path(sessions_dir)
+    if not root.is_dir():
+        return []
+    return sorted(p.name for p in root.iterdir() if p.is_dir() and (p / f"{p.name}.json").is_file())
+
+
+def session_json(sessions_dir: Path, name: str) -> Path:
+    return Path(sessions_dir) / check_name(name) / f"{name}.json"
+
+
+def load_motions(json_path: Path, ws) -> tuple[object, list[Motion]]:
+    """(Session, its motions) of a saved session; SessionError for anything wrong, including another scene."""
+    session = load_session(json_path, scene=ws.scene)
+    return session, motions_of(session, chart=ws.explicit.chart)
+
+
+def read_upload(filename: str, content: bytes, sessions_dir: Path) -> Path:
+    """Unpack an uploaded session ZIP into a fresh folder under `sessions_dir/uploads/`; the JSON's path."""
+    if len(content) > MAX_UPLOAD_BYTES:
+        raise SessionError(f"{filename}: {len(content)} bytes; refusing uploads over {MAX_UPLOAD_BYTES}")
+    if not zipfile.is_zipfile(io.BytesIO(content)):
+        raise SessionError(f"{filename}: not a ZIP archive; upload the .zip the workbench's Export downloads")
+    try:
+        with zipfile.ZipFile(io.BytesIO(content)) as zf:
+            infos = zf.infolist()
+            names = [i.filename for i in infos]
+            bad = [n for n in names if not _MEMBER.fullmatch(n)]
+            if bad or len(set(names)) != len(names):
+                raise SessionError(f"{filename}: unexpected members {bad[:5] or names[:5]}")
+            jsons = [n for n in names if n.endswith(".json")]
+            if len(jsons) != 1:
+                raise SessionError(f"{filename}: expected exactly one session .json, found {len(jsons)}")
+            name = jsons[0][:-5]
+            if any(not n.startswith(f"{name}.") for n in names):
+                raise SessionError(f"{filename}: every member must belong to session {name!r}")
+            if sum(i.file_size for i in infos) > MAX_UPLOAD_BYTES:
+                raise SessionError(f"{filename}: unpacks to more than {MAX_UPLOAD_BYTES} bytes")
+            folder = Path(sessions_dir) / "uploads" / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+            folder.mkdir(parents=True, exist_ok=False)
+            for info in infos:
+                with zf.open(info) as src:
+                    data = src.read(MAX_UPLOAD_BYTES + 1)
+                (folder / info.filename).write_bytes(data)
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
+        raise SessionError(f"{filename}: cannot unpack ({type(exc).__name__}: {exc})") from None
+    return folder / f"{name}.json"
+
+
+# ---------------------------------------------------------------------------------------------------- replay
+
+
+def client_index() -> Path:
+    """The replay viewer: static/viser-client/index.html, or viser's own client build if that is missing."""
+    built = STATIC_DIR / "viser-client" / "index.html"
+    if built.is_file():
+        return built
+    import viser
+
+    return Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
+
+
+def ensure_recording(json_path: Path) -> Path:
+    """The session's `.viser` recording beside its JSON, recorded now if missing (needs its scene file)."""
+    viser_path = json_path.with_suffix(".viser")
+    if viser_path.is_file():
+        return viser_path
+    from workbench.context import Workspace
+
+    from .scene_view import UrdfModel
+
+    session = load_session(json_path)
+    try:
+        ws = Workspace.load(session.scene_path)
+    except WorkbenchError as exc:
+        raise SessionError(f"{json_path}: no recording beside it and its scene cannot be loaded ({exc}); export "
+                           "it again from the workbench") from exc
+    session, motions = load_motions(json_path, ws)
+    if not motions:
+        raise SessionError(f"{json_path}: the session has no results to replay")
+    drawings = {m.label: prepare_drawing(ws, m) for m in motions}
+    model = UrdfModel.load(ws.scene.urdf_path, ws.scene.finger_opening)
+    from .server import test_lighting_requested
+
+    data, _ = record(ws, model, motions, drawings, test_lighting=test_lighting_requested())
+    _atomic_write(viser_path, data)
+    return viser_path
+
+
+class _ReplayHandler(http.server.BaseHTTPRequestHandler):
+    index: Path
+    recording: Path
+
+    def do_GET(self) -> None:
+        path = self.path.split("?", 1)[0]
+        rec = f"/recordings/{self.recording.name}"
+        if path == "/":
+            self.send_response(302)
+            self.send_header("Location", f"/viser-client/?playbackPath={quote(rec)}")
+            self.end_headers()
+        elif path in ("/viser-client/", "/viser-client/index.html"):
+            self._send(self.index.read_bytes(), "text/html; charset=utf-8")
+        elif path == rec:
+            self._send(self.recording.read_bytes(), "application/octet-stream")
+        else:
+            self.send_error(404)
+
+    def _send(self, data: bytes, content_type: str) -> None:
+        self.send_response(200)
+        self.send_header("Content-Type", content_type)
+        self.send_header("Content-Length", str(len(data)))
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
+        self.wfile.write(data)
+
+    def log_message(self, format: str, *args) -> None:
+        pass
+
+
+def replay(session_json: str, host: str = "127.0.0.1", port: int = 8000, *, block: bool = True):
+    """Serve the replay viewer for a saved session on `host:port` (loopback unless asked); print its URL.
+
+    Blocks until interrupted when `block`; otherwise returns the running ThreadingHTTPServer (call shutdown())."""
+    json_path = Path(session_json)
+    load_session(json_path)  # refuse a bad session before serving anything
+    recording = ensure_recording(json_path)
+    if not is_loopback(host):
+        print(f"warning: serving the replay on {host}, reachable from other machines", file=sys.stderr)
+    handler = type("ReplayHandler", (_ReplayHandler,), {"index": client_index(), "recording": recording})
+    try:
+        httpd = http.server.ThreadingHTTPServer((host, port), handler)
+    except OSError as exc:
+        raise WorkbenchError(f"cannot listen on {host}:{port} ({exc.strerror or exc}); pick another --port") from exc
+    httpd.daemon_threads = True
+    shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+    url = (f"http://{shown}:{httpd.server_address[1]}/viser-client/"
+           f"?playbackPath={quote('/recordings/' + recording.name)}")
+    print(f"replay of {json_path.name}: {url}", flush=True)
+    if not block:
+        threading.Thread(target=httpd.serve_forever, name="workbench-replay", daemon=True).start()
+        httpd.url = url
+        return httpd
+    try:
+        httpd.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        httpd.server_close()
+    return None

@@ -1,0 +1,170 @@
+"""Overlays of finished motions: the book's path as a line, the book's velocity ellipsoids under the motion's
+induced metric at points along it (one batched mesh per motion), and optional ghost arms at intermediate
+configurations. Everything lives under /overlays/{paths,ellipsoids,ghosts} so one flag hides a layer.
+
+`ellipsoid_instances` is pure numpy: E = J_Q G_Q^-1 J_Q^T (m^2 per unit induced length^2) gives per-instance
+rotations (eigenvectors, right-handed) and semi-axes sqrt(eigvals), scaled so the largest semi-axis of a motion
+is ELLIPSOID_MAX m: the shape and the relative size along the path are what the picture shows (metrics differ in
+units, so absolute sizes would not compare).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+import viser
+from viser.extras import ViserUrdf
+
+from .motions import Motion, Timeline, book_path, make_timeline
+from .scene_view import UrdfModel, wxyz_of
+
+ELLIPSOIDS_PER_PATH = 10
+ELLIPSOID_MAX = 0.05  # m: largest semi-axis drawn for a motion
+ELLIPSOID_MIN = 0.002  # m: thinnest semi-axis drawn, so a flat ellipsoid stays visible
+ELLIPSOID_OPACITY = 0.6
+PATH_THICKNESS = 0.006  # m
+GHOST_OPACITY = 0.28
+MAX_GHOSTS = 8
+
+
+def ellipsoid_points(motion: Motion, count: int = ELLIPSOIDS_PER_PATH) -> np.ndarray:
+    """Indices of the path's waypoints where ellipsoids are drawn (evenly spaced, both ends included)."""
+    n = len(motion.q)
+    return np.unique(np.linspace(0, n - 1, min(count, n)).round().astype(int))
+
+
+def ellipsoid_matrices(ws, motion: Motion, idx: np.ndarray) -> np.ndarray:
+    """Book velocity ellipsoids E (K, 3, 3) at waypoints `idx` under the motion's metric (call under the robot lock).
+
+    Euclidean and kinetic-energy ellipsoids are the same in both representations (Theorem 1), so they are computed
+    in the motion's own coordinates; flat needs chart parameters u."""
+    geo = ws.geometry(motion.representation, motion.metric)
+    return np.stack([geo.book_velocity_ellipsoid(motion.path[i]) for i in idx])
+
+
+def ellipsoid_instances(E: np.ndarray, max_axis: float = ELLIPSOID_MAX) -> tuple[np.ndarray, np.ndarray]:
+    """Per-instance wxyz (K, 4) and scales (K, 3) for unit spheres drawn as the ellipsoids E (K, 3, 3)."""
+    vals, vecs = np.linalg.eigh(0.5 * (E + np.swapaxes(E, 1, 2)))
+    axes = np.sqrt(np.clip(vals, 0.0, None))
+    top = float(axes.max()) if axes.size else 0.0
+    k = max_axis / top if top > 0 else 0.0
+    flip = np.linalg.det(vecs) < 0
+    vecs[flip, :, 0] *= -1.0
+    wxyz = np.stack([wxyz_of(R) for R in vecs])
+    return wxyz, np.maximum(axes * k, ELLIPSOID_MIN)
+
+
+@dataclass
+class Drawing:
+    """What the scene needs to show a motion: book path points (K, 3), ellipsoid centres (M, 3) and matrices
+    (M, 3, 3), and the playback timeline."""
+
+    book_points: np.ndarray
+    centres: np.ndarray
+    E: np.ndarray
+    timeline: Timeline
+
+
+def prepare_drawing(ws, motion: Motion) -> Drawing:
+    """Compute a motion's overlays and timeline (pinocchio work: call it under the app's robot lock)."""
+    idx = ellipsoid_points(motion)
+    centres = ws.robot.book_poses(motion.q[idx])[:, :3, 3]
+    return Drawing(book_path(ws.robot, motion), centres, ellipsoid_matrices(ws, motion, idx),
+                   make_timeline(ws.robot, motion))
+
+
+class Overlays:
+    def __init__(self, server: viser.ViserServer, ghost_model: UrdfModel | None = None) -> None:
+        self.server = server
+        api = server.scene
+        self.layers = {name: api.add_frame(f"/overlays/{name}", show_axes=False)
+                       for name in ("paths", "ellipsoids", "ghosts")}
+        self.layers["ghosts"].visible = False
+        self._ghost_model = ghost_model
+        self._ghosts: list[tuple[viser.FrameHandle, ViserUrdf, ViserUrdf]] = []
+        self._handles: dict[str, list] = {}
+        sphere = trimesh.creation.icosphere(subdivisions=2)
+        self._sphere = (np.asarray(sphere.vertices, dtype=np.float32), np.asarray(sphere.faces, dtype=np.uint32))
+        self._base = None
+
+    def set_bases(self, base_left: np.ndarray, base_right: np.ndarray) -> None:
+        self._base = (base_left, base_right)
+
+    # -------------------------------------------------------------------------------------------- motions
+    def add(self, motion: Motion, drawing: Drawing) -> None:
+        """Draw one motion: its book path and its velocity ellipsoids."""
+        self.remove(motion.label)
+        api, color = self.server.scene, np.array(motion.color, dtype=np.uint8)
+        pts, centres = drawing.book_points, drawing.centres
+        segs = np.stack([pts[:-1], pts[1:]], axis=1)
+        wxyz, scales = ellipsoid_instances(drawing.E)
+        n = len(centres)
+        with self.server.atomic():
+            line = api.add_line_segments(f"/overlays/paths/{motion.label}", segs, color, thickness=PATH_THICKNESS,
+                                         visible=motion.visible)
+            ell = api.add_batched_meshes_simple(
+                f"/overlays/ellipsoids/{motion.label}", self._sphere[0], self._sphere[1],
+                batched_wxyzs=wxyz, batched_positions=np.asarray(centres, dtype=float),
+                batched_scales=scales, batched_colors=np.tile(color, (n, 1)),
+                batched_opacities=np.full(n, ELLIPSOID_OPACITY), opacity=ELLIPSOID_OPACITY, cast_shadow=False,
+                receive_shadow=False, visible=motion.visible)
+        self._handles[motion.label] = [line, ell]
+
+    def set_visible(self, label: str, visible: bool) -> None:
+        for h in self._handles.get(label, ()):
+            h.visible = visible
+
+    def remove(self, label: str) -> None:
+        for h in self._handles.pop(label, ()):
+            h.remove()
+
+    def clear(self) -> None:
+        for label in list(self._handles):
+            self.remove(label)
+
+    def handles(self, label: str) -> list:
+        return list(self._handles.get(label, ()))
+
+    def set_layer(self, name: str, visible: bool) -> None:
+        self.layers[name].visible = visible
+
+    # --------------------------------------------------------------------------------------------- ghosts
+    def show_ghosts(self, motion: Motion | None, count: int) -> None:
+        """Ghost arms at `count` intermediate configurations of `motion` (None hides them), in its colour."""
+        if motion is None or count <= 0 or self._ghost_model is None or self._base is None:
+            for frame, _, _ in self._ghosts:
+                frame.visible = False
+            return
+        count = min(count, MAX_GHOSTS)
+        while len(self._ghosts) < count:
+            self._ghosts.append(self._new_ghost(len(self._ghosts)))
+        fractions = np.arange(1, count + 1) / (count + 1)
+        idx = (fractions * (len(motion.q) - 1)).round().astype(int)
+        model = self._ghost_model
+        color = motion.color
+        with model.lock, self.server.atomic():
+            for k, (frame, left, right) in enumerate(self._ghosts):
+                frame.visible = k < count
+                if k >= count:
+                    continue
+                q = motion.q[idx[k]]
+                left.update_cfg(model.cfg(q[:7]))
+                right.update_cfg(model.cfg(q[7:]))
+                for robot in (left, right):
+                    for mesh in robot._meshes:
+                        if hasattr(mesh, "color"):
+                            mesh.color = color
+
+    def _new_ghost(self, k: int):
+        api, model = self.server.scene, self._ghost_model
+        frame = api.add_frame(f"/overlays/ghosts/g{k}", show_axes=False)
+        robots = []
+        for side, base in zip(("left", "right"), self._base, strict=True):
+            name = f"/overlays/ghosts/g{k}/{side}"
+            api.add_frame(name, show_axes=False, position=base[:3, 3], wxyz=wxyz_of(base[:3, :3]))
+            robots.append(ViserUrdf(self.server, model.urdf, root_node_name=name, load_meshes=False,
+                                    load_collision_meshes=True,
+                                    collision_mesh_color_override=(0.5, 0.5, 0.5, GHOST_OPACITY)))
+        return frame, robots[0], robots[1]

@@ -1,0 +1,198 @@
+"""The GUI panel: every control, and callbacks that hand the work to the App (controller). Nothing here plans.
+
+Each callback is wrapped so that an exception becomes a notification and a status line, never a dead server.
+Callbacks run on viser's thread pool (browser events) or in the calling thread (a handle's value set from Python,
+with `event.client` None), so they only read the controls and call one App method.
+"""
+
+from __future__ import annotations
+
+import time
+import traceback
+from collections.abc import Callable
+
+import viser
+
+from workbench.errors import WorkbenchError
+from workbench.scene import COMPARTMENTS
+
+from . import smoothing
+from .motions import METRIC_COLORS
+
+EXPLICIT_METRICS = ("euclidean", "kinetic", "flat")
+IMPLICIT_METRICS = ("euclidean", "kinetic")
+NO_MOTION = "(none)"
+
+
+class Panel:
+    def __init__(self, server: viser.ViserServer, app) -> None:
+        self.server, self.app = server, app
+        gui = server.gui
+        gui.configure_theme(control_width="large", show_share_button=False)
+        gui.set_panel_label("Induced-metric workbench")
+        self.progress = gui.add_progress_bar(0.0, animated=False, color="blue")
+        self.status = gui.add_markdown("Ready. Pick a problem and press **Plan**.")
+        tabs = gui.add_tab_group()
+        self.tabs = tabs
+        with tabs.add_tab("Plan", icon=viser.Icon.ROUTE):
+            self.start = gui.add_dropdown("Start", COMPARTMENTS, initial_value="B")
+            self.goal = gui.add_dropdown("Goal", COMPARTMENTS, initial_value="T")
+            self.representation = gui.add_dropdown("Representation", ("explicit", "implicit"),
+                                                   initial_value="explicit")
+            self.metric = gui.add_dropdown("Metric", EXPLICIT_METRICS, initial_value="euclidean",
+                                           hint="flat is the identity in the explicit chart's parameters u")
+            self.budget = gui.add_number("Budget (s)", 5.0, min=0.1, max=3600.0, step=0.1)
+            self.seed = gui.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
+            self.smoothing = gui.add_checkbox("Smoothing", False, hint="convex-relaxation smoother after planning")
+            self.plan_button = gui.add_button("Plan", color="blue", icon=viser.Icon.PLAYER_PLAY)
+            self.compare_button = gui.add_button("Compare metrics", icon=viser.Icon.CHART_LINE,
+                                                 hint="plan every metric for this problem and overlay them")
+            self.cancel_button = gui.add_button("Cancel", color="red", icon=viser.Icon.PLAYER_STOP, disabled=True)
+            self.table = gui.add_html(app.table_html())
+        with tabs.add_tab("Show", icon=viser.Icon.EYE):
+            self.show_paths = gui.add_checkbox("Book paths", True)
+            self.show_ellipsoids = gui.add_checkbox("Velocity ellipsoids", True,
+                                                    hint="the book's velocity ellipsoid under the induced metric")
+            self.show_ghosts = gui.add_checkbox("Ghost arms", False, hint="arms at intermediate configurations of "
+                                                                          "the motion selected for playback")
+            self.ghost_count = gui.add_slider("Ghosts", 1, 8, 1, 4)
+            legend = " ".join(f"<span style='color:rgb{c}'>■</span> {m}" for m, c in METRIC_COLORS.items())
+            gui.add_html(f"<div style='font-size:0.8em'>{legend}</div>")
+            self.motions_folder = gui.add_folder("Motions")
+            self.clear_button = gui.add_button("Clear results", icon=viser.Icon.TRASH)
+        with tabs.add_tab("Playback", icon=viser.Icon.PLAYER_TRACK_NEXT):
+            self.play_motion = gui.add_dropdown("Motion", (NO_MOTION,), initial_value=NO_MOTION)
+            self.play_controls = gui.add_button_group("Playback", ("Play", "Pause", "Restart"))
+            self.time = gui.add_slider("Time (s)", 0.0, 1.0, 0.01, 0.0)
+            self.speed = gui.add_slider("Speed", 0.1, 4.0, 0.1, 1.0)
+            self.loop = gui.add_checkbox("Loop", True)
+            self.play_status = gui.add_markdown("No motion selected.")
+        with tabs.add_tab("Session", icon=viser.Icon.DEVICE_FLOPPY):
+            self.session_name = gui.add_text("Session name", time.strftime("session-%Y%m%d-%H%M%S"))
+            self.export_button = gui.add_button("Export", icon=viser.Icon.DOWNLOAD,
+                                                hint="save under sessions/, record a replay, download a ZIP")
+            self.saved = gui.add_dropdown("Saved sessions", (NO_MOTION,), initial_value=NO_MOTION)
+            self.refresh_button = gui.add_button("Refresh list", icon=viser.Icon.REFRESH)
+            self.load_button = gui.add_button("Load", icon=viser.Icon.FOLDER_OPEN)
+            self.upload = gui.add_upload_button("Upload session (.zip)", icon=viser.Icon.UPLOAD, mime_type=".zip")
+        self.visibility: dict[str, viser.GuiCheckboxHandle] = {}
+        self._wire()
+
+    # ----------------------------------------------------------------------------------------------- wiring
+    def _guard(self, fn: Callable[[viser.GuiEvent], None]) -> Callable[[viser.GuiEvent], None]:
+        def handler(event: viser.GuiEvent) -> None:
+            try:
+                fn(event)
+            except WorkbenchError as exc:
+                self.app.error(str(exc), event.client)
+            except Exception as exc:
+                traceback.print_exc()
+                self.app.error(f"internal error: {type(exc).__name__}: {exc}", event.client)
+        return handler
+
+    def _wire(self) -> None:
+        app, g = self.app, self._guard
+        self.plan_button.on_click(g(lambda e: app.plan(e.client)))
+        self.compare_button.on_click(g(lambda e: app.compare(e.client)))
+        self.cancel_button.on_click(g(lambda e: app.cancel(e.client)))
+        self.representation.on_update(g(self._on_representation))
+        self.start.on_update(g(lambda e: app.problem_changed(e.client)))
+        self.goal.on_update(g(lambda e: app.problem_changed(e.client)))
+        self.smoothing.on_update(g(self._on_smoothing))
+        self.show_paths.on_update(g(lambda e: app.overlays.set_layer("paths", self.show_paths.value)))
+        self.show_ellipsoids.on_update(g(lambda e: app.overlays.set_layer("ellipsoids",
+                                                                         self.show_ellipsoids.value)))
+        self.show_ghosts.on_update(g(lambda e: app.update_ghosts()))
+        self.ghost_count.on_update(g(lambda e: app.update_ghosts()))
+        self.clear_button.on_click(g(lambda e: app.clear(e.client)))
+        self.play_motion.on_update(g(lambda e: app.select_playback(self.play_motion.value)))
+        self.play_controls.on_click(g(self._on_play_controls))
+        self.time.on_update(g(self._on_time))
+        self.speed.on_update(g(lambda e: setattr(app.playback, "speed", float(self.speed.value))))
+        self.loop.on_update(g(lambda e: setattr(app.playback, "loop", bool(self.loop.value))))
+        self.export_button.on_click(g(lambda e: app.export(e.client)))
+        self.refresh_button.on_click(g(lambda e: self.refresh_sessions()))
+        self.load_button.on_click(g(lambda e: app.load_saved(self.saved.value, e.client)))
+        self.upload.on_upload(g(lambda e: app.load_upload(e.target.value.name, e.target.value.content, e.client)))
+
+    def _on_representation(self, event: viser.GuiEvent) -> None:
+        if self.representation.value == "implicit":
+            if self.metric.value == "flat":
+                self.metric.value = "euclidean"
+                self.app.notify("Metric changed", "flat lives in the explicit chart's parameters; using Euclidean "
+                                "for the implicit representation", "yellow", event.client)
+            self.metric.options = IMPLICIT_METRICS
+        else:
+            self.metric.options = EXPLICIT_METRICS
+
+    def _on_smoothing(self, event: viser.GuiEvent) -> None:
+        if self.smoothing.value and not smoothing.available():
+            self.app.notify("Smoothing", f"{smoothing.UNAVAILABLE}: plans will run without it", "yellow",
+                            event.client)
+
+    def _on_play_controls(self, event: viser.GuiEvent) -> None:
+        choice = self.play_controls.value
+        pb = self.app.playback
+        if choice == "Play":
+            pb.play()
+        elif choice == "Pause":
+            pb.pause()
+        else:
+            pb.seek(0.0)
+            pb.play()
+        self.app.update_play_status()
+
+    def _on_time(self, event: viser.GuiEvent) -> None:
+        pb = self.app.playback
+        if pb.in_playback_thread():
+            return
+        pb.seek(float(self.time.value))
+        self.app.update_play_status()
+
+    # ------------------------------------------------------------------------------------------- read/update
+    def problem(self) -> dict:
+        return {"start": self.start.value, "goal": self.goal.value, "representation": self.representation.value,
+                "metric": self.metric.value, "budget": float(self.budget.value), "seed": int(self.seed.value),
+                "smooth": bool(self.smoothing.value)}
+
+    def set_problem(self, start: str, goal: str, representation: str, metric: str) -> None:
+        self.start.value, self.goal.value = start, goal
+        self.representation.value = representation
+        self.metric.value = metric
+
+    def set_busy(self, busy: bool) -> None:
+        self.plan_button.disabled = busy
+        self.compare_button.disabled = busy
+        self.cancel_button.disabled = not busy
+        self.load_button.disabled = busy
+
+    def add_motion(self, motion) -> None:
+        r, g, b = motion.color
+        with self.motions_folder:
+            cb = self.server.gui.add_checkbox(f"{motion.label}", motion.visible,
+                                              hint=f"{motion.title}; colour rgb({r},{g},{b})")
+        cb.on_update(self._guard(lambda e, label=motion.label: self.app.set_visible(label, bool(e.target.value))))
+        self.visibility[motion.label] = cb
+
+    def remove_motion(self, label: str) -> None:
+        cb = self.visibility.pop(label, None)
+        if cb is not None:
+            cb.remove()
+
+    def set_motion_options(self, labels: list[str], selected: str | None) -> None:
+        options = tuple(labels) or (NO_MOTION,)
+        self.play_motion.options = options
+        value = selected if selected in options else options[-1]
+        if self.play_motion.value != value:
+            self.play_motion.value = value
+
+    def set_duration(self, duration: float) -> None:
+        self.time.value = 0.0
+        self.time.max = max(round(duration, 2), 0.01)
+
+    def refresh_sessions(self, select: str | None = None) -> list[str]:
+        names = self.app.saved_sessions()
+        options = tuple(names) or (NO_MOTION,)
+        self.saved.options = options
+        self.saved.value = select if select in options else options[0]
+        return names

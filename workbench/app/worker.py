@@ -1,0 +1,202 @@
+"""Plan -> smooth -> retime in one spawned worker process, with the progress, cancellation and crash isolation of
+`workbench.jobs.Job` (this module reuses its message protocol and only swaps the process target).
+
+The server never runs planning, smoothing or retiming itself: a `PipelineJob` returns a `PipelineOutput` of plain
+arrays, which the app turns into a `Motion`.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from workbench.jobs import _BLAS_ENV, Job
+
+
+@dataclass
+class PipelineOutput:
+    """What a pipeline worker returns. `path` (N, dim) planning coordinates and `q` (N, 14) are the final path
+    (smoothed if `smoothed`); `trajectory` is (t, q, dq, ddq) of the retimed motion, or None when retiming failed
+    (then `notes` says why). `timings`: seconds per stage (plan, postprocess, smooth, retime, first_solution)."""
+
+    outcome: Any
+    path: np.ndarray
+    q: np.ndarray
+    lengths: dict[str, float]
+    timings: dict[str, float]
+    smoothed: bool = False
+    trajectory: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+def run_pipeline(request, smooth: bool, progress=None, cancel=None, ws=None) -> PipelineOutput:
+    """Plan `request`; if it succeeded: optionally smooth, then retime. In-process (the worker calls this)."""
+    from workbench.context import Workspace
+    from workbench.errors import WorkbenchError
+    from workbench.planning.pipeline import plan
+    from workbench.planning.postprocess import measure_lengths
+    from workbench.planning.verify import verify_path
+    from workbench.timing import retime
+
+    from . import smoothing
+
+    ws = ws or Workspace.load(request.scene_path)
+    outcome = plan(request, ws=ws, progress=progress, cancel=cancel)
+    first = outcome.first_solution_time
+    timings = {"plan": float(outcome.planning_time), "postprocess": float(outcome.postprocess_time),
+               **({"first_solution": float(first)} if np.isfinite(first) else {})}
+    out = PipelineOutput(outcome, outcome.path, outcome.configurations, dict(outcome.lengths), timings)
+    if not outcome.success or (cancel and cancel()):
+        return out
+    if smooth:
+        if progress:
+            progress({"stage": "smoothing", "best_cost": outcome.cost, "iterations": outcome.iterations,
+                      "elapsed": outcome.planning_time})
+        t0 = time.perf_counter()
+        try:
+            path = smoothing.smooth_path(ws, request.representation, request.metric, outcome.path)
+            check = verify_path(ws, request.representation, path)
+            if not check.valid:
+                out.notes.append(f"smoothed path rejected ({check.failure}); kept the planner's path")
+            else:
+                space_q = (np.array([ws.explicit.phi(u) for u in path]) if request.representation == "explicit"
+                           else path)
+                out.path, out.q, out.smoothed = path, space_q, True
+                out.lengths = measure_lengths(ws, request.representation, path)
+        except ImportError:
+            out.notes.append(f"{smoothing.UNAVAILABLE}; planned without smoothing")
+        except (WorkbenchError, ValueError, ArithmeticError) as exc:
+            out.notes.append(f"smoothing failed ({exc}); kept the planner's path")
+        out.timings["smooth"] = time.perf_counter() - t0
+    if progress:
+        progress({"stage": "retiming", "best_cost": outcome.cost, "iterations": outcome.iterations,
+                  "elapsed": outcome.planning_time})
+    t0 = time.perf_counter()
+    try:
+        traj = retime(out.q, ws.robot.limits)
+        out.trajectory = (traj.t, traj.q, traj.dq, traj.ddq)
+    except WorkbenchError as exc:
+        out.notes.append(f"retiming failed ({exc}); playback uses the geometric path")
+    out.timings["retime"] = time.perf_counter() - t0
+    return out
+
+
+def _pipeline_worker(request, smooth, messages, cancel_event) -> None:
+    for key in _BLAS_ENV:
+        os.environ[key] = "1"
+    from workbench.errors import WorkbenchError
+
+    def progress(info: dict) -> None:
+        messages.put(("progress", info))
+
+    try:
+        messages.put(("result", run_pipeline(request, smooth, progress=progress, cancel=cancel_event.is_set)))
+    except WorkbenchError as exc:
+        messages.put(("error", str(exc)))
+    except Exception as exc:  # a bug in the worker must reach the caller as a message, not a hang
+        messages.put(("error", f"worker failed: {type(exc).__name__}: {exc}"))
+
+
+def _warm_worker(scene_path, requests, messages, cancel_event) -> None:
+    """Import everything and load the workspace, then wait for one (request, smooth) and run it."""
+    for key in _BLAS_ENV:
+        os.environ[key] = "1"
+    from workbench.context import Workspace
+    from workbench.errors import WorkbenchError
+
+    try:
+        ws = Workspace.load(scene_path)
+        ws.collision, ws.explicit, ws.implicit  # noqa: B018 - build the cached models now, not on the clock
+    except Exception:
+        ws = None  # the request will load (and report) the scene itself
+    item = requests.get()
+    if item is None:
+        return
+    request, smooth = item
+
+    def progress(info: dict) -> None:
+        messages.put(("progress", info))
+
+    same = ws is not None and request.scene_path is not None and \
+        os.path.realpath(request.scene_path) == os.path.realpath(str(ws.scene.path))
+    try:
+        out = run_pipeline(request, smooth, progress=progress, cancel=cancel_event.is_set, ws=ws if same else None)
+        messages.put(("result", out))
+    except WorkbenchError as exc:
+        messages.put(("error", str(exc)))
+    except Exception as exc:
+        messages.put(("error", f"worker failed: {type(exc).__name__}: {exc}"))
+
+
+class PipelineJob(Job):
+    """A `Job` whose worker runs plan -> (smooth) -> retime; `poll()` results carry a PipelineOutput."""
+
+    def __init__(self, request, smooth: bool = False) -> None:
+        super().__init__(request)
+        self.smooth = smooth
+        ctx = mp.get_context("spawn")
+        self._process = ctx.Process(target=_pipeline_worker, args=(request, smooth, self._messages, self._cancel),
+                                    daemon=True)
+
+
+class WarmPipelineJob(Job):
+    """A pipeline worker started ahead of time: it imports and loads the scene while the user is still choosing, so
+    a Plan click skips the 2-4 s of process start-up. `assign` gives it its one request; `discard` ends it unused."""
+
+    def __init__(self, scene_path: str | None) -> None:
+        super().__init__(None)
+        ctx = mp.get_context("spawn")
+        self._requests = ctx.Queue()
+        self._process = ctx.Process(target=_warm_worker, args=(scene_path, self._requests, self._messages,
+                                                               self._cancel), daemon=True)
+        self._process.start()
+        self.smooth = False
+
+    def alive(self) -> bool:
+        return self._process.is_alive()
+
+    def assign(self, request, smooth: bool = False) -> WarmPipelineJob:
+        self.request, self.smooth = request, smooth
+        self._requests.put((request, smooth))
+        return self
+
+    def start(self) -> WarmPipelineJob:
+        self.started_at = time.monotonic()
+        return self
+
+    def discard(self) -> None:
+        if self._process.is_alive():
+            self._requests.put(None)
+            self._process.join(timeout=2.0)
+        self.kill()
+
+
+class WorkerPool:
+    """At most one warm worker, for requests on `scene_path`; other requests get a fresh PipelineJob."""
+
+    def __init__(self, scene_path: str | None) -> None:
+        self.scene_path = scene_path
+        self._warm: WarmPipelineJob | None = None
+        self.refill()
+
+    def refill(self) -> None:
+        if self._warm is None or not self._warm.alive():
+            self._warm = WarmPipelineJob(self.scene_path)
+
+    def take(self, request, smooth: bool = False) -> Job:
+        warm, self._warm = self._warm, None
+        if warm is not None and warm.alive() and request.scene_path == self.scene_path:
+            return warm.assign(request, smooth)
+        if warm is not None:
+            warm.discard()
+        return PipelineJob(request, smooth)
+
+    def close(self) -> None:
+        if self._warm is not None:
+            self._warm.discard()
+            self._warm = None
