@@ -230,6 +230,20 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return run(args.path)
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    from workbench.app.server import serve
+
+    serve(args.scene, args.host, args.port)
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from workbench.app.export import replay
+
+    replay(args.session, args.host, args.port)
+    return 0
+
+
 def cmd_scene_resolve(args: argparse.Namespace) -> int:
     from workbench.resolve import resolve_scene
     from workbench.scene import load_scene, write_resolved
@@ -316,6 +330,16 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--out", help="output folder (results.jsonl is resumed on rerun)")
     bs.add_argument("--json", help="write the summary as JSON to this file")
     bs.set_defaults(func=cmd_bench_smoothing)
+
+    sv = sub.add_parser("serve", help="the browser workbench (binds to loopback unless --host says otherwise)")
+    sv.add_argument("--host", default="127.0.0.1")
+    sv.add_argument("--port", type=int, default=8080)
+    sv.set_defaults(func=cmd_serve)
+    rp = sub.add_parser("replay", help="serve a saved session's recording in viser's replay viewer on loopback")
+    rp.add_argument("session", help="session JSON file")
+    rp.add_argument("--host", default="127.0.0.1")
+    rp.add_argument("--port", type=int, default=8081)
+    rp.set_defaults(func=cmd_replay)
 
     sm = sub.add_parser("smooth", help="SCP-smooth a session's planned motion under its metric and retime it")
     sm.add_argument("session", help="session JSON file (rewritten in place, atomically)")
