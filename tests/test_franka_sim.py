@@ -36,8 +36,8 @@ REPO = Path(__file__).resolve().parent.parent
 VENV = Path(os.environ.get("FRANKA_SIM_VENV", REPO / ".venv-franka-sim"))
 RUNNER = REPO / "tests" / "franka_sim" / "stream.py"
 FR3_SCENE = REPO / "scenes" / "bimanual_shelf_fr3.toml"
-SEEDS = {"flat": 2, "euclidean": 3, "kinetic": 0}  # B->T explicit, max_iterations ITERATIONS: valid paths
-ITERATIONS = 3000
+SEEDS = {"flat": 0, "euclidean": 0, "kinetic": 0}  # B->T explicit, max_iterations ITERATIONS: valid paths
+ITERATIONS = 10000
 SIM_SAFETY = 0.6
 SIM_RATE_SHARE = 0.5
 RUNNER_TIMEOUT = 240.0
@@ -60,7 +60,8 @@ def venv_python() -> Path:
 
 
 def plan_bt(ws: Workspace, metric: str):
-    """The B->T plan for `metric`: its listed seed first, then others, each capped at ITERATIONS iterations."""
+    """The B->T plan for `metric`: its listed seed first, then others, each capped at ITERATIONS iterations. The
+    FR3 scene plans with a 60 mm margin between links of one arm, clear of franka-sim's 50 mm self-collision reflex."""
     for seed in dict.fromkeys([SEEDS[metric], *range(8)]):
         out = plan(PlanRequest("B", "T", "explicit", metric, budget=600, seed=seed, max_iterations=ITERATIONS,
                                scene_path=str(FR3_SCENE)), ws)
@@ -145,7 +146,11 @@ def test_both_arms_run_the_export_to_the_end(sim, metric):
 def test_broken_export_is_rejected_offline_and_by_libfranka(sim):
     violations = export.validate(sim["exports"]["broken"]).violations
     assert any(v.startswith("left arm joint 4: acceleration reaches") for v in violations), violations
-    assert any(v.startswith("right arm joint") and "velocity reaches" in v for v in violations), violations
+    # the right arm at twice the speed: 2x velocity, 4x acceleration, 8x jerk; which limit breaks first depends on
+    # how close the retimed motion runs to each
+    assert any(v.startswith("right arm joint") and any(f"{kind} reaches" in v for kind in ("velocity", "acceleration",
+                                                                                             "jerk"))
+               for v in violations), violations
     left, right = sim["verdicts"][("broken", "left")], sim["verdicts"][("broken", "right")]
     assert not left["ok"] and "joint_motion_generator_velocity_discontinuity" in left["error"], left
     assert "ControlException: libfranka: Move command aborted: motion aborted by reflex!" in left["error"]

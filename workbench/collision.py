@@ -69,13 +69,20 @@ class CollisionChecker:
             gm.addCollisionPair(pin.CollisionPair(a, b))
         self.data = self.model.createData()
         self.geom_data = pin.GeometryData(gm)
-        for req in self.geom_data.collisionRequests:
-            req.security_margin = self.margin
+        # links of one arm keep the scene's self-collision margin (e.g. the FR3 controller's 50 mm reflex volumes)
+        self_margin = scene.self_collision_margin if margin is None else margin
+        for (a, b), req in zip(self.pairs, self.geom_data.collisionRequests, strict=True):
+            same_arm = self._side(a) is not None and self._side(a) == self._side(b)
+            req.security_margin = max(self.margin, self_margin) if same_arm else self.margin
             req.num_max_contacts = 1
         self.names = [go.name for go in gm.geometryObjects]
         # coal's dynamic AABB tree (inflated by the margin) prunes far pairs before GJK; pinocchio's callback keeps
         # only our pairs. Measured 16 us against 126 us for the plain loop over all 557 pairs.
         self._broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, gm, self.geom_data)
+
+    def _side(self, index: int) -> str | None:
+        name = self.geom_model.geometryObjects[index].name
+        return name.split("_", 1)[0] if name.startswith(SIDES) else None
 
     def _pairs(self, srdf_path) -> list[tuple[int, int]]:
         names = [go.name for go in self.geom_model.geometryObjects]

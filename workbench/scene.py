@@ -102,6 +102,7 @@ class Scene:
     branch_wrist: int
     singularity_margin: float
     collision_margin: float
+    self_collision_margin: float
     shelf: tuple[Box, ...]
     compartments: dict[str, Compartment] = field(default_factory=dict)
 
@@ -262,8 +263,9 @@ def _parse(path: Path, data: dict[str, Any]) -> Scene:
     sing = chart.number("singularity_margin", 0.0, 0.5)
 
     collision = top.table("collision")
-    collision.unknown({"margin"})
+    collision.unknown({"margin", "self_margin"})
     margin = collision.number("margin", 0.0, 0.1)
+    self_margin = collision.number("self_margin", 0.0, 0.2, default=0.0)
 
     shelf = top.table("shelf")
     shelf.unknown({"boxes"})
@@ -298,7 +300,8 @@ def _parse(path: Path, data: dict[str, Any]) -> Scene:
         path=path, name=name, robot_model=model, urdf_path=urdf_path, finger_opening=finger,
         base_left=bases[0], base_right=bases[1], book_size=size, book_mass=mass, book_inertia=inertia,
         tcp_left_in_book=tcp["left"], tcp_right_in_book=tcp["right"], branch_shoulder=shoulder,
-        branch_wrist=wrist, singularity_margin=sing, collision_margin=margin, shelf=tuple(boxes),
+        branch_wrist=wrist, singularity_margin=sing, collision_margin=margin, self_collision_margin=self_margin,
+        shelf=tuple(boxes),
         compartments=compartments,
     )
 
