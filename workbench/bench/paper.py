@@ -269,7 +269,8 @@ def plot(records: list[dict], out_dir: Path) -> list[Path]:
         ax.set_title(problem)
         ax.set_xlabel("time (s)")
         ax.set_ylabel("best cost (planning metric)")
-    axes[0, 0].legend(fontsize=7)
+    if axes[0, 0].get_legend_handles_labels()[0]:
+        axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
     for ext in ("png", "svg"):
         path = out_dir / f"anytime.{ext}"
