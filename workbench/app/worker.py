@@ -38,6 +38,7 @@ def run_pipeline(request, smooth: bool, progress=None, cancel=None, ws=None) -> 
     """Plan `request`; if it succeeded: optionally smooth, then retime. In-process (the worker calls this)."""
     from workbench.context import Workspace
     from workbench.errors import WorkbenchError
+    from workbench.motion import configurations, dense_configurations
     from workbench.planning.pipeline import plan
     from workbench.planning.postprocess import measure_lengths
     from workbench.planning.verify import verify_path
@@ -64,9 +65,7 @@ def run_pipeline(request, smooth: bool, progress=None, cancel=None, ws=None) -> 
             if not check.valid:
                 out.notes.append(f"smoothed path rejected ({check.failure}); kept the planner's path")
             else:
-                space_q = (np.array([ws.explicit.phi(u) for u in path]) if request.representation == "explicit"
-                           else path)
-                out.path, out.q, out.smoothed = path, space_q, True
+                out.path, out.q, out.smoothed = path, configurations(ws, request.representation, path), True
                 out.lengths = measure_lengths(ws, request.representation, path)
         except ImportError:
             out.notes.append(f"{smoothing.UNAVAILABLE}; planned without smoothing")
@@ -78,7 +77,7 @@ def run_pipeline(request, smooth: bool, progress=None, cancel=None, ws=None) -> 
                   "elapsed": outcome.planning_time})
     t0 = time.perf_counter()
     try:
-        traj = retime(out.q, ws.robot.limits)
+        traj = retime(dense_configurations(ws, request.representation, out.path), ws.robot.limits)
         out.trajectory = (traj.t, traj.q, traj.dq, traj.ddq)
     except WorkbenchError as exc:
         out.notes.append(f"retiming failed ({exc}); playback uses the geometric path")

@@ -271,12 +271,7 @@ def plot(records: list[dict], out_dir: Path) -> list[Path]:
         ax.set_ylabel("best cost (planning metric)")
     if axes[0, 0].get_legend_handles_labels()[0]:
         axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
-    for ext in ("png", "svg"):
-        path = out_dir / f"anytime.{ext}"
-        fig.savefig(path, dpi=110)
-        written.append(path)
-    plt.close(fig)
+    written += _save(fig, out_dir, "anytime")
     fig, axes = plt.subplots(2, 1, figsize=(13, 7))
     for ax, measure in zip(axes, ("euclidean", "kinetic"), strict=True):
         data, labels = [], []
@@ -289,13 +284,20 @@ def plot(records: list[dict], out_dir: Path) -> list[Path]:
         ax.boxplot(data, tick_labels=labels)
         ax.tick_params(axis="x", labelsize=5, rotation=90)
         ax.set_ylabel(f"induced {measure} length")
-    fig.tight_layout()
-    for ext in ("png", "svg"):
-        path = out_dir / f"lengths.{ext}"
-        fig.savefig(path, dpi=110)
-        written.append(path)
-    plt.close(fig)
+    written += _save(fig, out_dir, "lengths")
     return written
+
+
+def _save(fig, out_dir: Path, stem: str) -> list[Path]:
+    """Write a figure as PNG and SVG and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    paths = [out_dir / f"{stem}.{ext}" for ext in ("png", "svg")]
+    for path in paths:
+        fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return paths
 
 
 def report(out_dir: Path, records: list[dict]) -> str:
