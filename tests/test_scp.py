@@ -7,12 +7,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from workbench.clearance import SUPPORT, WITNESS, ClearanceModel
 from workbench.geometry.metrics import Euclidean, KineticEnergy
 from workbench.planning.pipeline import PlanRequest, plan
 from workbench.planning.verify import H_TOLERANCE, verify_path
 from workbench.smoothing import SCPSettings, smooth_explicit, smooth_implicit
 from workbench.smoothing.bspline import arclength_parameter, basis_matrix, clamped_knots
-from workbench.smoothing.clearance import SUPPORT, WITNESS, ClearanceModel
 from workbench.smoothing.scp import _ExplicitProblem, singularity_and_gradient
 
 

@@ -160,7 +160,7 @@ def cmd_bench_planning(args: argparse.Namespace) -> int:
 
     results = Path(args.results or f"bench-planning-{args.trials}x{args.budget:g}s.jsonl")
     records = planning.run(args.trials, args.budget, results, workers=args.workers, peers=not args.no_peers,
-                           progress=progress)
+                           progress=progress, planners_from=args.planners_from)
     bar.close()
     summary = planning.aggregate(records)
     print(planning.format_tables(summary))
@@ -214,6 +214,20 @@ def cmd_bench_smoothing(args: argparse.Namespace) -> int:
     print(paper.format_markdown(paper.aggregate(records)))
     print("median solve time per objective (s): " + ", ".join(
         f"{o} {v:.2f}" if v is not None else f"{o} -" for o, v in summary["median_solve_s"].items()))
+    _write_json(args.json, summary)
+    return 0
+
+
+def cmd_bench_scaling(args: argparse.Namespace) -> int:
+    from workbench.bench import scaling
+
+    executors = ("local", "ray") if args.executor == "both" else (args.executor,)
+
+    def progress(executor: str, workers: int, wall: float) -> None:
+        print(f"{executor} with {workers} worker(s): {wall:.1f} s", file=sys.stderr, flush=True)
+
+    summary = scaling.measure((1, args.workers), executors, args.tasks, args.max_iterations, progress=progress)
+    print(scaling.format_table(summary))
     _write_json(args.json, summary)
     return 0
 
@@ -312,6 +326,9 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--no-peers", action="store_true", help="skip the OMPL peers")
     bp.add_argument("--json", help="write results (and every trial record) as JSON to this file")
     bp.add_argument("--results", help="JSON-lines file of finished trials (resumed on rerun)")
+    bp.add_argument("--planners-from", metavar="DIR",
+                    help="take the five variants' runs from a `bench paper` output directory (same pipeline) and "
+                         "run only the OMPL peers here")
     bp.set_defaults(func=cmd_bench_planning)
 
     bpp = bench.add_parser("paper", help="the paper's Tables I-IV as a resumable sweep")
@@ -330,6 +347,14 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--out", help="output folder (results.jsonl is resumed on rerun)")
     bs.add_argument("--json", help="write the summary as JSON to this file")
     bs.set_defaults(func=cmd_bench_smoothing)
+
+    bsc = bench.add_parser("scaling", help="wall time of a fixed sweep with 1 and N workers, local and Ray")
+    bsc.add_argument("--workers", type=int, default=2, help="the larger worker count (default 2)")
+    bsc.add_argument("--tasks", type=int, default=6, help="paper trials in the fixed sweep")
+    bsc.add_argument("--max-iterations", type=int, default=4000, help="the planner's iteration cap per trial")
+    bsc.add_argument("--executor", choices=["local", "ray", "both"], default="both")
+    bsc.add_argument("--json", help="write the measurement as JSON to this file")
+    bsc.set_defaults(func=cmd_bench_scaling)
 
     sv = sub.add_parser("serve", help="the browser workbench (binds to loopback unless --host says otherwise)")
     sv.add_argument("--host", default="127.0.0.1")

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench.bench.sweep import run_sweep
+from workbench.errors import WorkbenchError
 from workbench.scene import PROBLEMS
 
 VARIANTS = ("implicit-euclidean", "implicit-kinetic", "explicit-flat", "explicit-euclidean", "explicit-kinetic")
@@ -41,7 +42,6 @@ def run_trial(trial: Trial) -> dict:
     for key in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[key] = "1"
     from workbench.context import Workspace
-    from workbench.errors import WorkbenchError
 
     start, goal = trial.problem.split("->")
     ws = Workspace.load()
@@ -86,9 +86,24 @@ def _num(x: float) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
 
 
-def trials(n: int, budget: float, peers: bool) -> list[Trial]:
-    names = list(VARIANTS) + ([f"ompl-{p}" for p in PEERS] if peers else [])
+def trials(n: int, budget: float, peers: bool, variants: bool = True) -> list[Trial]:
+    names = (list(VARIANTS) if variants else []) + ([f"ompl-{p}" for p in PEERS] if peers else [])
     return [Trial(v, f"{a}->{b}", seed, budget) for v in names for a, b in PROBLEMS for seed in range(n)]
+
+
+def records_from_paper(paper_records: list[dict], budget: float) -> list[dict]:
+    """The planner runs of a `workbench bench paper` sweep (its results.jsonl records) as this module's records.
+    Both sweeps plan through the same pipeline (G-RRT*, post-processing, independent verification, both measures),
+    so a paper sweep's planner rows are this benchmark's variant rows; only runs at `budget` are taken."""
+    out = []
+    for r in paper_records:
+        if float(r["key"].split("|")[2]) != budget:
+            continue
+        for variant, rec in r["planners"].items():
+            out.append({"variant": variant, "problem": r["problem"], "seed": r["seed"], "budget": budget,
+                        **{k: rec.get(k) for k in ("success", "first_solution_s", "length_euclidean",
+                                                   "length_kinetic", "message")}})
+    return out
 
 
 def trial_key(t: Trial) -> str:
@@ -96,11 +111,21 @@ def trial_key(t: Trial) -> str:
 
 
 def run(n: int, budget: float, results: Path, workers: int = 1, peers: bool = True,
-        progress: Callable[[int, int, dict], None] | None = None) -> list[dict]:
-    """Run every trial not yet in `results` (JSON lines) in spawned workers; returns this sweep's records."""
-    todo = trials(n, budget, peers)
-    done = run_sweep(run_trial, todo, trial_key, results, workers=workers, progress=progress)
-    return [done[trial_key(t)] for t in todo if trial_key(t) in done]
+        progress: Callable[[int, int, dict], None] | None = None, planners_from: Path | None = None) -> list[dict]:
+    """Run every trial not yet in `results` (JSON lines) in spawned workers; returns this sweep's records. With
+    `planners_from` (a `bench paper` output directory) the five variants' records come from that sweep and only the
+    OMPL peers run here."""
+    todo = trials(n, budget, peers, variants=planners_from is None)
+    done = run_sweep(run_trial, todo, trial_key, results, workers=workers, progress=progress) if todo else {}
+    records = [done[trial_key(t)] for t in todo if trial_key(t) in done]
+    if planners_from is not None:
+        from workbench.bench.paper import load_records
+
+        paper = load_records(Path(planners_from))
+        if not paper:
+            raise WorkbenchError(f"no finished paper trials in {Path(planners_from) / 'results.jsonl'}")
+        records = records_from_paper(paper, budget) + records
+    return records
 
 
 def aggregate(records: list[dict]) -> dict:

@@ -1,5 +1,6 @@
 """Post-processing of planner paths under the induced cost: randomized shortcutting, L-BFGS smoothing of the
-discrete induced length with validity kept, and arclength reparameterization under the planning metric.
+discrete induced energy (whose minimizers are the paths of least discrete induced length, at constant speed) with
+validity kept, and arclength reparameterization under the planning metric.
 
 Also `measure_lengths`: a path's induced length under the Euclidean and the kinetic-energy metric, each measured in
 the path's own representation on its local curves densified to at most 0.02 rad of joint motion per step.
@@ -12,7 +13,10 @@ import itertools
 import numpy as np
 from scipy.optimize import minimize
 
+from workbench.clearance import ClearanceModel
 from workbench.context import Workspace
+from workbench.errors import WorkbenchError
+from workbench.planning.path_objective import PathObjective, Whitening
 from workbench.planning.space import PlanningSpace
 
 SUBSTEP = 0.1  # rad: longest parameter step over which one midpoint distance measures a post-processing edge
@@ -108,84 +112,57 @@ def densify(space: PlanningSpace, path: np.ndarray, step: float) -> np.ndarray:
     return np.array(out)
 
 
-def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, iterations: int = 25, rounds: int = 2,
-                 points: int = 32) -> np.ndarray:
-    """L-BFGS on the discrete induced length of the path resampled at `points` vertices (pass a path whose steps
-    are short enough for midpoint distances, e.g. densified to SUBSTEP).
+def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, points: int = 48, rounds: int = 3,
+                 iterations: int = 60) -> np.ndarray:
+    """L-BFGS (scipy) on the discrete induced energy of the path resampled at `points` vertices, with clearance and
+    joint-limit penalties (`PathObjective`), keeping validity. Returns the shortest valid path (N, dim) it met
+    under the planning metric: the input `path` (valid) when no round improved on it.
 
-    Explicit: the interior u_i are the variables and a step costs the midpoint distance |du|_g(mid). Implicit: each
-    interior q_i moves in tangent coordinates, q_i = R_{q_i0}(B_i xi_i), so every iterate stays on Q, and a step
-    costs its chord's length |dq|_G at the chord midpoint (equal to the induced length to second order, and cheap).
-    Gradients are forward differences over the two steps each vertex touches. A step that makes a vertex invalid
-    gets an infinite-like cost, so the line search rejects it. After each round of `iterations` L-BFGS steps the
-    whole path (its edges too) is re-checked; an invalid result is pulled halfway back towards the last valid path
-    (up to 4 times) and otherwise rejected, which ends the smoothing.
+    The variables are whitened (`Whitening`), so L-BFGS sees a near-identity Hessian. A vertex that turns invalid
+    (collision, limits, chart, projection) is a wall the line search backs off from; the best evaluated iterate is
+    kept. Each of `rounds` L-BFGS runs re-anchors the variables and the metric matrices at the previous run's best
+    iterate; a round's result counts when every edge of it is valid. The rounds stop when the objective gains less
+    than 0.1 %.
     """
-    geo = space.geometry
+    clearance = ClearanceModel(space.checker, check_distance=PathObjective.check_distance(space))
+    result, best_length = path, path_length(space, path)
     try:
-        current = geo.reparameterize(path, points)
-    except Exception:
-        current = path
-    if not _path_valid(space, current):
-        current = path
-    n = len(current) - 2
-    if n <= 0:
-        return current
-    explicit = geo.explicit
-    dim = 8
-
-    def cost(a: np.ndarray, b: np.ndarray) -> float:
-        return step_cost(space, a, b)
-
+        anchor = space.geometry.reparameterize(path, points)
+    except WorkbenchError:
+        anchor = path
+    if len(anchor) <= 2:
+        return result
     for _ in range(rounds):
-        anchor = current
-        bases = None if explicit else [space.manifold.tangent_basis(q) for q in anchor[1:-1]]
-
-        def vertex(i: int, xi: np.ndarray, anchor=anchor, bases=bases) -> np.ndarray | None:
-            if explicit:
-                return anchor[i + 1] + xi
-            res = space.manifold.retract(anchor[i + 1], bases[i] @ xi)
-            return res.q if res.converged else None
-
-        def points_of(z: np.ndarray, anchor=anchor, vertex=vertex) -> np.ndarray | None:
-            inner = [vertex(i, xi) for i, xi in enumerate(z.reshape(n, dim))]
-            if any(v is None for v in inner):
-                return None
-            return np.concatenate([anchor[:1], np.array(inner), anchor[-1:]])
-
-        def fun_and_grad(z: np.ndarray, points_of=points_of, vertex=vertex, eps: float = 1e-6):
-            P = points_of(z)
-            # a step that turns a vertex invalid is rejected: the line search sees a wall and backs off
-            if P is None or not all(space.point_valid(p) for p in P[1:-1]):
-                return 1e6, np.zeros_like(z)
-            seg = np.array([cost(a, b) for a, b in itertools.pairwise(P)])
-            if not np.all(np.isfinite(seg)):
-                return 1e6, np.zeros_like(z)
-            g = np.zeros_like(z)
-            Z = z.reshape(n, dim)
-            for i in range(n):
-                for k in range(dim):
-                    xi = Z[i].copy()
-                    xi[k] += eps
-                    v = vertex(i, xi)
-                    if v is None:
-                        continue
-                    g[i * dim + k] = (cost(P[i], v) + cost(v, P[i + 2]) - seg[i] - seg[i + 1]) / eps
-            return float(seg.sum()), g
-
-        res = minimize(fun_and_grad, np.zeros(n * dim), jac=True, method="L-BFGS-B",
-                       options={"maxiter": iterations})
-        step, accepted = res.x, None
-        for _half in range(5):
-            candidate = points_of(step)
-            if candidate is not None and _path_valid(space, candidate):
-                accepted = candidate
+        objective = PathObjective(space, anchor, clearance)
+        if objective.value_and_gradient(np.zeros(objective.shape)) is None:
+            if anchor is path:
                 break
-            step = 0.5 * step
-        if accepted is None or path_length(space, accepted) >= path_length(space, current) - 1e-9:
+            anchor = path  # the resampled path cuts a corner out of the chart or into collision: start from the input
+            continue
+        whitening = Whitening(objective.gauss_newton_hessian())
+        best = {"f": np.inf, "z": np.zeros(objective.shape)}
+
+        def fun_and_grad(w: np.ndarray, objective=objective, whitening=whitening, best=best):
+            z = whitening.offsets(w)
+            got = objective.value_and_gradient(z)
+            if got is None:
+                return 1e6, np.zeros_like(w)
+            f, grad = got
+            if f < best["f"]:
+                best["f"], best["z"] = f, z
+            return f, whitening.gradient(grad)
+
+        minimize(fun_and_grad, np.zeros(objective.size), jac=True, method="L-BFGS-B",
+                 options={"maxiter": iterations})
+        f0 = objective.value_and_gradient(np.zeros(objective.shape))[0]
+        anchor = objective.path(best["z"])
+        if _path_valid(space, anchor):
+            length = path_length(space, anchor)
+            if length < best_length:
+                result, best_length = anchor, length
+        if best["f"] > (1.0 - 1e-3) * f0:
             break
-        current = accepted
-    return current
+    return result
 
 
 def _path_valid(space: PlanningSpace, path: np.ndarray) -> bool:
@@ -194,14 +171,13 @@ def _path_valid(space: PlanningSpace, path: np.ndarray) -> bool:
 
 def postprocess(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, points: int = 60,
                 smooth: bool = True) -> np.ndarray:
-    """Shortcut (on the planner's vertices, then twice on the path densified to SUBSTEP so that shortcuts may start
-    and end mid-edge, each round followed by partial shortcuts), smooth, then resample uniformly in induced
+    """Shortcut (on the planner's vertices, then on the path densified to SUBSTEP so that shortcuts may start and
+    end mid-edge, then partial shortcuts), smooth with L-BFGS (`smooth_lbfgs`), then resample uniformly in induced
     arclength under the planning metric. Between the stages the path is densified to steps of <= SUBSTEP, where a
     single midpoint distance measures a step."""
     out = shortcut(space, path, rng)
-    for _ in range(2):
-        out = shortcut(space, densify(space, out, SUBSTEP), rng, attempts=300)
-        out = partial_shortcut(space, densify(space, out, SUBSTEP), rng, attempts=200)
+    out = shortcut(space, densify(space, out, SUBSTEP), rng, attempts=300)
+    out = partial_shortcut(space, densify(space, out, SUBSTEP), rng, attempts=200)
     out = densify(space, out, SUBSTEP)
     if smooth:
         out = densify(space, smooth_lbfgs(space, out), SUBSTEP)

@@ -90,7 +90,7 @@ class PlanningSpace:
         """Bisect the curve breadth-first until every interval moves no joint more than `resolution`; with `check`,
         every new state must also be collision-free and within limits. Returns sorted (t, q) or None."""
         qa, qb = self.configuration(x), self.configuration(y)
-        if qa is None or qb is None or (check and not self._state_valid(qb)):
+        if qa is None or qb is None or (check and not self.state_valid(qb)):
             return None
         done: list[tuple[float, np.ndarray]] = [(0.0, qa), (1.0, qb)]
         queue = [(0.0, qa, 1.0, qb, 0)]
@@ -107,7 +107,7 @@ class PlanningSpace:
             if qm is None:
                 return None
             self.stats["states_checked"] += 1
-            if check and not self._state_valid(qm):
+            if check and not self.state_valid(qm):
                 return None
             done.append((tm, qm))
             queue.append((t0, q0, tm, qm, depth + 1))
@@ -117,9 +117,9 @@ class PlanningSpace:
 
     def point_valid(self, x: np.ndarray) -> bool:
         q = self.configuration(x)
-        return q is not None and self._state_valid(q)
+        return q is not None and self.state_valid(q)
 
-    def _state_valid(self, q: np.ndarray) -> bool:
+    def state_valid(self, q: np.ndarray) -> bool:
         """Collision-free and within the joint limits."""
         return self.checker.valid(q)
 
@@ -238,7 +238,7 @@ class ExplicitSpace(PlanningSpace):
     def _curve_point(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray | None:
         return self.manifold.try_phi(x + t * (y - x))
 
-    def _state_valid(self, q: np.ndarray) -> bool:
+    def state_valid(self, q: np.ndarray) -> bool:
         """Collision-free; phi already keeps both arms within their joint limits."""
         return self.checker.collision_free(q)
 

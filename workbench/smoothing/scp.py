@@ -59,12 +59,12 @@ import numpy as np
 import pinocchio as pin
 import scipy.sparse as sp
 
+from workbench.clearance import ClearanceModel
 from workbench.context import Workspace
 from workbench.errors import WorkbenchError
 from workbench.geometry.explicit import A4, BETA, D3
 from workbench.planning.verify import verify_path
 from workbench.smoothing.bspline import arclength_parameter, basis_matrix, basis_rows
-from workbench.smoothing.clearance import ClearanceModel
 
 ROW_KINDS = ("collision", "limit", "singularity", "band", "ctrl_limit", "ctrl_singularity")
 COLLISION, LIMIT, SINGULARITY, BAND, CTRL_LIMIT, CTRL_SINGULARITY = range(6)

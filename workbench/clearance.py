@@ -98,8 +98,10 @@ class ClearanceModel:
         query are cleared first; every other stored result is already negative."""
         for k in self._flagged:
             self._results[k].clear()
-        pin.computeCollisions(self.model, self.data, self._broadphase, q, False)
-        self._flagged = [k for k, flag in enumerate(self._is_collision) if flag()]
+        if pin.computeCollisions(self.model, self.data, self._broadphase, q, False):
+            self._flagged = [k for k, flag in enumerate(self._is_collision) if flag()]
+        else:  # nothing within the check distance: skip the scan over every pair's result
+            self._flagged = []
         return self._flagged
 
     def query(self, q: np.ndarray, support: bool = True) -> Clearance:

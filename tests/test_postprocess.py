@@ -1,0 +1,93 @@
+import numpy as np
+import pytest
+
+from workbench.clearance import ClearanceModel
+from workbench.planning import path_objective
+from workbench.planning.path_objective import PathObjective, Whitening
+from workbench.planning.pipeline import PlanRequest, plan
+from workbench.planning.postprocess import densify, path_length, smooth_lbfgs
+from workbench.planning.space import make_space
+from workbench.planning.verify import verify_path
+
+
+@pytest.fixture(scope="module")
+def raw_paths(ws):
+    """Raw planner paths (no post-processing) of M -> T in both representations."""
+    out = {}
+    for rep in ("explicit", "implicit"):
+        o = plan(PlanRequest("M", "T", rep, "euclidean", budget=2.0, seed=5, postprocess=False,
+                             max_iterations=3000), ws)
+        assert o.success
+        out[rep] = o.path
+    return out
+
+
+def _objective(ws, raw_paths, rep, metric, points=32):
+    space = make_space(ws.geometry(rep, metric), ws.collision, seed=0)
+    path = space.geometry.reparameterize(densify(space, raw_paths[rep], 0.1), points)
+    clearance = ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(space))
+    return space, PathObjective(space, path, clearance)
+
+
+@pytest.mark.parametrize("rep, metric", [
+    ("explicit", "euclidean"), ("explicit", "kinetic"), ("explicit", "flat"), ("implicit", "euclidean"),
+    ("implicit", "kinetic"),
+])
+def test_path_objective_gradient_matches_finite_differences(ws, raw_paths, rep, metric):
+    _, obj = _objective(ws, raw_paths, rep, metric)
+    rng = np.random.default_rng(0)
+    z = 1e-4 * rng.standard_normal(obj.shape)
+    f, g = obj.value_and_gradient(z)
+    assert np.isfinite(f) and g.shape == obj.shape
+    for _ in range(3):
+        d = rng.standard_normal(obj.shape)
+        eps = 1e-6
+        fd = (obj.value_and_gradient(z + eps * d)[0] - obj.value_and_gradient(z - eps * d)[0]) / (2 * eps)
+        assert fd == pytest.approx(float(np.sum(g * d)), rel=1e-5, abs=1e-8)
+
+
+def test_path_objective_is_normalized_energy_at_the_anchor(ws, raw_paths):
+    _, obj = _objective(ws, raw_paths, "explicit", "flat")
+    f, _ = obj.value_and_gradient(np.zeros(obj.shape))
+    assert f >= 1.0 - 1e-12  # energy 1 at the anchor, penalties >= 0
+
+
+def test_whitening_is_linear_with_the_adjoint_gradient():
+    rng = np.random.default_rng(1)
+    A = rng.standard_normal((80, 80))
+    white = Whitening(A @ A.T + 80 * np.eye(80))
+    w, dw, G = rng.standard_normal(80), rng.standard_normal(80), rng.standard_normal((10, 8))
+    np.testing.assert_allclose(white.offsets(2 * w + dw), 2 * white.offsets(w) + white.offsets(dw), atol=1e-12)
+    assert float(white.gradient(G) @ dw) == pytest.approx(float(np.sum(G * white.offsets(dw))), rel=1e-10)
+
+
+@pytest.mark.parametrize("rep, metric", [("explicit", "kinetic"), ("implicit", "kinetic"), ("explicit", "flat")])
+def test_whitened_gauss_newton_model_is_the_identity(ws, raw_paths, rep, metric):
+    """z^T H z = |w|^2 for z = offsets(w)."""
+    _, obj = _objective(ws, raw_paths, rep, metric)
+    H = obj.gauss_newton_hessian()
+    white = Whitening(H)
+    w = np.random.default_rng(3).standard_normal(obj.size)
+    z = white.offsets(w).ravel()
+    assert float(z @ H @ z) == pytest.approx(float(w @ w), rel=1e-8)
+
+
+def test_gauss_newton_hessian_is_exact_for_the_flat_energy(ws, raw_paths, monkeypatch):
+    """Without penalties the flat energy is quadratic in z, so its second differences are z^T H z exactly."""
+    monkeypatch.setattr(path_objective, "PENALTY", 0.0)
+    _, obj = _objective(ws, raw_paths, "explicit", "flat")
+    H = obj.gauss_newton_hessian()
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        d = 1e-3 * rng.standard_normal(obj.shape)
+        f = [obj.value_and_gradient(t * d)[0] for t in (-1.0, 0.0, 1.0)]
+        assert f[0] - 2 * f[1] + f[2] == pytest.approx(float(d.ravel() @ H @ d.ravel()), rel=1e-6)
+
+
+@pytest.mark.parametrize("rep", ["explicit", "implicit"])
+def test_lbfgs_smoothing_keeps_validity_and_shortens(ws, raw_paths, rep):
+    space = make_space(ws.geometry(rep, "euclidean"), ws.collision, seed=0)
+    seed = densify(space, raw_paths[rep], 0.1)
+    out = smooth_lbfgs(space, seed)
+    assert verify_path(ws, rep, out).valid
+    assert path_length(space, out) <= 0.9 * path_length(space, seed)
