@@ -70,7 +70,9 @@ def test_plan_adds_a_result_row_and_overlays(planned):
     assert n >= 5 and ell.batched_scales.shape == (n, 3) and ell.batched_wxyzs.shape == (n, 4)
     assert len(ell.batched_colors) == n and np.all(ell.batched_scales > 0)
     assert tuple(line.colors.reshape(-1, 3)[0]) == (35, 105, 225)  # Euclidean blue
-    assert "click_to_first_path_s" in planned.measurements
+    # the raw planner path was previewed before post-processing finished, and removed with the final motion
+    assert planned.measurements["click_to_first_path_s"] < planned.measurements["click_to_first_final_path_s"]
+    assert planned.overlays.preview is None
     # the visibility toggle hides the motion's overlays
     planned.panel.visibility[m.label].value = False
     assert not line.visible and not ell.visible

@@ -15,6 +15,10 @@ def test_quick_paper_sweep_writes_all_tables_and_plots(tmp_path, capsys):
     assert row["euclidean"] is not None and row["euclidean"] > 0
     assert summary["table_iii"]["euclidean"]["kinetic"] is not None
     assert summary["table_iv"]["kinetic"]["T->M"]["duration_s"] > 0
+    prop = summary["table_ii_property"]
+    assert set(prop) == {"planner:implicit", "planner:explicit", "smoothed:explicit", "smoothed:implicit"}
+    assert prop["planner:explicit"]["B->T"] is None  # a problem the quick run skips is undecided
+    assert "Table II property" in tables
     for name in ("anytime.png", "anytime.svg", "lengths.png", "lengths.svg"):
         assert (out / name).stat().st_size > 1000
     lines = (out / "results.jsonl").read_text().splitlines()

@@ -128,8 +128,10 @@ class Job:
 
     def _handle(self, kind: str, payload) -> None:
         if kind == "progress":
+            # extras stay until a later message replaces them (e.g. the raw path sent once before post-processing)
             self.progress = Progress(payload.get("stage", "planning"), payload.get("best_cost", float("inf")),
-                                     payload.get("iterations", 0), payload.get("elapsed", 0.0), payload)
+                                     payload.get("iterations", 0), payload.get("elapsed", 0.0),
+                                     {**self.progress.extra, **payload})
         elif kind == "result":
             self._result = JobResult(True, outcome=payload, cancelled=self._cancel.is_set())
         else:

@@ -12,6 +12,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import viser
 
 from workbench.errors import SessionError, WorkbenchError
@@ -19,7 +20,7 @@ from workbench.planning.pipeline import PlanRequest
 from workbench.session import MAX_RESULTS, check_name
 
 from . import export, smoothing
-from .motions import Motion, motion_from_output, table_html
+from .motions import METRIC_COLORS, Motion, book_points, motion_from_output, table_html
 from .overlays import Drawing, Overlays, prepare_drawing
 from .panel import EXPLICIT_METRICS, IMPLICIT_METRICS, NO_MOTION, Panel
 from .playback import Playback
@@ -52,7 +53,8 @@ class App:
         self.measurements: dict[str, float] = {}
         self._next_index = 1
         self._clicked_at = 0.0
-        self._first_drawn = False
+        self._first_drawn = self._final_drawn = False
+        self._previewed = None
         self.last_export: export.ExportResult | None = None
         self.runner = JobRunner(self._on_progress, self._on_finish, lambda msg: self.error(msg),
                                 self._on_idle, job_factory=job_factory, warm_scene=str(scene.path))
@@ -116,7 +118,7 @@ class App:
         if tasks[0].smooth and not smoothing.available():
             self.notify("Smoothing", f"{smoothing.UNAVAILABLE}: planning without it", "yellow", client)
         self._clicked_at = time.monotonic()
-        self._first_drawn = False
+        self._first_drawn = self._final_drawn = False
         if not self.runner.submit(tasks):
             self.notify("Busy", "a plan is already running: wait for it or press Cancel", "yellow", client)
             return False
@@ -140,6 +142,13 @@ class App:
     def _on_progress(self, task: Task, progress) -> None:
         r = task.request
         stage = progress.stage
+        raw_q = progress.extra.get("raw_q")
+        if raw_q is not None and self._previewed is not task:
+            self._previewed = task
+            with self.robot_lock:
+                points = book_points(self.ws.robot, np.asarray(raw_q, dtype=float))
+            self.overlays.show_preview(points, METRIC_COLORS[r.metric])
+            self._mark_drawn()
         if stage in STAGE_PROGRESS:
             frac = STAGE_PROGRESS[stage]
         else:
@@ -173,17 +182,26 @@ class App:
                 motion = motion_from_output(out, index, r, task.smooth)
                 if motion.label not in taken:
                     break
+        self.overlays.clear_preview()
         self.add_motion(motion)
-        if not self._first_drawn:
-            self._first_drawn = True
-            self.measurements["click_to_first_path_s"] = time.monotonic() - self._clicked_at
+        self._mark_drawn()
+        if not self._final_drawn:
+            self._final_drawn = True
+            self.measurements["click_to_first_final_path_s"] = time.monotonic() - self._clicked_at
         for note in motion.notes:
             self.notify("Note", f"{name}: {note}", "yellow")
         d = motion.duration
         self.set_status(f"Done {name}: L Euclid. {motion.lengths['euclidean']:.3f}, L kinetic "
                         f"{motion.lengths['kinetic']:.3f}" + ("" if d is None else f", duration {d:.2f} s"))
 
+    def _mark_drawn(self) -> None:
+        """Record the time from the Plan click to the first path on screen (the raw preview or a finished motion)."""
+        if not self._first_drawn:
+            self._first_drawn = True
+            self.measurements["click_to_first_path_s"] = time.monotonic() - self._clicked_at
+
     def _on_idle(self, cancelled: bool) -> None:
+        self.overlays.clear_preview()
         self.panel.set_busy(False)
         self.panel.progress.value = 0.0 if cancelled else 100.0
 

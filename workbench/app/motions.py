@@ -230,9 +230,15 @@ def motions_of(session: Session, chart=None) -> list[Motion]:
 
 
 def book_path(robot, motion: Motion, step: float = 0.02) -> np.ndarray:
-    """Book-centre positions (K, 3) along the joint path, densified to <= `step` rad of joint motion per step."""
-    pts = [motion.q[:1]]
-    for a, b in itertools.pairwise(motion.q):
+    """Book-centre positions (K, 3) along a motion's joint path (`book_points`)."""
+    return book_points(robot, motion.q, step)
+
+
+def book_points(robot, q: np.ndarray, step: float = 0.02) -> np.ndarray:
+    """Book-centre positions (K, 3) along a joint path q (N, 14), densified to <= `step` rad of joint motion per
+    step."""
+    pts = [q[:1]]
+    for a, b in itertools.pairwise(q):
         m = max(1, int(np.ceil(np.max(np.abs(b - a)) / step)))
         s = np.linspace(0.0, 1.0, m + 1)[1:, None]
         pts.append(a + s * (b - a))

@@ -88,6 +88,7 @@ class Overlays:
         sphere = trimesh.creation.icosphere(subdivisions=2)
         self._sphere = (np.asarray(sphere.vertices, dtype=np.float32), np.asarray(sphere.faces, dtype=np.uint32))
         self._base = None
+        self.preview = None
 
     def set_bases(self, base_left: np.ndarray, base_right: np.ndarray) -> None:
         self._base = (base_left, base_right)
@@ -111,6 +112,19 @@ class Overlays:
                 batched_opacities=np.full(n, ELLIPSOID_OPACITY), opacity=ELLIPSOID_OPACITY, cast_shadow=False,
                 receive_shadow=False, visible=motion.visible)
         self._handles[motion.label] = [line, ell]
+
+    def show_preview(self, points: np.ndarray, color: tuple[int, int, int]) -> None:
+        """The planner's raw path (book-centre points (K, 3)) while post-processing runs: a thin line in the
+        motion's colour, replaced by the finished motion (`clear_preview`)."""
+        segs = np.stack([points[:-1], points[1:]], axis=1)
+        self.clear_preview()
+        self.preview = self.server.scene.add_line_segments(
+            "/overlays/paths/_preview", segs, np.array(color, dtype=np.uint8), thickness=0.5 * PATH_THICKNESS)
+
+    def clear_preview(self) -> None:
+        if self.preview is not None:
+            self.preview.remove()
+            self.preview = None
 
     def set_visible(self, label: str, visible: bool) -> None:
         for h in self._handles.get(label, ()):

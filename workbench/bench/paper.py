@@ -193,8 +193,32 @@ def aggregate(records: list[dict]) -> dict:
                            "median_first_solution_s": _median(r["planners"].get(name, {}).get("first_solution_s")
                                                               for r in rs)}
                        for p, rs in by_problem.items()} for name in PLANNERS}
-    return {"table_i": table_i, "table_ii": rows, "table_iii": table_iii, "table_iv": table_iv,
-            "planning": planning, "trials": len(records)}
+    return {"table_i": table_i, "table_ii": rows, "table_ii_property": table_ii_property(rows),
+            "table_ii_checks": table_ii_checks(rows),
+            "table_iii": table_iii, "table_iv": table_iv, "planning": planning, "trials": len(records)}
+
+
+TABLE_II_BLOCKS = {
+    "planner:implicit": ("planner:implicit-", ("euclidean", "kinetic")),
+    "planner:explicit": ("planner:explicit-", OBJECTIVES),
+    "smoothed:explicit": ("smoothed:explicit:", OBJECTIVES),
+    "smoothed:implicit": ("smoothed:implicit:", ("euclidean", "kinetic")),
+}
+
+
+def table_ii_checks(rows: dict) -> dict[str, dict[str, dict[str, bool | None]]]:
+    """Per block of Table II (planner or smoother, by representation) and problem: {'own': each metric's row lowest
+    under its own measure, 'flat': the flat row highest under both} (`planning.ordering_checks`)."""
+    from workbench.bench.planning import ordering_checks
+
+    return {block: {p: ordering_checks({m: rows.get(prefix + m, {}).get(p) for m in metrics}) for p in PROBLEM_NAMES}
+            for block, (prefix, metrics) in TABLE_II_BLOCKS.items()}
+
+
+def table_ii_property(rows: dict) -> dict[str, dict[str, bool | None]]:
+    """Per block and problem: both halves of `table_ii_checks` hold (None: undecided)."""
+    return {block: {p: None if c["own"] is None else c["own"] and c["flat"] for p, c in per.items()}
+            for block, per in table_ii_checks(rows).items()}
 
 
 def _fmt(x, spec="{:.2f}") -> str:
@@ -219,6 +243,14 @@ def format_markdown(s: dict) -> str:
             continue
         lines.append(f"| {name} | " + " | ".join(_fmt(row[p]["euclidean"]) for p in P) + " | "
                      + " | ".join(_fmt(row[p]["kinetic"]) for p in P) + " |")
+    word = {True: "yes", False: "NO", None: "-"}
+    lines += ["", "Table II property per block: own = each metric's row lowest under its own measure; flat = the "
+              "flat row highest under both measures.", "", "| Block | " + " | ".join(P) + " |",
+              "|---|" + "---:|" * len(P)]
+    for block, per in s["table_ii_checks"].items():
+        lines.append(f"| {block} | " + " | ".join(
+            f"own {word[per[p]['own']]}" + ("" if "flat" not in TABLE_II_BLOCKS[block][1] else
+                                            f", flat {word[per[p]['flat']]}") for p in P) + " |")
     lines += ["", "**Table III.** Median smoother solve time (s): initial guess (rows) x objective (columns).", "",
               "| Initial guess | flat | Euclidean | kinetic-energy |", "|---|---:|---:|---:|"]
     for seed in OBJECTIVES:
@@ -335,7 +367,9 @@ def smoothing_summary(records: list[dict]) -> dict:
                 "median_joint_path_length": _median(e.get("joint_path_length") for e in execs),
                 "median_integrated_kinetic_energy": _median(e.get("integrated_kinetic_energy") for e in execs),
             }
-    table_iii = aggregate(records)["table_iii"]
     per_objective = {o: _median(v.get("solve_s") for r in records for k, v in r["smoothing"].items()
                                 if k.endswith(f">{o}")) for o in OBJECTIVES}
-    return {"results": out, "table_iii": table_iii, "median_solve_s": per_objective}
+    summary = aggregate(records)
+    prop = {b: summary["table_ii_property"][b] for b in ("smoothed:explicit", "smoothed:implicit")}
+    return {"results": out, "table_iii": summary["table_iii"], "median_solve_s": per_objective,
+            "table_ii_property": prop}

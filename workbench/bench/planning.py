@@ -152,19 +152,13 @@ def aggregate(records: list[dict]) -> dict:
     problems = [f"{a}->{b}" for a, b in PROBLEMS]
     prop = {}
     for problem in problems:
-        rows = {v: table.get(v, {}).get(problem) for v in VARIANTS}
-        if any(r is None or r["median_length_euclidean"] is None for r in rows.values()):
-            prop[problem] = None
-            continue
-        checks = []
-        for rep in ("implicit", "explicit"):
-            e, k = rows[f"{rep}-euclidean"], rows[f"{rep}-kinetic"]
-            checks.append(e["median_length_euclidean"] <= k["median_length_euclidean"])
-            checks.append(k["median_length_kinetic"] <= e["median_length_kinetic"])
-        flat = rows["explicit-flat"]
-        for measure in ("median_length_euclidean", "median_length_kinetic"):
-            checks.append(all(flat[measure] >= rows[v][measure] for v in ("explicit-euclidean", "explicit-kinetic")))
-        prop[problem] = all(checks)
+        blocks = []
+        for rep, metrics in (("implicit", ("euclidean", "kinetic")), ("explicit", ("flat", "euclidean", "kinetic"))):
+            cells = {m: table.get(f"{rep}-{m}", {}).get(problem) for m in metrics}
+            blocks.append(ordering_holds({m: None if c is None else {"euclidean": c["median_length_euclidean"],
+                                                                     "kinetic": c["median_length_kinetic"]}
+                                          for m, c in cells.items()}))
+        prop[problem] = None if None in blocks else all(blocks)
     ratios = {}
     peer_names = [v for v in table if v.startswith("ompl-")]
     for problem in problems:
@@ -176,6 +170,25 @@ def aggregate(records: list[dict]) -> dict:
             for v in ("explicit-euclidean", "implicit-euclidean")
         }
     return {"results": table, "table_ii_property": prop, "peer_ratios": ratios}
+
+
+def ordering_checks(rows: dict[str, dict[str, float | None] | None]) -> dict[str, bool | None]:
+    """The two halves of the paper's Table II property within one block of rows (one representation and solver):
+    `rows` maps the metric minimized ('flat', 'euclidean', 'kinetic') to its median lengths {'euclidean': ..,
+    'kinetic': ..}. 'own': the Euclidean and kinetic-energy rows are each lowest under their own measure; 'flat':
+    the flat row (if the block has one) is highest under both measures. None when a row or a length is missing."""
+    if any(r is None or r.get("euclidean") is None or r.get("kinetic") is None for r in rows.values()):
+        return {"own": None, "flat": None}
+    own = all(rows[m][m] <= min(r[m] for r in rows.values()) for m in ("euclidean", "kinetic") if m in rows)
+    flat = all(rows["flat"][m] >= max(r[m] for r in rows.values()) for m in ("euclidean", "kinetic")) \
+        if "flat" in rows else True
+    return {"own": own, "flat": flat}
+
+
+def ordering_holds(rows: dict[str, dict[str, float | None] | None]) -> bool | None:
+    """The whole Table II property within one block (`ordering_checks`: both halves), None when undecided."""
+    c = ordering_checks(rows)
+    return None if c["own"] is None else c["own"] and c["flat"]
 
 
 def _best(table: dict, names: list[str], problem: str, key: str) -> float | None:
