@@ -101,7 +101,7 @@ def plan(request: PlanRequest, ws: Workspace | None = None, progress: Callable[[
     if request.postprocess and not (cancel and cancel()):
         if progress:
             progress({"stage": "postprocess", "best_cost": result.cost, "iterations": result.iterations,
-                      "elapsed": result.elapsed, "raw_q": result.Q.tolist()})
+                      "elapsed": result.elapsed, "raw_q": result.configurations.tolist()})
         path = postprocess(space, path, rng)
     post_time = time.perf_counter() - t0
     check = verify_path(ws, request.representation, path)
