@@ -4,8 +4,8 @@ An in-process app on a loopback server and a fake browser (a websocket client sp
 version-fragile by nature) measure, from the client's side:
 
 - GUI round trip: time slider change -> playback status text, idle and while a 10 s plan runs in its worker;
-- Plan click -> first book path drawn (explicit Euclidean, M->T) for two budgets, with the warm worker ready
-  (8 s after the previous plan), split into planning, post-processing, retiming and the rest (IPC, drawing);
+- Plan click -> first book path drawn (the raw planner path, previewed before post-processing; explicit Euclidean,
+  M->T) for two budgets, with the warm worker ready (8 s after the previous plan), and the final motion's time;
 - playback frames per second sent by the server (target 30) and the most `render()` calls per second.
 
 Optionally (`--screenshot FILE`) a Chromium screenshot of 'Compare metrics' on B->T (docs/screenshot.png).
@@ -173,10 +173,13 @@ def measure(plan_seconds: float = 10.0) -> dict:
         for b in (1.5, 5.0):
             total = _click_to_path(app, fb, b)
             t = app.motions[-1].timings
-            stages = {k: round(t.get(k, 0.0), 2) for k in ("plan", "postprocess", "retime")}
+            # the first path drawn is the raw planner path, sent before post-processing: only planning precedes it
             results[f"click_to_first_path_budget_{b:g}s"] = {
-                "total_s": round(total or -1.0, 2), **stages,
-                "setup_verify_ipc_draw_s": round((total or 0.0) - sum(stages.values()), 2)}
+                "total_s": round(total or -1.0, 2), "plan": round(t.get("plan", 0.0), 2),
+                "setup_ipc_draw_s": round((total or 0.0) - t.get("plan", 0.0), 2),
+                "then_postprocess_s": round(t.get("postprocess", 0.0), 2),
+                "then_retime_s": round(t.get("retime", 0.0), 2),
+                "click_to_final_path_s": round(app.measurements.get("click_to_first_final_path_s", -1.0), 2)}
         results["round_trip_idle_ms"] = _summary(_round_trips(app, fb, 20))
         p = app.panel
         p.start.value, p.goal.value, p.metric.value, p.budget.value = "B", "T", "kinetic", plan_seconds
