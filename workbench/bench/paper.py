@@ -198,6 +198,25 @@ def aggregate(records: list[dict]) -> dict:
             "table_iii": table_iii, "table_iv": table_iv, "planning": planning, "trials": len(records)}
 
 
+def ordering_checks(rows: dict[str, dict[str, float | None] | None]) -> dict[str, bool | None]:
+    """The two halves of the paper's Table II property within one block of rows (one representation and solver):
+    `rows` maps the metric minimized ('flat', 'euclidean', 'kinetic') to its median lengths {'euclidean': ..,
+    'kinetic': ..}. 'own': the Euclidean and kinetic-energy rows are each lowest under their own measure; 'flat':
+    the flat row (if the block has one) is highest under both measures. None when a row or a length is missing."""
+    if any(r is None or r.get("euclidean") is None or r.get("kinetic") is None for r in rows.values()):
+        return {"own": None, "flat": None}
+    own = all(rows[m][m] <= min(r[m] for r in rows.values()) for m in ("euclidean", "kinetic") if m in rows)
+    flat = all(rows["flat"][m] >= max(r[m] for r in rows.values()) for m in ("euclidean", "kinetic")) \
+        if "flat" in rows else True
+    return {"own": own, "flat": flat}
+
+
+def ordering_holds(rows: dict[str, dict[str, float | None] | None]) -> bool | None:
+    """The whole Table II property within one block (`ordering_checks`: both halves), None when undecided."""
+    c = ordering_checks(rows)
+    return None if c["own"] is None else c["own"] and c["flat"]
+
+
 TABLE_II_BLOCKS = {
     "planner:implicit": ("planner:implicit-", ("euclidean", "kinetic")),
     "planner:explicit": ("planner:explicit-", OBJECTIVES),
@@ -208,17 +227,15 @@ TABLE_II_BLOCKS = {
 
 def table_ii_checks(rows: dict) -> dict[str, dict[str, dict[str, bool | None]]]:
     """Per block of Table II (planner or smoother, by representation) and problem: {'own': each metric's row lowest
-    under its own measure, 'flat': the flat row highest under both} (`planning.ordering_checks`)."""
-    from workbench.bench.planning import ordering_checks
-
+    under its own measure, 'flat': the flat row highest under both} (`ordering_checks`)."""
     return {block: {p: ordering_checks({m: rows.get(prefix + m, {}).get(p) for m in metrics}) for p in PROBLEM_NAMES}
             for block, (prefix, metrics) in TABLE_II_BLOCKS.items()}
 
 
 def table_ii_property(rows: dict) -> dict[str, dict[str, bool | None]]:
-    """Per block and problem: both halves of `table_ii_checks` hold (None: undecided)."""
-    return {block: {p: None if c["own"] is None else c["own"] and c["flat"] for p, c in per.items()}
-            for block, per in table_ii_checks(rows).items()}
+    """Per block and problem: both halves of the property hold (`ordering_holds`; None: undecided)."""
+    return {block: {p: ordering_holds({m: rows.get(prefix + m, {}).get(p) for m in metrics}) for p in PROBLEM_NAMES}
+            for block, (prefix, metrics) in TABLE_II_BLOCKS.items()}
 
 
 def _fmt(x, spec="{:.2f}") -> str:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench.bench.paper import load_records, ordering_holds
 from workbench.bench.sweep import run_sweep
 from workbench.errors import WorkbenchError
 from workbench.scene import PROBLEMS
@@ -119,8 +120,6 @@ def run(n: int, budget: float, results: Path, workers: int = 1, peers: bool = Tr
     done = run_sweep(run_trial, todo, trial_key, results, workers=workers, progress=progress) if todo else {}
     records = [done[trial_key(t)] for t in todo if trial_key(t) in done]
     if planners_from is not None:
-        from workbench.bench.paper import load_records
-
         paper = load_records(Path(planners_from))
         if not paper:
             raise WorkbenchError(f"no finished paper trials in {Path(planners_from) / 'results.jsonl'}")
@@ -170,25 +169,6 @@ def aggregate(records: list[dict]) -> dict:
             for v in ("explicit-euclidean", "implicit-euclidean")
         }
     return {"results": table, "table_ii_property": prop, "peer_ratios": ratios}
-
-
-def ordering_checks(rows: dict[str, dict[str, float | None] | None]) -> dict[str, bool | None]:
-    """The two halves of the paper's Table II property within one block of rows (one representation and solver):
-    `rows` maps the metric minimized ('flat', 'euclidean', 'kinetic') to its median lengths {'euclidean': ..,
-    'kinetic': ..}. 'own': the Euclidean and kinetic-energy rows are each lowest under their own measure; 'flat':
-    the flat row (if the block has one) is highest under both measures. None when a row or a length is missing."""
-    if any(r is None or r.get("euclidean") is None or r.get("kinetic") is None for r in rows.values()):
-        return {"own": None, "flat": None}
-    own = all(rows[m][m] <= min(r[m] for r in rows.values()) for m in ("euclidean", "kinetic") if m in rows)
-    flat = all(rows["flat"][m] >= max(r[m] for r in rows.values()) for m in ("euclidean", "kinetic")) \
-        if "flat" in rows else True
-    return {"own": own, "flat": flat}
-
-
-def ordering_holds(rows: dict[str, dict[str, float | None] | None]) -> bool | None:
-    """The whole Table II property within one block (`ordering_checks`: both halves), None when undecided."""
-    c = ordering_checks(rows)
-    return None if c["own"] is None else c["own"] and c["flat"]
 
 
 def _best(table: dict, names: list[str], problem: str, key: str) -> float | None:

@@ -134,7 +134,8 @@ def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, points: int = 48, round
         return result
     for _ in range(rounds):
         objective = PathObjective(space, anchor, clearance)
-        if objective.value_and_gradient(np.zeros(objective.shape)) is None:
+        at_anchor = objective.value_and_gradient(np.zeros(objective.shape))
+        if at_anchor is None:
             if anchor is path:
                 break
             anchor = path  # the resampled path cuts a corner out of the chart or into collision: start from the input
@@ -154,13 +155,12 @@ def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, points: int = 48, round
 
         minimize(fun_and_grad, np.zeros(objective.size), jac=True, method="L-BFGS-B",
                  options={"maxiter": iterations})
-        f0 = objective.value_and_gradient(np.zeros(objective.shape))[0]
         anchor = objective.path(best["z"])
         if _path_valid(space, anchor):
             length = path_length(space, anchor)
             if length < best_length:
                 result, best_length = anchor, length
-        if best["f"] > (1.0 - 1e-3) * f0:
+        if best["f"] > (1.0 - 1e-3) * at_anchor[0]:
             break
     return result
 
