@@ -70,7 +70,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     request = PlanRequest(args.start, args.goal, args.repr, args.metric, args.budget, args.seed,
                           postprocess=not args.no_postprocess, max_iterations=args.max_iterations,
-                          scene_path=args.scene)
+                          scene_path=args.scene, restarts=args.restarts)
     request.validate()
     job = Job(request).start()
     bar = tqdm(total=round(args.budget, 1), desc=f"{args.start}->{args.goal} {args.repr}/{args.metric}",
@@ -314,6 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--budget", type=float, default=10.0, help="anytime budget (s)")
     plan.add_argument("--seed", type=int, default=0)
     plan.add_argument("--max-iterations", type=int, default=None, help="stop after this many iterations")
+    plan.add_argument("--restarts", type=int, default=3,
+                      help="independent planner runs sharing the budget; post-processing keeps the best route")
     plan.add_argument("--no-postprocess", action="store_true", help="skip shortcutting and smoothing")
     plan.add_argument("--out", help="save the result as a session (FILE.json, with FILE.npz beside it)")
     plan.add_argument("--smooth", action="store_true", help="then SCP-smooth under the metric and retime")

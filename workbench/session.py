@@ -615,7 +615,7 @@ def session_from_plan(outcome: Any, scene: Scene, name: str = "session") -> Sess
         timings={"plan": float(outcome.planning_time), "postprocess": float(outcome.postprocess_time),
                  **({"first_solution": float(first)} if np.isfinite(first) else {})},
     )
-    settings = {"budget": float(req.budget), "postprocess": bool(req.postprocess),
+    settings = {"budget": float(req.budget), "postprocess": bool(req.postprocess), "restarts": int(req.restarts),
                 "iterations": int(outcome.iterations)}
     if req.max_iterations is not None:
         settings["max_iterations"] = int(req.max_iterations)

@@ -75,7 +75,7 @@ def _run_peer(ws, name: str, start: str, goal: str, trial: Trial) -> dict:
     if not peer.success:
         return {"success": False, "message": f"{name}: no solution in {trial.budget} s"}
     space = make_space(ws.geometry("implicit", "euclidean"), ws.collision, seed=trial.seed)
-    path = postprocess(space, peer.path, np.random.default_rng(trial.seed))
+    path = postprocess(space, [peer.path], np.random.default_rng(trial.seed))
     check = verify_path(ws, "implicit", path)
     lengths = measure_lengths(ws, "implicit", path)
     return {"success": bool(check.valid), "first_solution_s": _num(peer.first_solution_time),

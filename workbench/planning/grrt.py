@@ -38,7 +38,8 @@ class PlannerSettings:
     `range`: the steering step (rad; Euclidean norm in u for explicit, max-abs in q for implicit; None takes the
     space's default, measured best for first solutions: 0.5 and 0.3). `rewire_factor` scales the neighbour count
     k = rewire_factor * 2e(1 + 1/d) log n. `goal_bias`: probability of sampling the other tree's root before a
-    solution exists. `stop_at_first`: end the run at the first solution."""
+    solution exists. `stop_at_first`: end the run at the first solution. `improve_for`: once a solution exists,
+    end the run at this many seconds (None: run to the budget); `budget` still bounds the search for a first one."""
 
     budget: float = 10.0
     range: float | None = None
@@ -48,12 +49,14 @@ class PlannerSettings:
     nearest_candidates: int = 3
     progress_interval: float = 0.1
     stop_at_first: bool = False
+    improve_for: float | None = None
 
 
 @dataclass
 class PlanResult:
     """A planner's answer. `path` (N, dim) in planning coordinates, `configurations` (N, 14); `cost` is its induced
-    length under the planning metric (sum of midpoint distances); `history` lists (seconds, cost) improvements."""
+    length under the planning metric (sum of midpoint distances); `history` lists (seconds, cost) improvements.
+    `candidates`: every independent run's best path (`solve_with_restarts`; the one path for a single run)."""
 
     success: bool
     path: np.ndarray
@@ -65,6 +68,7 @@ class PlanResult:
     history: list[tuple[float, float]] = field(default_factory=list)
     stats: dict[str, int] = field(default_factory=dict)
     message: str = ""
+    candidates: list[np.ndarray] = field(default_factory=list)
 
 
 class _Tree:
@@ -244,7 +248,8 @@ class GRRTStar:
         while True:
             elapsed = time.perf_counter() - t0
             if elapsed >= s.budget or (cancel and cancel()) or (max_iterations is not None and it >= max_iterations) \
-                    or (s.stop_at_first and best_bridge is not None):
+                    or (best_bridge is not None and (s.stop_at_first or (s.improve_for is not None
+                                                                          and elapsed >= s.improve_for))):
                 break
             # best solution so far (rewiring may have lowered any bridge's cost)
             if bridges and greedy:
@@ -297,7 +302,7 @@ class GRRTStar:
                               history, stats, f"no path found in {elapsed:.1f} s ({it} iterations)")
         path = self._path(trees, best_bridge)
         Q = np.array([space.configuration(x) for x in path])
-        return PlanResult(True, path, Q, best_cost, first_time, it, elapsed, history, stats, "solved")
+        return PlanResult(True, path, Q, best_cost, first_time, it, elapsed, history, stats, "solved", [path])
 
     @staticmethod
     def _path(trees: list[_Tree], bridge: tuple[int, int, float]) -> np.ndarray:
@@ -312,3 +317,55 @@ class GRRTStar:
         P = self._path(trees, bridge)
         est = self.space.lower_bounds(start, P) + self.space.lower_bounds(goal, P)
         return float(est.max())
+
+
+def solve_with_restarts(planner: GRRTStar, start: np.ndarray, goal: np.ndarray, rng: np.random.Generator,
+                        restarts: int = 3, progress: Callable[[dict], None] | None = None,
+                        cancel: Callable[[], bool] | None = None,
+                        max_iterations: int | None = None) -> PlanResult:
+    """Split the budget among `restarts` independent G-RRT* runs (fresh trees, generators spawned from `rng`) and
+    return the cheapest run's result, with every run's best path in `candidates` for post-processing to choose
+    from. Why: within one run the raw cost says little about the route's homotopy class (measured on B->M under
+    the kinetic metric: a raw cost of 24 post-processed to 1.72, one of 11 to 4.6), and one run rarely leaves
+    the class of its first solution, so independent runs are the cheap way to see several classes.
+
+    Run k may use what the earlier runs left of the budget, but once it has a solution it stops at its share,
+    remaining / (restarts - k); so a slow first solution borrows from the later runs rather than failing.
+    `max_iterations` (exact repeats) is split evenly. Times, iterations and the cost history are for the whole
+    search (history times offset by the earlier runs); `first_solution_time` is the first run's that found one."""
+    budget = planner.settings.budget
+    results: list[PlanResult] = []
+    spent, iterations, best = 0.0, 0, math.inf
+    history: list[tuple[float, float]] = []
+    first = math.nan
+    for k, run_rng in enumerate(rng.spawn(restarts)):
+        remaining = budget - spent
+        if remaining <= 0.0 or (cancel and cancel()):
+            break
+        settings = PlannerSettings(**{**planner.settings.__dict__, "budget": remaining,
+                                      "improve_for": remaining / (restarts - k)})
+
+        def report(d: dict, offset=spent, done=iterations, best_before=best, run=k) -> None:
+            if progress:
+                progress({**d, "elapsed": offset + d["elapsed"], "iterations": done + d["iterations"],
+                          "best_cost": min(best_before, d["best_cost"]), "run": run})
+
+        result = GRRTStar(planner.space, settings).solve(
+            start, goal, run_rng, progress=report, cancel=cancel,
+            max_iterations=None if max_iterations is None else -(-max_iterations // restarts))
+        results.append(result)
+        if result.success:
+            if math.isnan(first):
+                first = spent + result.first_solution_time
+            history += [(spent + t, c) for t, c in result.history if c < best]
+            best = min(best, result.cost)
+        spent += result.elapsed
+        iterations += result.iterations
+    solved = [r for r in results if r.success]
+    stats = {key: sum(r.stats.get(key, 0) for r in results) for key in results[0].stats} if results else {}
+    if not solved:
+        return PlanResult(False, np.empty((0, planner.space.dim)), np.empty((0, 14)), math.inf, math.nan,
+                          iterations, spent, [], stats, f"no path found in {spent:.1f} s ({iterations} iterations)")
+    top = min(solved, key=lambda r: r.cost)
+    return PlanResult(True, top.path, top.configurations, top.cost, first, iterations, spent, history, stats,
+                      "solved", [r.path for r in solved])

@@ -11,7 +11,7 @@ import numpy as np
 
 from workbench.context import Workspace
 from workbench.errors import WorkbenchError
-from workbench.planning.grrt import GRRTStar, PlannerSettings, PlanningError
+from workbench.planning.grrt import GRRTStar, PlannerSettings, PlanningError, solve_with_restarts
 from workbench.planning.postprocess import measure_lengths, postprocess
 from workbench.planning.space import make_space
 from workbench.planning.verify import verify_path
@@ -22,7 +22,8 @@ REPRESENTATIONS = ("explicit", "implicit")
 
 @dataclass(frozen=True)
 class PlanRequest:
-    """What to plan. `budget` is the anytime budget in seconds; `max_iterations` makes a run exactly repeatable."""
+    """What to plan. `budget` is the anytime budget in seconds, shared by `restarts` independent G-RRT* runs whose
+    paths post-processing chooses from (`solve_with_restarts`); `max_iterations` makes a run exactly repeatable."""
 
     start: str
     goal: str
@@ -33,6 +34,7 @@ class PlanRequest:
     postprocess: bool = True
     max_iterations: int | None = None
     scene_path: str | None = None
+    restarts: int = 3
 
     def validate(self) -> None:
         if self.start not in COMPARTMENTS or self.goal not in COMPARTMENTS:
@@ -46,6 +48,8 @@ class PlanRequest:
             raise WorkbenchError(f"metric must be flat, euclidean or kinetic, got {self.metric!r}")
         if self.metric == "flat" and self.representation != "explicit":
             raise WorkbenchError("the flat metric lives in the explicit chart's parameters: use --repr explicit")
+        if not 1 <= self.restarts <= 20:
+            raise WorkbenchError(f"restarts must be between 1 and 20, got {self.restarts}")
         if not 0 < self.budget <= 3600:
             raise WorkbenchError(f"budget must be in (0, 3600] seconds, got {self.budget}")
 
@@ -90,8 +94,8 @@ def plan(request: PlanRequest, ws: Workspace | None = None, progress: Callable[[
         raise PlanningError(f"start or goal is outside the chart: {exc}") from exc
     rng = np.random.default_rng(request.seed)
     planner = GRRTStar(space, PlannerSettings(budget=request.budget))
-    result = planner.solve(start, goal, rng, progress=progress, cancel=cancel,
-                           max_iterations=request.max_iterations)
+    result = solve_with_restarts(planner, start, goal, rng, request.restarts, progress=progress, cancel=cancel,
+                                 max_iterations=request.max_iterations)
     empty = np.empty((0, space.dim))
     if not result.success:
         return PlanOutcome(request, False, result.message, empty, np.empty((0, 14)), empty, np.inf, np.inf, {},
@@ -102,7 +106,7 @@ def plan(request: PlanRequest, ws: Workspace | None = None, progress: Callable[[
         if progress:
             progress({"stage": "postprocess", "best_cost": result.cost, "iterations": result.iterations,
                       "elapsed": result.elapsed, "raw_q": result.configurations.tolist()})
-        path = postprocess(space, path, rng)
+        path = postprocess(space, result.candidates, rng)
     post_time = time.perf_counter() - t0
     check = verify_path(ws, request.representation, path)
     Q = np.array([space.configuration(x) for x in path])

@@ -9,6 +9,7 @@ the path's own representation on its local curves densified to at most 0.02 rad 
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.optimize import minimize
@@ -169,15 +170,37 @@ def _path_valid(space: PlanningSpace, path: np.ndarray) -> bool:
     return all(space.edge_valid(a, b) for a, b in itertools.pairwise(path))
 
 
-def postprocess(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, points: int = 60,
-                smooth: bool = True) -> np.ndarray:
-    """Shortcut (on the planner's vertices, then on the path densified to SUBSTEP so that shortcuts may start and
-    end mid-edge, then partial shortcuts), smooth with L-BFGS (`smooth_lbfgs`), then resample uniformly in induced
-    arclength under the planning metric. Between the stages the path is densified to steps of <= SUBSTEP, where a
-    single midpoint distance measures a step."""
+def _shortcut_stages(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Shortcut on the vertices, then on the path densified to SUBSTEP (shortcuts may start and end mid-edge)."""
     out = shortcut(space, path, rng)
-    out = shortcut(space, densify(space, out, SUBSTEP), rng, attempts=300)
-    out = partial_shortcut(space, densify(space, out, SUBSTEP), rng, attempts=200)
+    return shortcut(space, densify(space, out, SUBSTEP), rng, attempts=300)
+
+
+def select_route(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np.random.Generator) -> np.ndarray:
+    """The candidate route (independent planner runs' paths) that post-processes shortest: each is shortcut and
+    given one short L-BFGS round (32 points, 30 iterations, ~1 s), which is enough to tell homotopy classes apart
+    (on B->M under the kinetic metric the short class ranks at ~1.9 and the long one at 4.8-7, while their raw
+    costs overlap). Returns the winner's shortcut path, densified to SUBSTEP."""
+    best, best_length = None, np.inf
+    for path in candidates:
+        out = densify(space, _shortcut_stages(space, path, rng), SUBSTEP)
+        length = path_length(space, smooth_lbfgs(space, out, points=32, rounds=1, iterations=30))
+        if length < best_length:
+            best, best_length = out, length
+    return best
+
+
+def postprocess(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np.random.Generator,
+                points: int = 60, smooth: bool = True) -> np.ndarray:
+    """Shortcut (on the planner's vertices, then on the path densified to SUBSTEP, then partial shortcuts), smooth
+    with L-BFGS (`smooth_lbfgs`), then resample uniformly in induced arclength under the planning metric. With
+    several candidate paths (N_i, dim), `select_route` first chooses the one to finish. Between the stages the path
+    is densified to steps of <= SUBSTEP, where a single midpoint distance measures a step."""
+    if len(candidates) == 1:
+        out = densify(space, _shortcut_stages(space, candidates[0], rng), SUBSTEP)
+    else:
+        out = select_route(space, candidates, rng)
+    out = partial_shortcut(space, out, rng, attempts=200)
     out = densify(space, out, SUBSTEP)
     if smooth:
         out = densify(space, smooth_lbfgs(space, out), SUBSTEP)
