@@ -1,10 +1,11 @@
+import itertools
 import time
 
 import numpy as np
 import pytest
 
 from workbench.jobs import Job
-from workbench.planning.grrt import GRRTStar, PlannerSettings, PlanningError
+from workbench.planning.grrt import GRRTStar, PlannerSettings, PlanningError, solve_with_restarts
 from workbench.planning.pipeline import PlanRequest, plan
 from workbench.planning.space import make_space
 from workbench.planning.verify import verify_path
@@ -40,6 +41,40 @@ def test_fixed_seed_reproduces_the_path(ws):
     assert runs[0].success
     np.testing.assert_array_equal(runs[0].path, runs[1].path)
     assert runs[0].cost == runs[1].cost
+
+
+def test_improve_for_ends_a_solved_run_but_not_an_unsolved_one(ws):
+    space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
+    start, goal = (space.point_of(ws.scene.compartments[c].q) for c in "BT")
+    run = GRRTStar(space, PlannerSettings(budget=60, improve_for=0.0)).solve(start, goal, np.random.default_rng(2))
+    assert run.success  # the search for a first solution is not cut at improve_for ...
+    assert run.history == [(run.first_solution_time, run.cost)]  # ... but the run ends right after it
+
+
+def test_restarts_share_the_budget_and_keep_every_runs_best(ws):
+    space = make_space(ws.geometry("explicit", "kinetic"), ws.collision, seed=0)
+    start, goal = (space.point_of(ws.scene.compartments[c].q) for c in "MT")
+    planner = GRRTStar(space, PlannerSettings(budget=60))
+    seen: list[list[dict]] = [[], []]
+    runs = [solve_with_restarts(planner, start, goal, np.random.default_rng(7), restarts=3,
+                                progress=seen[i].append, max_iterations=1500) for i in range(2)]
+    result = runs[0]
+    assert result.success and len(result.candidates) == 3
+    assert result.iterations <= 1500
+    costs = [space.geometry.length(p) for p in result.candidates]
+    assert result.cost == pytest.approx(min(costs), rel=1e-9)
+    np.testing.assert_array_equal(result.path, result.candidates[int(np.argmin(costs))])
+    for p in result.candidates:  # every candidate joins start to goal and is valid
+        np.testing.assert_array_equal(p[0], start)
+        np.testing.assert_array_equal(p[-1], goal)
+        assert verify_path(ws, "explicit", p).valid
+    assert len({p.tobytes() for p in result.candidates}) == 3  # independent runs, distinct paths
+    times, values = zip(*result.history, strict=True)
+    assert list(times) == sorted(times) and list(values) == sorted(values, reverse=True)
+    assert values[-1] == pytest.approx(result.cost)
+    assert {d["run"] for d in seen[0]} <= {0, 1, 2}
+    assert all(b["iterations"] >= a["iterations"] for a, b in itertools.pairwise(seen[0]))  # one running count
+    np.testing.assert_array_equal(runs[0].path, runs[1].path)  # deterministic for a seed
 
 
 def test_goal_in_collision_or_outside_the_chart_is_a_clear_error(ws):

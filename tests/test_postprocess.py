@@ -91,3 +91,31 @@ def test_lbfgs_smoothing_keeps_validity_and_shortens(ws, raw_paths, rep):
     out = smooth_lbfgs(space, seed)
     assert verify_path(ws, rep, out).valid
     assert path_length(space, out) <= 0.9 * path_length(space, seed)
+
+
+def test_route_selection_keeps_the_candidate_that_smooths_shortest(ws, raw_paths, monkeypatch):
+    """select_route ranks candidates by their length after one short L-BFGS round and returns that candidate's
+    shortcut path; the spy records what each round got and gave, so the choice is checked against the rule."""
+    from workbench.planning import postprocess
+
+    space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
+    candidates = [raw_paths["explicit"], postprocess.densify(space, raw_paths["explicit"], 0.05)]  # same route
+    other = plan(PlanRequest("M", "T", "explicit", "euclidean", budget=2.0, seed=11, postprocess=False,
+                             max_iterations=3000), ws)
+    candidates.append(other.path)
+    rounds: list[tuple[np.ndarray, float]] = []
+    real = postprocess.smooth_lbfgs
+
+    def spy(space_, path, **kw):
+        out = real(space_, path, **kw)
+        rounds.append((path, path_length(space_, out)))
+        return out
+
+    monkeypatch.setattr(postprocess, "smooth_lbfgs", spy)
+    chosen = postprocess.select_route(space, candidates, np.random.default_rng(0))
+    assert len(rounds) == 3
+    winner = min(rounds, key=lambda r: r[1])[0]
+    np.testing.assert_array_equal(chosen, winner)
+    assert verify_path(ws, "explicit", chosen).valid
+    np.testing.assert_array_equal(chosen[0], candidates[0][0])
+    np.testing.assert_array_equal(chosen[-1], candidates[0][-1])

@@ -80,7 +80,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         while (result := job.poll()) is None:
             p = job.progress
             cost = "none yet" if p.best_cost == float("inf") else f"{p.best_cost:.3f}"
-            state = (min(round(p.elapsed, 1), bar.total), f"best {cost}, {p.iterations} it"
+            run = f", run {p.extra['run'] + 1}/{request.restarts}" if "run" in p.extra else ""
+            state = (min(round(p.elapsed, 1), bar.total), f"best {cost}, {p.iterations} it{run}"
                      + (" (post-processing)" if p.stage == "postprocess" else ""))
             if state != shown:
                 bar.n = state[0]

@@ -84,8 +84,12 @@ def run_trial(t: PaperTrial) -> dict:
             if o.success:
                 if rep == "explicit":
                     seeds_u[name] = o.path
-                    lengths, _ = measure(ws, o.path, step=1e-3)
-                    out["equivalence"][metric] = {m: {"explicit": v[0], "implicit": v[1]} for m, v in lengths.items()}
+                    try:  # 50x finer than the edge checks, so it may meet a point inside the chart's margin
+                        lengths, _ = measure(ws, o.path, step=1e-3)
+                        out["equivalence"][metric] = {m: {"explicit": v[0], "implicit": v[1]}
+                                                      for m, v in lengths.items()}
+                    except WorkbenchError as exc:
+                        rec["equivalence_error"] = str(exc)
                 else:
                     try:  # the implicit motion in the chart's coordinates, if it stays on the chart's branch
                         U = np.array([ws.explicit.chart(q) for q in o.configurations])

@@ -114,8 +114,10 @@ class ExplicitManifold:
         """Right TCP pose (4x4) that the grasp requires, in the right arm's base frame."""
         return self._pre @ frankik.fk(q_leader) @ self.grasp
 
-    def try_phi(self, u: np.ndarray) -> np.ndarray | None:
+    def try_phi(self, u: np.ndarray, margin: float | None = None) -> np.ndarray | None:
         """phi(u) (14,), or None when u lies outside the chart (limits, no IK on the branch, FK check, singularity).
+        `margin` overrides `singularity_margin` (0: the branch itself, for measuring curves that planning checked
+        only at discrete states).
 
         The hot path of the explicit planner: scalar Python math on the <= 4 IK rows, numpy only for 4x4 products.
         """
@@ -132,7 +134,7 @@ class ExplicitManifold:
             w = math.cos(q5) * (A4 * (1.0 - math.cos(q4)) - D3 * math.sin(q4))
             if (w > 0) != self._wrist_positive:
                 continue
-            if abs(math.sin(q2) * math.sin(q4 - BETA) * w) < self.singularity_margin:
+            if abs(math.sin(q2) * math.sin(q4 - BETA) * w) < (self.singularity_margin if margin is None else margin):
                 return None
             for x, lo, hi in zip(row, self._q_lo_f_list, self._q_hi_f_list, strict=True):
                 if not lo <= x <= hi:
@@ -143,9 +145,9 @@ class ExplicitManifold:
             return np.concatenate((u[:7], qf))
         return None
 
-    def phi(self, u: np.ndarray) -> np.ndarray:
-        """phi(u) (14,); ChartError when u is outside the chart."""
-        q = self.try_phi(u)
+    def phi(self, u: np.ndarray, margin: float | None = None) -> np.ndarray:
+        """phi(u) (14,); ChartError when u is outside the chart (`margin` as in `try_phi`)."""
+        q = self.try_phi(u, margin)
         if q is None:
             raise ChartError(f"u = {np.round(u, 4).tolist()} lies outside the explicit chart ({self.why_invalid(u)})")
         return q
@@ -209,9 +211,9 @@ class ExplicitManifold:
         D[13, 7] = 1.0
         return D
 
-    def phi_dphi(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(phi(u) (14,), Dphi(u) (14x8)); ChartError outside the chart."""
-        q = self.phi(u)
+    def phi_dphi(self, u: np.ndarray, margin: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(phi(u) (14,), Dphi(u) (14x8)); ChartError outside the chart (`margin` as in `try_phi`)."""
+        q = self.phi(u, margin)
         return q, self.dphi_at(q)
 
     def dphi(self, u: np.ndarray) -> np.ndarray:

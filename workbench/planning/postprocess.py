@@ -204,14 +204,19 @@ def postprocess(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np.
     out = densify(space, out, SUBSTEP)
     if smooth:
         out = densify(space, smooth_lbfgs(space, out), SUBSTEP)
-    final = space.geometry.reparameterize(out, points)
+    try:  # the resampled chords may cut into the chart's margin or a collision between check states
+        final = space.geometry.reparameterize(out, points)
+    except WorkbenchError:
+        return out
     return final if _path_valid(space, final) else out
 
 
 def measure_lengths(ws: Workspace, representation: str, path: np.ndarray) -> dict[str, float]:
     """Induced Euclidean and kinetic-energy lengths of a path (N, dim) in its representation, on its local curves
     densified to <= 0.02 rad of joint motion per step (explicit: sum |du|_g(mid); implicit: the tangent
-    component of each joint step at the projected midpoint under G_Q)."""
+    component of each joint step at the projected midpoint under G_Q). The explicit sub-step midpoints are taken
+    on the chart's branch without its singularity margin: the path was checked at discrete states only, and a
+    point between two of them may lie inside the margin."""
     from workbench.geometry.metrics import Euclidean, KineticEnergy
 
     metrics = {"euclidean": Euclidean(), "kinetic": KineticEnergy(ws.robot)}
@@ -226,7 +231,7 @@ def measure_lengths(ws: Workspace, representation: str, path: np.ndarray) -> dic
         if representation == "explicit":
             pts = a + t[:, None] * (b - a)
             for p0, p1 in itertools.pairwise(pts):
-                q, D = ws.explicit.phi_dphi(0.5 * (p0 + p1))
+                q, D = ws.explicit.phi_dphi(0.5 * (p0 + p1), margin=0.0)  # between checked states
                 v = D @ (p1 - p0)
                 for name, metric in metrics.items():
                     out[name] += float(np.sqrt(v @ metric.matrix(q) @ v))
