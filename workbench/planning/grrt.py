@@ -39,7 +39,8 @@ class PlannerSettings:
     space's default, measured best for first solutions: 0.5 and 0.3). `rewire_factor` scales the neighbour count
     k = rewire_factor * 2e(1 + 1/d) log n. `goal_bias`: probability of sampling the other tree's root before a
     solution exists. `stop_at_first`: end the run at the first solution. `improve_for`: once a solution exists,
-    end the run at this many seconds (None: run to the budget); `budget` still bounds the search for a first one."""
+    end the run at this many seconds (None: run to the budget); `budget` still bounds the search for a first one.
+    `improve_iterations`: the same in iterations (the `max_iterations` of `solve` still bounds the search)."""
 
     budget: float = 10.0
     range: float | None = None
@@ -50,6 +51,7 @@ class PlannerSettings:
     progress_interval: float = 0.1
     stop_at_first: bool = False
     improve_for: float | None = None
+    improve_iterations: int | None = None
 
 
 @dataclass
@@ -248,8 +250,10 @@ class GRRTStar:
         while True:
             elapsed = time.perf_counter() - t0
             if elapsed >= s.budget or (cancel and cancel()) or (max_iterations is not None and it >= max_iterations) \
-                    or (best_bridge is not None and (s.stop_at_first or (s.improve_for is not None
-                                                                          and elapsed >= s.improve_for))):
+                    or (best_bridge is not None and (s.stop_at_first
+                                                     or (s.improve_for is not None and elapsed >= s.improve_for)
+                                                     or (s.improve_iterations is not None
+                                                         and it >= s.improve_iterations))):
                 break
             # best solution so far (rewiring may have lowered any bridge's cost)
             if bridges and greedy:
@@ -331,7 +335,7 @@ def solve_with_restarts(planner: GRRTStar, start: np.ndarray, goal: np.ndarray, 
 
     Run k may use what the earlier runs left of the budget, but once it has a solution it stops at its share,
     remaining / (restarts - k); so a slow first solution borrows from the later runs rather than failing.
-    `max_iterations` (exact repeats) is split evenly. Times, iterations and the cost history are for the whole
+    `max_iterations` (exact repeats) is shared the same way. Times, iterations and the cost history are for the whole
     search (history times offset by the earlier runs); `first_solution_time` is the first run's that found one."""
     budget = planner.settings.budget
     results: list[PlanResult] = []
@@ -342,8 +346,12 @@ def solve_with_restarts(planner: GRRTStar, start: np.ndarray, goal: np.ndarray, 
         remaining = budget - spent
         if remaining <= 0.0 or (cancel and cancel()):
             break
+        left = None if max_iterations is None else max_iterations - iterations
+        if left is not None and left <= 0:
+            break
         settings = PlannerSettings(**{**planner.settings.__dict__, "budget": remaining,
-                                      "improve_for": remaining / (restarts - k)})
+                                      "improve_for": remaining / (restarts - k),
+                                      "improve_iterations": None if left is None else -(-left // (restarts - k))})
 
         def report(d: dict, offset=spent, done=iterations, best_before=best, run=k) -> None:
             if progress:
@@ -352,7 +360,7 @@ def solve_with_restarts(planner: GRRTStar, start: np.ndarray, goal: np.ndarray, 
 
         result = GRRTStar(planner.space, settings).solve(
             start, goal, run_rng, progress=report, cancel=cancel,
-            max_iterations=None if max_iterations is None else -(-max_iterations // restarts))
+            max_iterations=left)
         results.append(result)
         if result.success:
             if math.isnan(first):
