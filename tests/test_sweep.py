@@ -57,7 +57,7 @@ def test_killed_sweep_resumes_without_redoing_finished_trials(tmp_path):
 def test_ray_executor_matches_local(tmp_path):
     import ray
 
-    trials = [paper.PaperTrial(p, 0, budget=120.0, max_iterations=400, planners=("explicit-euclidean",),
+    trials = [paper.PaperTrial(p, 0, budget=120.0, max_iterations=1500, planners=("explicit-euclidean",),
                                smooth=False) for p in ("M->T", "T->M")]
     local = paper.run(trials, tmp_path / "local", workers=2)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
