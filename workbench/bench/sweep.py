@@ -20,6 +20,8 @@ from typing import Any
 
 from workbench.errors import WorkbenchError
 
+# BLAS thread counts for workers: one thread each, and the same floating-point results on every executor
+SINGLE_THREAD_BLAS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 def read_done(path: Path) -> dict[str, dict]:
     """Records already in a JSON-lines file, by key (torn or corrupt lines are skipped)."""
@@ -85,6 +87,7 @@ def run_sweep(fn: Callable[[Any], dict], tasks: Iterable[Any], key: Callable[[An
             if not left:
                 break
             ctx = mp.get_context("spawn")
+            os.environ.update(SINGLE_THREAD_BLAS)  # inherited at spawn, so set before the workers import numpy
             try:
                 with ProcessPoolExecutor(max_workers=min(workers, len(left)), mp_context=ctx,
                                          max_tasks_per_child=1) as pool:
@@ -100,7 +103,7 @@ def run_sweep(fn: Callable[[Any], dict], tasks: Iterable[Any], key: Callable[[An
             raise WorkbenchError('the Ray executor needs Ray: pip install "workbench[ray]"') from exc
         if not ray.is_initialized():
             ray.init(num_cpus=workers, ignore_reinit_error=True, include_dashboard=False, log_to_driver=False)
-        remote = ray.remote(num_cpus=1, max_retries=0)(fn)
+        remote = ray.remote(num_cpus=1, max_retries=0, runtime_env={"env_vars": SINGLE_THREAD_BLAS})(fn)
         refs = {remote.remote(t): t for t in todo}
         remaining = list(refs)
         while remaining:
