@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-_BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 @dataclass
@@ -41,7 +41,7 @@ class Progress:
 
 
 def _worker(request, messages, cancel_event) -> None:
-    for key in _BLAS_ENV:
+    for key in BLAS_THREAD_VARIABLES:
         os.environ[key] = "1"
     from workbench.errors import WorkbenchError
     from workbench.planning.pipeline import plan

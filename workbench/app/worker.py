@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from workbench.jobs import _BLAS_ENV, Job
+from workbench.jobs import BLAS_THREAD_VARIABLES, Job
 
 
 @dataclass
@@ -86,7 +86,7 @@ def run_pipeline(request, smooth: bool, progress=None, cancel=None, ws=None) -> 
 
 
 def _pipeline_worker(request, smooth, messages, cancel_event) -> None:
-    for key in _BLAS_ENV:
+    for key in BLAS_THREAD_VARIABLES:
         os.environ[key] = "1"
     from workbench.errors import WorkbenchError
 
@@ -103,7 +103,7 @@ def _pipeline_worker(request, smooth, messages, cancel_event) -> None:
 
 def _warm_worker(scene_path, requests, messages, cancel_event) -> None:
     """Import everything and load the workspace, then wait for one (request, smooth) and run it."""
-    for key in _BLAS_ENV:
+    for key in BLAS_THREAD_VARIABLES:
         os.environ[key] = "1"
     from workbench.context import Workspace
     from workbench.errors import WorkbenchError

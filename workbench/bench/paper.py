@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.bench.sweep import read_done, run_sweep
+from workbench.bench.sweep import SINGLE_THREAD_BLAS, read_done, run_sweep
 from workbench.scene import PROBLEMS
 
 PLANNERS = ("implicit-euclidean", "implicit-kinetic", "explicit-flat", "explicit-euclidean", "explicit-kinetic")
@@ -57,8 +57,7 @@ def _num(x) -> float | None:
 
 def run_trial(t: PaperTrial) -> dict:
     """Everything for one (problem, seed); JSON-able. Failures are recorded, never raised."""
-    for key in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[key] = "1"
+    os.environ.update(SINGLE_THREAD_BLAS)
     from workbench.bench.equivalence import measure
     from workbench.context import Workspace
     from workbench.errors import WorkbenchError

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench.bench.paper import load_records, ordering_holds
-from workbench.bench.sweep import run_sweep
+from workbench.bench.sweep import SINGLE_THREAD_BLAS, run_sweep
 from workbench.errors import WorkbenchError
 from workbench.scene import PROBLEMS
 
@@ -40,8 +40,7 @@ class Trial:
 
 def run_trial(trial: Trial) -> dict:
     """Plan one trial in this process; returns a JSON-able record (never raises for planning failures)."""
-    for key in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[key] = "1"
+    os.environ.update(SINGLE_THREAD_BLAS)
     from workbench.context import Workspace
 
     start, goal = trial.problem.split("->")

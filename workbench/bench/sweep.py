@@ -19,9 +19,11 @@ from pathlib import Path
 from typing import Any
 
 from workbench.errors import WorkbenchError
+from workbench.jobs import BLAS_THREAD_VARIABLES
 
 # BLAS thread counts for workers: one thread each, and the same floating-point results on every executor
-SINGLE_THREAD_BLAS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+SINGLE_THREAD_BLAS = dict.fromkeys(BLAS_THREAD_VARIABLES, "1")
+
 
 def read_done(path: Path) -> dict[str, dict]:
     """Records already in a JSON-lines file, by key (torn or corrupt lines are skipped)."""
