@@ -327,7 +327,8 @@ def solve_with_restarts(planner: GRRTStar, start: np.ndarray, goal: np.ndarray, 
                         restarts: int = 3, progress: Callable[[dict], None] | None = None,
                         cancel: Callable[[], bool] | None = None,
                         max_iterations: int | None = None) -> PlanResult:
-    """Split the budget among `restarts` independent G-RRT* runs (fresh trees, generators spawned from `rng`) and
+    """Split the budget among `restarts` independent G-RRT* runs (fresh trees; the first draws from `rng` itself,
+    so with one restart this is `planner.solve`, the others from generators spawned from it) and
     return the cheapest run's result, with every run's best path in `candidates` for post-processing to choose
     from. Why: within one run the raw cost says little about the route's homotopy class (measured on B->M under
     the kinetic metric: a raw cost of 24 post-processed to 1.72, one of 11 to 4.6), and one run rarely leaves
@@ -342,7 +343,7 @@ def solve_with_restarts(planner: GRRTStar, start: np.ndarray, goal: np.ndarray, 
     spent, iterations, best = 0.0, 0, math.inf
     history: list[tuple[float, float]] = []
     first = math.nan
-    for k, run_rng in enumerate(rng.spawn(restarts)):
+    for k, run_rng in enumerate([rng, *rng.spawn(restarts - 1)]):  # run 0 is the plain planner's run
         remaining = budget - spent
         if remaining <= 0.0 or (cancel and cancel()):
             break
