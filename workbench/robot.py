@@ -255,6 +255,17 @@ class BimanualPanda:
                                      pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         return J[:3]
 
+    def kinematic_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The model as arrays for `workbench.kernels.kinematics`: joint placements (14, 4, 4) in the parent joint's
+        frame (world for each arm's first joint) and parent indices (14,), -1 for the world. Array index j is joint
+        j + 1 of the pinocchio model and q[j]."""
+        placements = np.stack([self.model.jointPlacements[j].homogeneous for j in range(1, self.model.njoints)])
+        parents = np.array([self.model.parents[j] - 1 for j in range(1, self.model.njoints)], dtype=np.int64)
+        for j in range(1, self.model.njoints):
+            if self.model.joints[j].shortname() != "JointModelRZ" or self.model.joints[j].idx_q != j - 1:
+                raise RuntimeError(f"joint {self.model.names[j]} is not a revolute-z joint at q[{j - 1}]")
+        return np.ascontiguousarray(placements), parents
+
     # ----------------------------------------------------------------------------------------------- dynamics
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space mass matrix M(q) (14x14, kg m^2), block diagonal over the two arms (CRBA)."""
