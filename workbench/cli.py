@@ -248,7 +248,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     from workbench.app.server import serve
 
-    serve(args.scene, args.host, args.port)
+    serve(args.scene, args.host, args.port, allow_origin=args.allow_origin)
     return 0
 
 
@@ -362,6 +362,9 @@ def build_parser() -> argparse.ArgumentParser:
     sv = sub.add_parser("serve", help="the browser workbench (binds to loopback unless --host says otherwise)")
     sv.add_argument("--host", default="127.0.0.1")
     sv.add_argument("--port", type=int, default=8080)
+    sv.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                    help="also accept websockets from pages of this origin (e.g. http://myhost:8080); repeatable; "
+                         "by default only the workbench's own page (http://127.0.0.1:PORT, http://localhost:PORT)")
     sv.set_defaults(func=cmd_serve)
     rp = sub.add_parser("replay", help="serve a saved session's recording in viser's replay viewer on loopback")
     rp.add_argument("session", help="session JSON file")

@@ -6,18 +6,32 @@ whose callbacks can be driven from Python by setting handle values. Run as `pyth
 
 WORKBENCH_TEST_LIGHTING=1 selects lighting that software WebGL renders quickly (no shadows, no environment map,
 an ambient light).
+
+Cross-site websocket hijacking: a web page on any site can open `ws://127.0.0.1:8080` from the user's browser, and
+loopback binding does not stop it. The browser always sends the page's Origin with the handshake, so the server
+accepts a websocket only from its own origin (http://127.0.0.1:PORT, http://localhost:PORT, http://[::1]:PORT, and
+http://HOST:PORT for the host it is bound to) and from origins named with `serve --allow-origin`; any other Origin
+(`null` included) gets HTTP 403 before a byte of viser traffic. A handshake without Origin (not a browser: a local
+program, which can do anything anyway) is accepted. viser 1.1.1 opens its server with
+`websockets.asyncio.server.serve(..., process_request=viser_http_server)` inside its server thread; the one patch
+point is `install_origin_guard()`, which wraps that `serve` so that viser's `process_request` is preceded by
+`check_origin`. Call it before creating a ViserServer (`new_server` does).
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
+import http
 import os
 import signal
 import sys
 import threading
 import time
 import webbrowser
+from collections.abc import Iterable
 from pathlib import Path
+from urllib.parse import urlsplit
 
 from workbench.errors import WorkbenchError
 
@@ -26,6 +40,110 @@ TEST_LIGHTING_ENV = "WORKBENCH_TEST_LIGHTING"
 
 def test_lighting_requested() -> bool:
     return os.environ.get(TEST_LIGHTING_ENV, "") not in ("", "0", "false", "no")
+
+
+# ------------------------------------------------------------------------------------------- origin check
+
+_ALLOWED: dict[int, frozenset[str]] = {}  # bound port -> extra origins allowed on it (serve --allow-origin)
+_BOUND_HOST: dict[int, str] = {}  # bound port -> the --host it was served on
+_guard_lock = threading.Lock()
+_LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
+
+
+def normalize_origin(origin: str) -> str:
+    """`scheme://host[:port]` in lower case, as browsers send it; WorkbenchError for anything else."""
+    parts = urlsplit(origin.strip())
+    if parts.scheme not in ("http", "https") or not parts.hostname or parts.path not in ("", "/") \
+            or parts.query or parts.fragment or parts.username or parts.password:
+        raise WorkbenchError(f"--allow-origin {origin!r}: expected an origin such as http://myhost:8080 "
+                             "(scheme, host and port only)")
+    try:
+        port = parts.port
+    except ValueError:
+        raise WorkbenchError(f"--allow-origin {origin!r}: bad port") from None
+    host = parts.hostname.lower()
+    host = f"[{host}]" if ":" in host else host
+    return f"{parts.scheme}://{host}" + (f":{port}" if port is not None else "")
+
+
+def own_origins(port: int, host: str | None = None) -> frozenset[str]:
+    """The origins of the workbench's own page on `port`: loopback names, and `host` when it names one."""
+    names = list(_LOOPBACK_NAMES)
+    if host and host not in ("0.0.0.0", "::", ""):
+        names.append(f"[{host}]" if ":" in host and not host.startswith("[") else host)
+    return frozenset(f"http://{name.lower()}:{port}" for name in names)
+
+
+def allowed_origins(port: int) -> frozenset[str]:
+    """Every origin that may open a websocket to the viser server bound to `port`."""
+    return own_origins(port, _BOUND_HOST.get(port)) | _ALLOWED.get(port, frozenset())
+
+
+def allow_origins(port: int, origins: Iterable[str], host: str | None = None) -> frozenset[str]:
+    """Also allow `origins` (normalized) on the server bound to `port`; return what is allowed now."""
+    extra = frozenset(normalize_origin(o) for o in origins)
+    with _guard_lock:
+        _ALLOWED[port] = _ALLOWED.get(port, frozenset()) | extra
+        if host is not None:
+            _BOUND_HOST[port] = host
+    return allowed_origins(port)
+
+
+def check_origin(connection, request):
+    """A 403 response for a websocket handshake whose Origin is not allowed on this port, else None."""
+    if request.headers.get("Upgrade", "").lower() != "websocket":
+        return None  # plain HTTP: viser serves its client's static files, which any page may load
+    origin = request.headers.get("Origin")
+    if origin is None:
+        return None  # not a browser
+    try:
+        port = int(connection.local_address[1])
+        allowed = origin.strip().lower().rstrip("/") in allowed_origins(port)
+    except Exception:  # a torn-down socket or an odd header: refuse
+        allowed = False
+    if allowed:
+        return None
+    return connection.respond(http.HTTPStatus.FORBIDDEN,
+                              f"websocket from origin {origin[:200]!r} refused: only the workbench's own page may "
+                              "connect (start it with --allow-origin ORIGIN to allow another)\n")
+
+
+def install_origin_guard() -> None:
+    """Make every ViserServer created from now on run `check_origin` before its own request handling.
+
+    Idempotent. It wraps `websockets.asyncio.server.serve` for calls that pass viser's `process_request` (defined
+    in `viser.infra._infra`); any other caller of `serve` is untouched."""
+    import websockets.asyncio.server as ws_server
+
+    with _guard_lock:
+        if getattr(ws_server.serve, "_workbench_origin_guard", False):
+            return
+        original = ws_server.serve
+
+        @functools.wraps(original)
+        def serve(*args, **kwargs):
+            inner = kwargs.get("process_request")
+            if inner is not None and getattr(inner, "__module__", "") == "viser.infra._infra":
+                def process_request(connection, request, _inner=inner):
+                    refused = check_origin(connection, request)
+                    return refused if refused is not None else _inner(connection, request)
+
+                kwargs["process_request"] = process_request
+            return original(*args, **kwargs)
+
+        serve._workbench_origin_guard = True
+        ws_server.serve = serve
+
+
+def new_server(host: str = "127.0.0.1", port: int = 0, allow_origin: Iterable[str] = (), **kw):
+    """A ViserServer whose websocket accepts only its own origin and `allow_origin` (see the module docstring)."""
+    import viser
+
+    extra = [normalize_origin(o) for o in allow_origin]  # refuse a bad --allow-origin before binding
+    install_origin_guard()
+    server = viser.ViserServer(host=host, port=port, verbose=False, **kw)
+    allow_origins(server.get_port(), extra, host=host)
+    return server
 
 
 def build_app(server, ws, sessions_dir: str | os.PathLike[str] | None = None, test_lighting: bool | None = None,
@@ -39,10 +157,9 @@ def build_app(server, ws, sessions_dir: str | os.PathLike[str] | None = None, te
 
 
 def serve(scene_path: str | None = None, host: str = "127.0.0.1", port: int = 8080, open_browser: bool = False,
-          sessions_dir: str | None = None) -> None:
-    """Serve the workbench on host:port until interrupted (Ctrl+C)."""
-    import viser
-
+          sessions_dir: str | None = None, allow_origin: Iterable[str] = ()) -> None:
+    """Serve the workbench on host:port until interrupted (Ctrl+C); websockets only from its own origin and
+    `allow_origin`."""
     from workbench.context import Workspace
 
     from .export import is_loopback
@@ -50,10 +167,12 @@ def serve(scene_path: str | None = None, host: str = "127.0.0.1", port: int = 80
     t0 = time.perf_counter()
     if not is_loopback(host):
         print(f"warning: serving on {host}, not loopback: anyone who can reach this machine can control the "
-              "workbench and write files under sessions/; use --host 127.0.0.1 to keep it local",
+              "workbench and write files under sessions/; use --host 127.0.0.1 to keep it local (browsers may open "
+              "its websocket only from http://HOST:PORT of the bound address and --allow-origin origins)",
               file=sys.stderr, flush=True)
+    extra = [normalize_origin(o) for o in allow_origin]
     ws = Workspace.load(scene_path)
-    server = viser.ViserServer(host=host, port=port, label="workbench", verbose=False)
+    server = new_server(host, port, extra, label="workbench")
     try:
         app = build_app(server, ws, sessions_dir=sessions_dir)
     except BaseException:
@@ -84,9 +203,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--port", type=int, default=8080)
     parser.add_argument("--sessions", default=None, help="folder for saved sessions (default ./sessions)")
     parser.add_argument("--open", action="store_true", help="open the browser")
+    parser.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                        help="also accept websockets from pages of this origin (e.g. http://myhost:8080); repeatable")
     args = parser.parse_args(argv)
     try:
-        serve(args.scene, args.host, args.port, open_browser=args.open, sessions_dir=args.sessions)
+        serve(args.scene, args.host, args.port, open_browser=args.open, sessions_dir=args.sessions,
+              allow_origin=args.allow_origin)
     except WorkbenchError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
