@@ -12,6 +12,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue as queue_mod
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -40,18 +41,52 @@ class Progress:
     extra: dict = field(default_factory=dict)
 
 
-def _worker(request, messages, cancel_event) -> None:
+def die_with_parent(parent_pid: int, interval: float = 0.2) -> None:
+    """End this worker process when `parent_pid` is gone: a daemon thread polls the parent pid every `interval`
+    seconds and exits at once (status 1) when this process has been re-parented (its parent was killed with
+    SIGKILL or SIGTERM, crashed, or exited). A worker never outlives the CLI, server or sweep that started it."""
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent_pid:
+                os._exit(1)
+            time.sleep(interval)
+
+    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
+
+
+def plan_task(request, progress=None, cancel=None):
+    """The default job: `workbench.planning.pipeline.plan` of one PlanRequest."""
+    from workbench.planning.pipeline import plan
+
+    return plan(request, progress=progress, cancel=cancel)
+
+
+def _worker(task, args, messages, cancel_event, parent_pid: int, prepare=None, inbox=None) -> None:
+    """The one worker-process body: die with the parent, single-threaded BLAS, optionally `prepare()` (its dict
+    becomes keyword arguments of the task, e.g. a loaded workspace) and wait for the task's arguments on `inbox`,
+    then run `task(*args, progress=, cancel=)` and send its result, or its error as a message."""
+    die_with_parent(parent_pid)
     for key in BLAS_THREAD_VARIABLES:
         os.environ[key] = "1"
     from workbench.errors import WorkbenchError
-    from workbench.planning.pipeline import plan
+
+    context: dict = {}
+    if prepare is not None:
+        try:
+            context = prepare()
+        except Exception:
+            context = {}  # the task loads (and reports) what it needs itself
+    if inbox is not None:
+        args = inbox.get()
+        if args is None:
+            return
 
     def progress(info: dict) -> None:
         messages.put(("progress", info))
 
     try:
-        outcome = plan(request, progress=progress, cancel=cancel_event.is_set)
-        messages.put(("result", outcome))
+        messages.put(("result", task(*args, progress=progress, cancel=cancel_event.is_set, **context)))
     except WorkbenchError as exc:
         messages.put(("error", str(exc)))
     except Exception as exc:  # a bug in the worker must reach the caller as a message, not a hang
@@ -59,22 +94,48 @@ def _worker(request, messages, cancel_event) -> None:
 
 
 class Job:
-    """One planning request in its own process. Not thread-safe: drive it from one thread."""
+    """One task in its own process; by default `plan_task(request)`. `task` is a module-level function
+    `task(*args, progress=, cancel=, **prepared)` (args default to `(request,)`). With `warm=True` the process starts
+    at once, runs `prepare()` and waits for `assign(*args)`. Not thread-safe: drive it from one thread."""
 
-    def __init__(self, request) -> None:
+    def __init__(self, request=None, task=plan_task, args: tuple | None = None, prepare=None,
+                 warm: bool = False) -> None:
         ctx = mp.get_context("spawn")
         self.request = request
         self._messages = ctx.Queue()
         self._cancel = ctx.Event()
-        self._process = ctx.Process(target=_worker, args=(request, self._messages, self._cancel), daemon=True)
+        self._inbox = ctx.Queue() if warm else None
+        self._process = ctx.Process(
+            target=_worker, daemon=True,
+            args=(task, (request,) if args is None else args, self._messages, self._cancel, os.getpid(), prepare,
+                  self._inbox))
         self.progress = Progress()
         self._result: JobResult | None = None
         self.started_at = 0.0
+        if warm:
+            self._process.start()
 
     def start(self) -> Job:
         self.started_at = time.monotonic()
-        self._process.start()
+        if self._inbox is None:
+            self._process.start()
         return self
+
+    def alive(self) -> bool:
+        return self._process.is_alive()
+
+    def assign(self, request, *args) -> Job:
+        """Give a warm job its one task: `task(request, *args)`."""
+        self.request = request
+        self._inbox.put((request, *args))
+        return self
+
+    def discard(self) -> None:
+        """End a warm job that was never assigned."""
+        if self._inbox is not None and self._process.is_alive():
+            self._inbox.put(None)
+            self._process.join(timeout=2.0)
+        self.kill()
 
     @property
     def pid(self) -> int | None:

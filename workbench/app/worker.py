@@ -7,7 +7,7 @@ arrays, which the app turns into a `Motion`.
 
 from __future__ import annotations
 
-import multiprocessing as mp
+import functools
 import os
 import time
 from dataclasses import dataclass, field
@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from workbench.jobs import BLAS_THREAD_VARIABLES, Job
+from workbench.jobs import Job
 
 
 @dataclass
@@ -85,62 +85,28 @@ def run_pipeline(request, smooth: bool, progress=None, cancel=None, ws=None) -> 
     return out
 
 
-def _pipeline_worker(request, smooth, messages, cancel_event) -> None:
-    for key in BLAS_THREAD_VARIABLES:
-        os.environ[key] = "1"
-    from workbench.errors import WorkbenchError
-
-    def progress(info: dict) -> None:
-        messages.put(("progress", info))
-
-    try:
-        messages.put(("result", run_pipeline(request, smooth, progress=progress, cancel=cancel_event.is_set)))
-    except WorkbenchError as exc:
-        messages.put(("error", str(exc)))
-    except Exception as exc:  # a bug in the worker must reach the caller as a message, not a hang
-        messages.put(("error", f"worker failed: {type(exc).__name__}: {exc}"))
-
-
-def _warm_worker(scene_path, requests, messages, cancel_event) -> None:
-    """Import everything and load the workspace, then wait for one (request, smooth) and run it."""
-    for key in BLAS_THREAD_VARIABLES:
-        os.environ[key] = "1"
-    from workbench.context import Workspace
-    from workbench.errors import WorkbenchError
-
-    try:
-        ws = Workspace.load(scene_path)
-        ws.collision, ws.explicit, ws.implicit  # noqa: B018 - build the cached models now, not on the clock
-    except Exception:
-        ws = None  # the request will load (and report) the scene itself
-    item = requests.get()
-    if item is None:
-        return
-    request, smooth = item
-
-    def progress(info: dict) -> None:
-        messages.put(("progress", info))
-
+def pipeline_task(request, smooth: bool, progress=None, cancel=None, ws=None) -> PipelineOutput:
+    """The pipeline job's task: `run_pipeline`, reusing a prepared workspace only when it is the request's scene."""
     same = ws is not None and request.scene_path is not None and \
         os.path.realpath(request.scene_path) == os.path.realpath(str(ws.scene.path))
-    try:
-        out = run_pipeline(request, smooth, progress=progress, cancel=cancel_event.is_set, ws=ws if same else None)
-        messages.put(("result", out))
-    except WorkbenchError as exc:
-        messages.put(("error", str(exc)))
-    except Exception as exc:
-        messages.put(("error", f"worker failed: {type(exc).__name__}: {exc}"))
+    return run_pipeline(request, smooth, progress=progress, cancel=cancel, ws=ws if same else None)
+
+
+def prepare_workspace(scene_path) -> dict:
+    """Import everything and load the workspace with its cached models, before a request arrives."""
+    from workbench.context import Workspace
+
+    ws = Workspace.load(scene_path)
+    ws.collision, ws.explicit, ws.implicit  # noqa: B018 - build the cached models now, not on the clock
+    return {"ws": ws}
 
 
 class PipelineJob(Job):
     """A `Job` whose worker runs plan -> (smooth) -> retime; `poll()` results carry a PipelineOutput."""
 
     def __init__(self, request, smooth: bool = False) -> None:
-        super().__init__(request)
+        super().__init__(request, task=pipeline_task, args=(request, smooth))
         self.smooth = smooth
-        ctx = mp.get_context("spawn")
-        self._process = ctx.Process(target=_pipeline_worker, args=(request, smooth, self._messages, self._cancel),
-                                    daemon=True)
 
 
 class WarmPipelineJob(Job):
@@ -148,31 +114,12 @@ class WarmPipelineJob(Job):
     a Plan click skips the 2-4 s of process start-up. `assign` gives it its one request; `discard` ends it unused."""
 
     def __init__(self, scene_path: str | None) -> None:
-        super().__init__(None)
-        ctx = mp.get_context("spawn")
-        self._requests = ctx.Queue()
-        self._process = ctx.Process(target=_warm_worker, args=(scene_path, self._requests, self._messages,
-                                                               self._cancel), daemon=True)
-        self._process.start()
+        super().__init__(None, task=pipeline_task, prepare=functools.partial(prepare_workspace, scene_path), warm=True)
         self.smooth = False
 
-    def alive(self) -> bool:
-        return self._process.is_alive()
-
     def assign(self, request, smooth: bool = False) -> WarmPipelineJob:
-        self.request, self.smooth = request, smooth
-        self._requests.put((request, smooth))
-        return self
-
-    def start(self) -> WarmPipelineJob:
-        self.started_at = time.monotonic()
-        return self
-
-    def discard(self) -> None:
-        if self._process.is_alive():
-            self._requests.put(None)
-            self._process.join(timeout=2.0)
-        self.kill()
+        self.smooth = smooth
+        return super().assign(request, smooth)
 
 
 class WorkerPool:

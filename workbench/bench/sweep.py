@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from workbench.errors import WorkbenchError
-from workbench.jobs import BLAS_THREAD_VARIABLES
+from workbench.jobs import BLAS_THREAD_VARIABLES, die_with_parent
 
 # BLAS thread counts for workers: one thread each, and the same floating-point results on every executor
 SINGLE_THREAD_BLAS = dict.fromkeys(BLAS_THREAD_VARIABLES, "1")
@@ -92,7 +92,8 @@ def run_sweep(fn: Callable[[Any], dict], tasks: Iterable[Any], key: Callable[[An
             os.environ.update(SINGLE_THREAD_BLAS)  # inherited at spawn, so set before the workers import numpy
             try:
                 with ProcessPoolExecutor(max_workers=min(workers, len(left)), mp_context=ctx,
-                                         max_tasks_per_child=1) as pool:
+                                         max_tasks_per_child=1, initializer=die_with_parent,
+                                         initargs=(os.getpid(),)) as pool:
                     futures = {pool.submit(fn, t): t for t in left}
                     for fut in as_completed(futures):
                         record(futures[fut], fut.result())

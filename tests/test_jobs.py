@@ -1,0 +1,70 @@
+"""Worker processes: one body for every job, and workers that die with their parent."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from workbench.jobs import Job
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _square(x, progress=None, cancel=None):
+    progress({"stage": "squaring"})
+    return x * x
+
+
+def test_a_job_runs_any_task_and_reports_its_progress():
+    job = Job(task=_square, args=(7,)).start()
+    result = job.wait(timeout=120)
+    assert result is not None and result.ok and result.outcome == 49
+    assert job.progress.stage == "squaring"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_the_planning_worker_dies_with_the_cli(sig, tmp_path):
+    """`workbench plan` killed mid-plan (a one-hour budget) takes its worker with it."""
+    cli = subprocess.Popen([sys.executable, "-m", "workbench.cli", "plan", "--start", "B", "--goal", "T",
+                            "--budget", "3600", "--restarts", "1"], stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL, cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 120
+        workers: list[int] = []
+        while not workers and time.monotonic() < deadline:
+            workers = [p for p in _children(cli.pid) if _alive(p)]
+            time.sleep(0.2)
+        assert workers, "the CLI started no worker process"
+        time.sleep(1.0)  # let the worker get into its planning loop
+        cli.send_signal(sig)
+        cli.wait(timeout=30)
+        deadline = time.monotonic() + 60
+        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(p) for p in workers), "a planning worker outlived its CLI"
+    finally:
+        if cli.poll() is None:
+            cli.kill()
