@@ -87,33 +87,37 @@ class PlanningSpace:
         return None if states is None else np.array([q for _, q in states])
 
     def _bisect(self, x: np.ndarray, y: np.ndarray, check: bool, max_depth: int = 14) -> list | None:
-        """Bisect the curve breadth-first until every interval moves no joint more than `resolution`; with `check`,
-        every new state must also be collision-free and within limits. Returns sorted (t, q) or None."""
+        """Bisect the curve level by level until every interval moves no joint more than `resolution`; with
+        `check`, every new state must also be valid. Each level's midpoints are computed and checked in one batch
+        (`_curve_points`, `states_valid`), coarse to fine, so an invalid edge usually fails at a shallow level.
+        Returns sorted (t, q) or None."""
         qa, qb = self.configuration(x), self.configuration(y)
         if qa is None or qb is None or (check and not self.state_valid(qb)):
             return None
-        done: list[tuple[float, np.ndarray]] = [(0.0, qa), (1.0, qb)]
-        queue = [(0.0, qa, 1.0, qb, 0)]
-        head = 0
-        while head < len(queue):
-            t0, q0, t1, q1, depth = queue[head]
-            head += 1
-            if np.max(np.abs(q1 - q0)) <= self.resolution:
-                continue
-            if depth >= max_depth:
+        T = [0.0, 1.0]
+        Q = [qa, qb]
+        left, right = np.array([0]), np.array([1])  # intervals still to split, as indices into T and Q
+        for depth in range(max_depth + 1):
+            Qs = np.asarray(Q)
+            long = np.max(np.abs(Qs[right] - Qs[left]), axis=1) > self.resolution
+            left, right = left[long], right[long]
+            if not len(left):
+                break
+            if depth == max_depth:
                 return None
-            tm = 0.5 * (t0 + t1)
-            qm = self._curve_point(x, y, tm)
-            if qm is None:
+            tm = 0.5 * (np.asarray(T)[left] + np.asarray(T)[right])
+            Qm, ok = self._curve_points(x, y, tm)
+            if not ok.all():
                 return None
-            self.stats["states_checked"] += 1
-            if check and not self.state_valid(qm):
+            self.stats["states_checked"] += len(tm)
+            if check and not self.states_valid(Qm).all():
                 return None
-            done.append((tm, qm))
-            queue.append((t0, q0, tm, qm, depth + 1))
-            queue.append((tm, qm, t1, q1, depth + 1))
-        done.sort(key=lambda item: item[0])
-        return done
+            mid = np.arange(len(T), len(T) + len(tm))
+            T.extend(tm.tolist())
+            Q.extend(Qm)
+            left, right = np.concatenate([left, mid]), np.concatenate([mid, right])
+        order = np.argsort(T, kind="stable")
+        return [(T[i], Q[i]) for i in order]
 
     def point_valid(self, x: np.ndarray) -> bool:
         q = self.configuration(x)
@@ -122,6 +126,10 @@ class PlanningSpace:
     def state_valid(self, q: np.ndarray) -> bool:
         """Collision-free and within the joint limits."""
         return self.checker.valid(q)
+
+    def states_valid(self, Q: np.ndarray) -> np.ndarray:
+        """(K,) bool: `state_valid` of each row of Q (K, 14), in one batch."""
+        return self.checker.valid_batch(Q)
 
     # ---------------------------------------------------------------------------------------------- sampling
     def sample_informed(self, rng: np.random.Generator, a: np.ndarray, b: np.ndarray, c: float) -> np.ndarray:
@@ -162,8 +170,9 @@ class PlanningSpace:
     def steer(self, x: np.ndarray, y: np.ndarray, eta: float) -> np.ndarray | None:
         raise NotImplementedError
 
-    def _curve_point(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray | None:
-        """The local planner's configuration (14,) at t in (0, 1) between x and y, or None."""
+    def _curve_points(self, x: np.ndarray, y: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The local planner's configurations (K, 14) at parameters t (K,) in (0, 1) between x and y, and a (K,)
+        bool mask of the rows that exist (in the chart, or projected)."""
         raise NotImplementedError
 
     def path_states(self, path: np.ndarray) -> np.ndarray | None:
@@ -235,8 +244,8 @@ class ExplicitSpace(PlanningSpace):
             eta *= 0.5
         return None
 
-    def _curve_point(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray | None:
-        return self.manifold.try_phi(x + t * (y - x))
+    def _curve_points(self, x: np.ndarray, y: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.manifold.phi_batch(x + t[:, None] * (y - x))
 
     def state_valid(self, q: np.ndarray) -> bool:
         """Collision-free; phi already keeps both arms within their joint limits."""
@@ -293,9 +302,13 @@ class ImplicitSpace(PlanningSpace):
         res = self.manifold.project(x + d * (eta / n))
         return res.q if res.converged and res.residual <= CONSTRAINT_TOLERANCE else None
 
-    def _curve_point(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray | None:
-        res = self.manifold.project((1.0 - t) * x + t * y)
-        return res.q if res.converged and res.residual <= CONSTRAINT_TOLERANCE else None
+    def _curve_points(self, x: np.ndarray, y: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        Q = np.empty((len(t), 14))
+        ok = np.zeros(len(t), dtype=bool)
+        for i, ti in enumerate(t):
+            res = self.manifold.project((1.0 - ti) * x + ti * y)
+            Q[i], ok[i] = res.q, res.converged and res.residual <= CONSTRAINT_TOLERANCE
+        return Q, ok
 
 
 def make_space(geometry: InducedGeometry, checker: CollisionChecker, **kw) -> PlanningSpace:
