@@ -242,7 +242,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 def cmd_validate(args: argparse.Namespace) -> int:
     from workbench.export import cmd_validate as run
 
-    return run(args.path)
+    return run(args.path, scene=args.scene)
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -382,7 +382,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--force", action="store_true", help="overwrite another session's export in --out")
     ex.set_defaults(func=cmd_export)
     va = sub.add_parser("validate", help="re-check a session or an export on its own; non-zero exit on violations")
-    va.add_argument("path", help="session JSON file or export folder")
+    va.add_argument("path", help="session JSON file or export folder (checked in the scene named with --scene, "
+                                 "default the scene file it was planned on)")
     va.set_defaults(func=cmd_validate)
 
     scene = sub.add_parser("scene", help="scene files").add_subparsers(dest="what", required=True)

@@ -27,3 +27,11 @@ class TimingError(WorkbenchError):
 
 class ExportError(WorkbenchError):
     """A session cannot be exported, an export folder is unreadable, or writing would overwrite another export."""
+
+
+class FileError(WorkbenchError):
+    """A file cannot be read safely (missing, not a regular file, too large) or written."""
+
+
+class UploadError(SessionError):
+    """An uploaded session archive is refused: malformed, too large, too many members, or an unsupported format."""

@@ -14,7 +14,8 @@
 
 The motion is the session's last retimed result. Without one, the last result's path is retimed first
 (`timing.retime`, the scene's robot model's limits, default safety); the session file is not changed. dq and ddq
-are the time-parameterized spline's analytic derivatives, for information: validation uses positions only. The
+are the time-parameterized spline's analytic derivatives; the robot interface receives them, so validation checks
+them against the positions' finite differences (`derivative_problems`). The
 files are written as one atomic set (temporary files, fsync, renames with the metadata last, rollback on failure).
 If `out_dir` already holds an export of another session, or files of ours that no readable metadata.json accounts
 for, exporting is refused unless `force`; other files in `out_dir` are left alone.
@@ -28,7 +29,12 @@ drift |h_v| (mm) and |h_w| (degrees) of h(q) (`ImplicitManifold.constraint`) at 
 GRASP_DEG; the clearance (`CollisionChecker.min_distance`, signed, m), which must stay positive (no contact: the
 scene's collision margin is a planning buffer, which smoothing may spend down to contact), evaluated at the first
 and last sample, every CLEARANCE_STRIDE samples (10 ms), and at every sample where some tracked point (joint
-origins, both TCPs, the book's corners) has moved more than CLEARANCE_MOVE (5 mm) since the last evaluation. For an
+origins, both TCPs, the book's corners) has moved more than CLEARANCE_MOVE (5 mm) since the last evaluation. The
+commanded dq and ddq against the central differences of q (DQ_TOLERANCE; DDQ_TOLERANCE_CYCLES x dddq_max x 1 ms),
+and at rest at both ends. The first and last sample against the problem's start and goal compartment
+configurations (ENDPOINT_TOLERANCE). All of it in a reference scene: the one the user names (`scene`), else the
+scene file the motion was planned on (a session's scene path, hash-checked; an export's recorded source), never
+only the copy under check; an export's scene.toml that differs from the reference is a violation. For an
 export folder also: the time column is the 1 kHz grid, every file matches the sha256 in metadata.json, and each CSV
 holds exactly its NPZ's numbers.
 """
@@ -50,10 +56,11 @@ import pinocchio as pin
 
 from workbench.context import Workspace
 from workbench.errors import ExportError, WorkbenchError
+from workbench.files import commit_files, read_bytes_capped
 from workbench.robot import SIDES, BimanualPanda, JointLimits, VelocityEnvelope
-from workbench.scene import Scene, load_scene
+from workbench.scene import MAX_SCENE_BYTES, Scene, load_scene
 from workbench.session import MAX_JSON_BYTES as MAX_SESSION_BYTES
-from workbench.session import MAX_SAMPLES, MotionResult, Session, _commit, load_session
+from workbench.session import MAX_SAMPLES, MotionResult, Session, load_session
 from workbench.timing import TimingReport, Trajectory, check, retime
 
 SCHEMA_VERSION = 1
@@ -69,6 +76,9 @@ GRASP_DEG = 0.2  # and its rotation, degrees
 CLEARANCE_STRIDE = 10  # samples between clearance evaluations (10 ms at 1 kHz) ...
 CLEARANCE_MOVE = 0.005  # ... or sooner, once a tracked point has moved this far (m)
 GRID_TOLERANCE = 1e-9  # s: how far a sample time may be from k * 1 ms
+DQ_TOLERANCE = 0.005  # rad/s: |dq - central difference of q|; the bound is dddq_max dt^2 / 6 = 1.25e-3 at 7,500 rad/s^3
+DDQ_TOLERANCE_CYCLES = 0.5  # |ddq - second difference of q| <= this x dddq_max x 1 ms (the bound is 1/3 of it)
+ENDPOINT_TOLERANCE = 1e-5  # rad: first (last) sample vs the start (goal) compartment's stored configuration
 MAX_METADATA_BYTES = 1_000_000
 MAX_ARM_CSV_BYTES = 500 * MAX_SAMPLES  # a row of 22 shortest-repr float64s stays below 500 bytes
 
@@ -106,6 +116,13 @@ class ValidationReport:
     clearance_at: float
     clearance_evaluations: int
     tolerances: dict[str, float]
+    dq_error: float | None = None
+    ddq_error: float | None = None
+    start_error: float | None = None
+    goal_error: float | None = None
+    problem: str | None = None
+    scene: str | None = None
+    scene_sha256: str | None = None
     violations: tuple[str, ...] = field(default=())
 
     @property
@@ -128,8 +145,11 @@ class ValidationReport:
             return f"{name:<34}" + "".join(f"{v:>12}" for v in values) + f"   {limit}"
 
         lines = [f"{self.source}: {self.robot_model}, {self.samples} samples, {self.duration:.3f} s at 1 kHz: "
-                 + ("OK" if self.ok else f"{len(self.violations)} violation(s)"),
-                 row("per arm", list(SIDES), "limit"),
+                 + ("OK" if self.ok else f"{len(self.violations)} violation(s)")]
+        if self.scene is not None:
+            lines.append(f"checked in scene {self.scene} (sha256 {(self.scene_sha256 or '?')[:12]}...)"
+                         + (f", problem {self.problem}" if self.problem else ""))
+        lines += [row("per arm", list(SIDES), "limit"),
                  row("velocity |dq| / dq_max", [f"{a.timing.vel_ratio:.3f}" for a in arms], "<= 1")]
         if self.robot_model == "fr3":
             lines.append(row("velocity |dq| / envelope(q)", [f"{a.timing.envelope_ratio:.3f}" for a in arms],
@@ -145,6 +165,14 @@ class ValidationReport:
                   row("clearance (mm)", [f"{self.clearance * 1e3:.2f}", ""],
                       f">= {self.tolerances['clearance_margin_m'] * 1e3:g}  ({self.clearance_evaluations} samples "
                       f"evaluated)")]
+        if self.dq_error is not None:
+            lines += [row("dq vs differences of q (rad/s)", [f"{self.dq_error:.2e}", ""],
+                          f"<= {self.tolerances['dq']:g}"),
+                      row("ddq vs differences of q (rad/s^2)", [f"{self.ddq_error:.2e}", ""],
+                          "<= 0.5 x dddq_max x 1 ms")]
+        if self.start_error is not None:
+            lines.append(row("start / goal offset (rad)", [f"{self.start_error:.1e}", f"{self.goal_error:.1e}"],
+                             f"<= {self.tolerances['endpoint_rad']:g}"))
         lines += [f"violation: {v}" for v in self.violations]
         return "\n".join(lines)
 
@@ -167,27 +195,46 @@ def _finite(value: Any) -> Any:
 # --------------------------------------------------------------------------------------------------- validation
 
 
-def validate(path: str | os.PathLike[str], grasp_mm: float = GRASP_MM,
-             grasp_deg: float = GRASP_DEG) -> ValidationReport:
+def validate(path: str | os.PathLike[str], grasp_mm: float = GRASP_MM, grasp_deg: float = GRASP_DEG,
+             scene: str | os.PathLike[str] | None = None) -> ValidationReport:
     """Validate a session JSON or an export folder (or its metadata.json); see the module docstring.
 
+    `scene`: the scene the robots stand in, to check against; default the scene file the motion was planned on
+    (the session's scene path, or the `scene.source` an export's metadata records). A bundled scene.toml or a
+    session scene hash that differs from it is a violation; the samples are checked in `scene` all the same.
+
     Raises ExportError (or SessionError, SceneError) when the input cannot be read or trusted enough to check: a
-    missing or malformed file, a scene that changed since the session was saved, arms of different lengths.
+    missing or malformed file, a scene that changed since the session was saved (without `scene`), a scene file
+    that cannot be found, arms of different lengths.
     """
     path = Path(path)
     folder = path if path.is_dir() else path.parent if path.name == "metadata.json" else None
     if folder is not None:
-        return _validate_export(folder, grasp_mm, grasp_deg)
-    _, scene, result, retimed = _load_motion(path)
-    ws = Workspace(scene)
-    t, q, _, _ = _motion_arrays(result, ws, retimed)
-    return check_samples(t, q, ws, str(path), grasp_mm=grasp_mm, grasp_deg=grasp_deg)
+        return _validate_export(folder, grasp_mm, grasp_deg, scene)
+    problems: list[str] = []
+    if scene is None:
+        session, ref, result, retimed = _load_motion(path)
+    else:
+        session, _, result, retimed = _load_motion(path, check_scene=False)
+        ref = load_scene(scene)
+        if (actual := ref.content_hash()) != session.scene_hash:
+            problems.append(f"the session was planned on another scene: {session.scene_path} (sha256 "
+                            f"{session.scene_hash[:12]}...), checked here in {ref.path} (sha256 {actual[:12]}...)")
+    ws = Workspace(ref)
+    t, q, dq, ddq = _motion_arrays(result, ws, retimed)
+    return check_samples(t, q, ws, str(path), tuple(problems), grasp_mm=grasp_mm, grasp_deg=grasp_deg, dq=dq,
+                         ddq=ddq, problem=(session.start, session.goal))
 
 
 def check_samples(t: np.ndarray, q: np.ndarray, ws: Workspace, source: str, problems: tuple[str, ...] = (),
-                  grasp_mm: float = GRASP_MM, grasp_deg: float = GRASP_DEG) -> ValidationReport:
+                  grasp_mm: float = GRASP_MM, grasp_deg: float = GRASP_DEG, dq: np.ndarray | None = None,
+                  ddq: np.ndarray | None = None, problem: tuple[object, object] | None = None) -> ValidationReport:
     """Validate a bimanual motion sampled at 1 kHz: t (M,) s, q (M, 14) rad (left arm 0-6, right 7-13), in the
-    scene of `ws` for its robot model. `problems` are violations found before (file checks), listed first."""
+    scene of `ws` for its robot model. `problems` are violations found before (file checks), listed first.
+
+    With `dq`, `ddq` (M, 14): the commanded velocities and accelerations, which the robot interface receives, must
+    agree with the positions' central differences (`derivative_problems`). With `problem` (start, goal): the first
+    and last samples must be the scene's start and goal compartment configurations within ENDPOINT_TOLERANCE."""
     t = np.asarray(t, dtype=float)
     q = np.asarray(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != 14 or t.shape != (q.shape[0],) or q.shape[0] < 4:
@@ -197,6 +244,20 @@ def check_samples(t: np.ndarray, q: np.ndarray, ws: Workspace, source: str, prob
     robot = ws.robot
     limits = robot.limits
     violations = list(problems) + _grid_problems(t)
+    dq_error = ddq_error = start_error = goal_error = None
+    if dq is not None or ddq is not None:
+        if dq is None or ddq is None:
+            raise ExportError(f"{source}: dq and ddq go together")
+        dq, ddq = np.asarray(dq, dtype=float), np.asarray(ddq, dtype=float)
+        if dq.shape != q.shape or ddq.shape != q.shape:
+            raise ExportError(f"{source}: dq {dq.shape} and ddq {ddq.shape} must have the shape of q {q.shape}")
+        dq_error, ddq_error, found = derivative_problems(q, dq, ddq, limits)
+        violations += found
+    problem_name = None
+    if problem is not None:
+        start_error, goal_error, found = _endpoint_problems(q, ws.scene, problem)
+        violations += found
+        problem_name = f"{problem[0]}->{problem[1]}"
     nominal = np.arange(len(t)) * DT  # libfranka takes one sample per 1 ms cycle, whatever the t column says
     arms = {}
     for a, side in enumerate(SIDES):
@@ -223,9 +284,76 @@ def check_samples(t: np.ndarray, q: np.ndarray, ws: Workspace, source: str, prob
         grasp_mm=float(drift_mm[k_mm]), grasp_mm_at=k_mm * DT, grasp_deg=float(drift_deg[k_deg]),
         grasp_deg_at=k_deg * DT, clearance=clearance, clearance_at=clearance_at,
         clearance_evaluations=evaluations,
-        tolerances={"grasp_mm": grasp_mm, "grasp_deg": grasp_deg, "clearance_margin_m": margin},
+        tolerances={"grasp_mm": grasp_mm, "grasp_deg": grasp_deg, "clearance_margin_m": margin,
+                    "dq": DQ_TOLERANCE, "ddq_cycles": DDQ_TOLERANCE_CYCLES, "endpoint_rad": ENDPOINT_TOLERANCE},
+        dq_error=dq_error, ddq_error=ddq_error, start_error=start_error, goal_error=goal_error,
+        problem=problem_name, scene=str(ws.scene.path), scene_sha256=_sha256_of(ws.scene.path),
         violations=tuple(violations),
     )
+
+
+def _sha256_of(path: Path) -> str | None:
+    try:
+        return hashlib.sha256(read_bytes_capped(path, MAX_SCENE_BYTES, "scene")).hexdigest()
+    except WorkbenchError:
+        return None
+
+
+def derivative_problems(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
+                        limits: JointLimits) -> tuple[float, float, list[str]]:
+    """(max |dq - Dq| rad/s, max |ddq - D2q| rad/s^2, violations) for samples q, dq, ddq (M, 14) on the 1 ms cycle.
+
+    Inside, Dq = (q[k+1] - q[k-1]) / 2 dt and D2q = (q[k+1] - 2 q[k] + q[k-1]) / dt^2: for a motion whose jerk stays
+    within dddq_max they differ from the true dq, ddq by at most dddq_max dt^2 / 6 and dddq_max dt / 3, so
+    DQ_TOLERANCE (rad/s) and DDQ_TOLERANCE_CYCLES x dddq_max x dt (per joint) leave room for rounding only. At the
+    first and last sample (rest) dq and ddq must be at rest: |dq| <= 1e-3 rad/s, |ddq| <= 1 rad/s^2."""
+    ddq_tol = DDQ_TOLERANCE_CYCLES * limits.dddq_max * DT
+    e_dq = np.abs((q[2:] - q[:-2]) / (2 * DT) - dq[1:-1])
+    e_ddq = np.abs((q[2:] - 2 * q[1:-1] + q[:-2]) / DT**2 - ddq[1:-1])
+    out = []
+    for what, err, tol, unit in (("dq", e_dq, np.full(14, DQ_TOLERANCE), "rad/s"),
+                                 ("ddq", e_ddq, ddq_tol, "rad/s^2")):
+        ratio = err / tol
+        k, j = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+        if ratio[k, j] > 1.0 or not np.all(np.isfinite(err)):
+            side, joint = SIDES[j // 7], j % 7 + 1
+            out.append(f"{what} column of the {side} arm disagrees with the positions: joint {joint} at t = "
+                       f"{(k + 1) * DT:.3f} s differs by {err[k, j]:.4g} {unit} from the finite difference of q "
+                       f"(tolerance {tol[j]:g} {unit}); the robot would be commanded a velocity/acceleration its "
+                       "positions do not follow")
+    for name, k in (("first", 0), ("last", -1)):
+        if np.max(np.abs(dq[k])) > 1e-3 or np.max(np.abs(ddq[k])) > 1.0:
+            out.append(f"the {name} sample commands dq up to {np.max(np.abs(dq[k])):.4g} rad/s and ddq up to "
+                       f"{np.max(np.abs(ddq[k])):.4g} rad/s^2; a motion starts and ends at rest (<= 1e-3 rad/s, "
+                       "<= 1 rad/s^2)")
+    return float(e_dq.max()), float(e_ddq.max()), out
+
+
+def _endpoint_problems(q: np.ndarray, scene: Scene, problem: tuple[object, object]) -> tuple[
+        float | None, float | None, list[str]]:
+    """(start offset rad, goal offset rad, violations): q[0] and q[-1] against the problem's compartments."""
+    from workbench.scene import COMPARTMENTS
+
+    start, goal = problem
+    if start not in COMPARTMENTS or goal not in COMPARTMENTS or start == goal:
+        return None, None, [f"the problem {start!r}->{goal!r} is not two different compartments of "
+                            f"{', '.join(COMPARTMENTS)}: the motion's end points cannot be checked"]
+    out, errors = [], []
+    for what, name, qk in (("starts", start, q[0]), ("ends", goal, q[-1])):
+        target = scene.compartments[name].q
+        if target is None:
+            out.append(f"compartment {name} of {scene.path} has no resolved configuration: run `workbench scene "
+                       "resolve`")
+            errors.append(None)
+            continue
+        err = float(np.max(np.abs(qk - target)))
+        errors.append(err)
+        if err > ENDPOINT_TOLERANCE:
+            j = int(np.argmax(np.abs(qk - target)))
+            out.append(f"the motion {what} {err:.4g} rad away from compartment {name}'s configuration ({SIDES[j // 7]} "
+                       f"arm, joint {j % 7 + 1}; tolerance {ENDPOINT_TOLERANCE:g} rad): it is not the {start}->{goal} "
+                       "motion it claims to be")
+    return errors[0], errors[1], out
 
 
 def _grid_problems(t: np.ndarray) -> list[str]:
@@ -312,17 +440,20 @@ def _tracked_points(robot: BimanualPanda, q: np.ndarray, corners: np.ndarray) ->
 # --------------------------------------------------------------------------------------------------- sources
 
 
-def _load_motion(session_json: Path) -> tuple[Session, Scene, MotionResult, bool]:
-    """The session, its scene (checked against the session's scene hash), the motion to export, and whether that
-    motion still has to be retimed (no result has a trajectory)."""
+def _load_motion(session_json: Path, check_scene: bool = True) -> tuple[Session, Scene | None, MotionResult, bool]:
+    """The session, its scene (checked against the session's scene hash; None without `check_scene`), the motion to
+    export, and whether that motion still has to be retimed (no result has a trajectory)."""
     session = load_session(session_json)
     if not session.results:
         raise ExportError(f"{session_json}: the session has no motion to export")
+    timed = [r for r in session.results if r.has_trajectory]
+    if not check_scene:
+        return session, None, (timed or session.results)[-1], not timed
     scene = load_scene(_scene_path(session, session_json))
     if scene.content_hash() != session.scene_hash:
         raise ExportError(f"{session_json}: the scene changed since the session was saved: {scene.path} has sha256 "
-                          f"{scene.content_hash()[:12]}..., the session was planned on {session.scene_hash[:12]}...")
-    timed = [r for r in session.results if r.has_trajectory]
+                          f"{scene.content_hash()[:12]}..., the session was planned on {session.scene_hash[:12]}...; "
+                          "plan again, or name the scene to check against (workbench --scene FILE validate ...)")
     return session, scene, (timed or session.results)[-1], not timed
 
 
@@ -375,14 +506,14 @@ def _export(json_path: Path, out: Path, force: bool) -> tuple[Path, ValidationRe
     identity = {"name": session.name, "file": str(json_path.resolve()),
                 "sha256": hashlib.sha256(session_bytes).hexdigest(), "motion": result.label, "retimed": retimed}
     _check_target(out, identity, force)
-    report = check_samples(t, q, ws, str(out))
+    report = check_samples(t, q, ws, str(out), dq=dq, ddq=ddq, problem=(session.start, session.goal))
     files: dict[str, bytes] = {}
     for a, side in enumerate(SIDES):
         cols = slice(7 * a, 7 * a + 7)
         arm = {"t": t, "q": q[:, cols], "dq": dq[:, cols], "ddq": ddq[:, cols]}
         files[f"{side}.csv"] = _arm_csv(arm)
         files[f"{side}.npz"] = _arm_npz(arm)
-    files["scene.toml"] = scene.path.read_bytes()
+    files["scene.toml"] = read_bytes_capped(scene.path, MAX_SCENE_BYTES, "scene", ExportError)
     files["validation.json"] = _json_bytes({"schema_version": SCHEMA_VERSION, **report.to_dict()})
     metadata = {
         "schema_version": SCHEMA_VERSION,
@@ -409,7 +540,7 @@ def _export(json_path: Path, out: Path, force: bool) -> tuple[Path, ValidationRe
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ExportError(f"cannot create export folder {out}: {exc.strerror or exc}") from exc
-    _commit([(out / name, files[name]) for name in EXPORT_FILES], f"export {out}")
+    commit_files([(out / name, files[name]) for name in EXPORT_FILES], f"export {out}", ExportError)
     return out, report
 
 
@@ -467,14 +598,8 @@ def _limits_dict(limits: JointLimits) -> dict[str, Any]:
 
 
 def _read(path: Path, what: str, limit: int = MAX_METADATA_BYTES) -> bytes:
-    try:
-        if path.stat().st_size > limit:
-            raise ExportError(f"{path}: {what} file is over {limit} bytes")
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise ExportError(f"{path}: {what} file not found") from None
-    except OSError as exc:
-        raise ExportError(f"{path}: cannot read {what} file ({exc.strerror or exc})") from None
+    """The bytes of a regular file of at most `limit` bytes (`files.read_bytes_capped`), else ExportError."""
+    return read_bytes_capped(path, limit, what, ExportError)
 
 
 def _read_metadata(folder: Path) -> dict[str, Any]:
@@ -527,16 +652,42 @@ def _read_arm_csv(path: Path) -> np.ndarray:
     return data
 
 
-def _validate_export(folder: Path, grasp_mm: float, grasp_deg: float) -> ValidationReport:
-    """Validate an export folder: its files' integrity, then its samples (`check_samples`)."""
+def _reference_scene(folder: Path, meta: dict[str, Any], scene: str | os.PathLike[str] | None) -> Scene:
+    """The scene to check an export in: `scene` when named, else the scene file the export was planned on."""
+    if scene is not None:
+        return load_scene(scene)
+    recorded = meta.get("scene") if isinstance(meta.get("scene"), dict) else {}
+    source = recorded.get("source")
+    hint = (f"name the scene the robots stand in: workbench --scene FILE validate {folder} (or --scene "
+            f"{folder / 'scene.toml'} to trust the export's own copy)")
+    if not isinstance(source, str) or not source or "\x00" in source:
+        raise ExportError(f"{folder}/metadata.json records no scene file the export was planned on; {hint}")
+    if not Path(source).is_file():
+        raise ExportError(f"{folder}: the scene file the export was planned on, {source}, is not found here; {hint}")
+    return load_scene(source)
+
+
+def _validate_export(folder: Path, grasp_mm: float, grasp_deg: float,
+                     scene_path: str | os.PathLike[str] | None = None) -> ValidationReport:
+    """Validate an export folder: its files' integrity, its bundled scene against the reference scene, then its
+    samples (`check_samples`) in the reference scene."""
     meta = _read_metadata(folder)
     problems = []
     recorded = meta.get("files") if isinstance(meta.get("files"), dict) else {}
+    bundled = b""
     for name in EXPORT_FILES[:-1]:
-        data = _read(folder / name, name, MAX_ARM_CSV_BYTES)
+        data = _read(folder / name, name, MAX_SCENE_BYTES if name == "scene.toml" else MAX_ARM_CSV_BYTES)
+        if name == "scene.toml":
+            bundled = data
         if recorded.get(name) != hashlib.sha256(data).hexdigest():
             problems.append(f"{name} was changed after the export: its sha256 is not the one in metadata.json")
-    scene = load_scene(folder / "scene.toml")
+    scene = _reference_scene(folder, meta, scene_path)
+    reference = read_bytes_capped(scene.path, MAX_SCENE_BYTES, "scene", ExportError)
+    if bundled != reference:
+        problems.append(f"scene.toml (the export's copy, sha256 {hashlib.sha256(bundled).hexdigest()[:12]}...) is "
+                        f"not the scene checked here, {scene.path} (sha256 "
+                        f"{hashlib.sha256(reference).hexdigest()[:12]}...): the export was made for another scene, "
+                        "or one of them was edited; the samples are checked in the latter")
     if scene.robot_model != meta.get("robot_model"):
         problems.append(f"scene.toml names robot model {scene.robot_model!r}, metadata.json "
                         f"{meta.get('robot_model')!r}")
@@ -554,7 +705,11 @@ def _validate_export(folder: Path, grasp_mm: float, grasp_deg: float) -> Validat
     if meta.get("samples") != len(t):
         problems.append(f"metadata.json says {meta.get('samples')!r} samples, the files hold {len(t)}")
     q = np.hstack([arms["left"]["q"], arms["right"]["q"]])
-    return check_samples(t, q, Workspace(scene), str(folder), tuple(problems), grasp_mm, grasp_deg)
+    dq = np.hstack([arms["left"]["dq"], arms["right"]["dq"]])
+    ddq = np.hstack([arms["left"]["ddq"], arms["right"]["ddq"]])
+    stated = meta.get("problem") if isinstance(meta.get("problem"), dict) else {}
+    return check_samples(t, q, Workspace(scene), str(folder), tuple(problems), grasp_mm, grasp_deg, dq=dq, ddq=ddq,
+                         problem=(stated.get("start"), stated.get("goal")))
 
 
 # --------------------------------------------------------------------------------------------------- CLI
@@ -574,11 +729,11 @@ def cmd_export(session: str | os.PathLike[str], out_dir: str | os.PathLike[str],
     return 0 if report.ok else 1
 
 
-def cmd_validate(path: str | os.PathLike[str]) -> int:
-    """`workbench validate PATH` (session JSON or export folder): print the table. Exit code 0 when valid, 1 on
-    any violation, 2 when PATH cannot be read."""
+def cmd_validate(path: str | os.PathLike[str], scene: str | os.PathLike[str] | None = None) -> int:
+    """`workbench [--scene FILE] validate PATH` (session JSON or export folder): print the table. Exit code 0 when
+    valid, 1 on any violation, 2 when PATH (or the scene) cannot be read."""
     try:
-        report = validate(path)
+        report = validate(path, scene=scene)
     except WorkbenchError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import tomllib
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -22,11 +21,13 @@ from typing import Any
 import numpy as np
 
 from workbench.errors import SceneError
+from workbench.files import atomic_write, read_bytes_capped
 
 SCHEMA_VERSION = 1
 COMPARTMENTS = ("B", "M", "T")
 PROBLEMS = tuple((a, b) for a in COMPARTMENTS for b in COMPARTMENTS if a != b)
 DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "bimanual_shelf.toml"
+MAX_SCENE_BYTES = 1_000_000
 
 
 def robots_dir() -> Path:
@@ -115,7 +116,7 @@ class Scene:
         """SHA-256 of the scene file's bytes (for sessions that must refer to exactly this scene)."""
         import hashlib
 
-        return hashlib.sha256(self.path.read_bytes()).hexdigest()
+        return hashlib.sha256(read_bytes_capped(self.path, MAX_SCENE_BYTES, "scene", SceneError)).hexdigest()
 
 
 class _Reader:
@@ -191,14 +192,7 @@ class _Reader:
 def load_scene(path: str | os.PathLike[str] | None = None) -> Scene:
     """Load and validate a scene file (default: `scenes/bimanual_shelf.toml`)."""
     path = Path(path) if path is not None else DEFAULT_SCENE
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError as exc:
-        raise SceneError(f"{path}: scene file not found") from exc
-    except OSError as exc:
-        raise SceneError(f"{path}: cannot read scene file ({exc.strerror})") from exc
-    if len(raw) > 1_000_000:
-        raise SceneError(f"{path}: scene file is {len(raw)} bytes; refusing anything over 1 MB")
+    raw = read_bytes_capped(path, MAX_SCENE_BYTES, "scene", SceneError)
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as exc:
@@ -308,7 +302,7 @@ def _parse(path: Path, data: dict[str, Any]) -> Scene:
 
 def write_resolved(scene: Scene, configurations: dict[str, np.ndarray]) -> None:
     """Store resolved configurations in the scene file, atomically, replacing each compartment's `q` line."""
-    lines = scene.path.read_text(encoding="utf-8").splitlines()
+    lines = read_bytes_capped(scene.path, MAX_SCENE_BYTES, "scene", SceneError).decode("utf-8").splitlines()
     out: list[str] = []
     current: str | None = None
     pending = dict(configurations)
@@ -336,15 +330,5 @@ def _q_line(q: np.ndarray) -> str:
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    """Write a text file atomically: a temporary file in the same folder, fsync, then rename over `path`."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write a text file atomically (`files.atomic_write`: temporary file, fsync, rename)."""
+    atomic_write(path, text)

@@ -23,7 +23,6 @@ import io
 import json
 import os
 import re
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from workbench.errors import SessionError
+from workbench.files import commit_files, read_bytes_capped
 from workbench.scene import COMPARTMENTS, Scene
 
 SCHEMA_VERSION = 1
@@ -344,92 +344,9 @@ def _csv_bytes(r: MotionResult) -> bytes:
     return ("\n".join(lines) + "\n").encode("ascii")
 
 
-def _write_temp(target: Path, data: bytes, suffix: str) -> Path:
-    """Write `data` to a new hidden file next to `target`, fsync'd; return its path."""
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=suffix)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            os.fchmod(fh.fileno(), 0o644)
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return Path(tmp)
-
-
-def _backup(target: Path) -> Path:
-    """Keep the current content of `target` under a hidden name: a hard link, or a copy where links fail."""
-    link = target.with_name(f".{target.name}.{os.urandom(6).hex()}.bak")
-    try:
-        os.link(target, link, follow_symlinks=False)
-    except OSError:
-        return _write_temp(target, target.read_bytes(), ".bak")
-    return link
-
-
 def _commit(plan: list[tuple[Path, bytes | None]], where: str) -> None:
-    """Apply `plan` (target, new bytes or None to delete) in order, all or nothing.
-
-    Every temporary file is written before the first rename. Each target's old content is kept (`_backup`) just
-    before it is replaced or deleted; if a step fails, the steps done are undone from those backups.
-    """
-    temps: dict[Path, Path] = {}
-    backups: list[tuple[Path, Path | None]] = []
-    try:
-        for target, data in plan:
-            if data is not None:
-                temps[target] = _write_temp(target, data, ".tmp")
-        for target, data in plan:
-            backups.append((target, _backup(target) if os.path.lexists(target) else None))
-            if data is None:
-                os.unlink(target)
-            else:
-                os.replace(temps[target], target)
-                del temps[target]
-    except BaseException as exc:
-        kept = _undo(backups)
-        for tmp in temps.values():
-            tmp.unlink(missing_ok=True)
-        if isinstance(exc, OSError):
-            note = f"; old contents kept in {', '.join(kept)}" if kept else "; the previous files are intact"
-            raise SessionError(f"{where}: cannot write {exc.filename or 'session files'}: "
-                               f"{exc.strerror or exc}{note}") from exc
-        raise
-    for _, backup in backups:
-        if backup is not None:
-            backup.unlink(missing_ok=True)
-    _fsync_folder(plan[-1][0].parent)
-
-
-def _undo(backups: list[tuple[Path, Path | None]]) -> list[str]:
-    """Restore targets from their backups, last first; return the backups that could not be restored."""
-    kept = []
-    for target, backup in reversed(backups):
-        try:
-            if backup is None:
-                target.unlink(missing_ok=True)
-            else:
-                os.replace(backup, target)
-                backup.unlink(missing_ok=True)  # a rename between two links of one file leaves both
-        except OSError:
-            if backup is not None:
-                kept.append(str(backup))
-    return kept
-
-
-def _fsync_folder(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+    """`files.commit_files` raising SessionError: all or nothing, the previous files intact on failure."""
+    commit_files(plan, where, SessionError)
 
 
 # ---------------------------------------------------------------------------------------------------------- load
@@ -471,19 +388,8 @@ def load_session(json_path: str | os.PathLike[str], scene: Scene | None = None) 
 
 
 def _read_bounded(path: Path, limit: int, what: str) -> bytes:
-    """The bytes of a regular file of at most `limit` bytes."""
-    try:
-        if not path.is_file():
-            raise SessionError(f"{path}: {what} file not found" if not path.exists() else f"{path}: not a file")
-        if path.stat().st_size > limit:
-            raise SessionError(f"{path}: {what} file is {path.stat().st_size} bytes; refusing anything over {limit}")
-        with open(path, "rb") as fh:
-            data = fh.read(limit + 1)
-    except OSError as exc:
-        raise SessionError(f"{path}: cannot read {what} file ({exc.strerror or exc})") from exc
-    if len(data) > limit:
-        raise SessionError(f"{path}: {what} file is over {limit} bytes")
-    return data
+    """The bytes of a regular file of at most `limit` bytes (`files.read_bytes_capped`, raising SessionError)."""
+    return read_bytes_capped(path, limit, what, SessionError)
 
 
 def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:

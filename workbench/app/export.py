@@ -19,10 +19,8 @@ import contextlib
 import http.server
 import io
 import ipaddress
-import os
 import re
 import sys
-import tempfile
 import threading
 import time
 import zipfile
@@ -31,6 +29,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 from workbench.errors import SessionError, WorkbenchError
+from workbench.files import atomic_write
 from workbench.session import check_name, load_session, save_session
 
 from .motions import Motion, motions_of, session_of
@@ -67,16 +66,7 @@ def is_loopback(host: str) -> bool:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, data, SessionError)
 
 
 # -------------------------------------------------------------------------------------------------- recording
