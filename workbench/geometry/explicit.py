@@ -16,6 +16,11 @@ the Panda's joint ranges, and the model's own limits are applied after it. is_fr
 narrower ranges (measured: q1 within +-2.29, q6 within [0.85, 4.21]; apparently the FR3's published ranges for
 Cartesian motion generators), so for an FR3 the chart keeps the intersection of the Panda's and the FR3's ranges
 (follower q6 <= 3.7525 rather than 4.5169).
+
+phi, phi_batch and Dphi run on the compiled kernels of `workbench.kernels.chart` (the same He-Liu geometry written
+from the kinematics notes, the same decisions as the frankik path to the last rule: limits, branch label,
+singularity margin, FK check; tests/test_kernels_geometry.py checks them against frankik). frankik stays for
+`follower_target`, `why_invalid` and the cross-checks.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import pinocchio as pin
 from scipy.linalg.lapack import dgesv
 
 from workbench.errors import ChartError
+from workbench.kernels import chart as _chart
 from workbench.robot import BimanualPanda
 
 A4, D3, D5 = 0.0825, 0.316, 0.384
@@ -108,6 +114,21 @@ class ExplicitManifold:
         self._lower_list, self._upper_list = self.lower.tolist(), self.upper.tolist()
         self._q_lo_f_list, self._q_hi_f_list = self._q_lo_f.tolist(), self._q_hi_f.tolist()
         self._shoulder_positive, self._wrist_positive = self.shoulder > 0, self.wrist > 0
+        # arrays of the compiled chart (workbench.kernels.chart.phi_state, dphi_state)
+        self._frames = np.ascontiguousarray(np.stack([self._pre, self.grasp, _TCP_TO_IK]), dtype=float)
+        limits = np.zeros((6, 8))
+        limits[0], limits[1] = self.lower, self.upper
+        limits[2, :7], limits[3, :7] = self._q_lo_f, self._q_hi_f
+        limits[4, :7], limits[5, :7] = frankik.q_min_panda, frankik.q_max_panda  # frankik's strict filter
+        self._limits = limits
+        self._shoulder_int, self._wrist_int = int(self.shoulder), int(self.wrist)
+        placements, parents = robot.kinematic_arrays()
+        tcp = np.stack([robot.model.frames[robot.tcp_frame[s]].placement.homogeneous for s in ("left", "right")])
+        for s in ("left", "right"):
+            if robot.model.frames[robot.tcp_frame[s]].parentJoint != robot.joint7[s]:
+                raise RuntimeError(f"the {s} TCP frame is not attached to joint 7")
+        self._kin = (placements, parents, np.ascontiguousarray(tcp))
+        self._ad_grasp_inv = np.ascontiguousarray(self._ad_grasp_inv)
 
     # ------------------------------------------------------------------------------------------ the chart
     def follower_target(self, q_leader: np.ndarray) -> np.ndarray:
@@ -119,7 +140,21 @@ class ExplicitManifold:
         `margin` overrides `singularity_margin` (0: the branch itself, for measuring curves that planning checked
         only at discrete states).
 
-        The hot path of the explicit planner: scalar Python math on the <= 4 IK rows, numpy only for 4x4 products.
+        The hot path of the explicit planner: one call of the compiled chart (`workbench.kernels.chart.phi_state`).
+        """
+        q = np.empty(14)
+        m = self.singularity_margin if margin is None else margin
+        if _chart.phi_one(np.ascontiguousarray(u, dtype=np.float64), self._frames, self._limits, self._shoulder_int,
+                          self._wrist_int, float(m), q):
+            return q
+        return None
+
+    def try_phi_frankik(self, u: np.ndarray, margin: float | None = None) -> np.ndarray | None:
+        """`try_phi` on frankik's He-Liu IK, in Python: the reference the compiled chart is tested against.
+
+        The follower target X_R = pre fk(q_L) X_grasp, frankik's ik_full at q7 = u[7] (rows filtered strictly by the
+        Panda's ranges), then the first row on the chart's branch label; rejected within `margin` of a branch
+        boundary, outside the model's limits, or when its FK residual exceeds FK_RESIDUAL_MAX.
         """
         ul = u.tolist()
         for x, lo, hi in zip(ul, self._lower_list, self._upper_list, strict=True):
@@ -163,15 +198,12 @@ class ExplicitManifold:
         inside = np.all((U >= self.lower) & (U <= self.upper), axis=1)
         return inside & (r <= _REACH_MAX + 1e-9) & (r >= _REACH_MIN - 1e-9)
 
-    def phi_batch(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """phi of each row of U (N, 8): configurations (N, 14) (NaN rows outside the chart) and a (N,) bool mask."""
-        Q = np.full((len(U), 14), np.nan)
-        ok = np.zeros(len(U), dtype=bool)
-        for i, u in enumerate(U):
-            q = self.try_phi(u)
-            if q is not None:
-                Q[i], ok[i] = q, True
-        return Q, ok
+    def phi_batch(self, U: np.ndarray, margin: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """phi of each row of U (N, 8): configurations (N, 14) (NaN rows outside the chart) and a (N,) bool mask
+        (`margin` as in `try_phi`). One call of the compiled chart for the whole batch."""
+        U = np.ascontiguousarray(U, dtype=np.float64).reshape(-1, 8)
+        m = self.singularity_margin if margin is None else margin
+        return _chart.phi_batch(U, self._frames, self._limits, self._shoulder_int, self._wrist_int, float(m))
 
     def why_invalid(self, u: np.ndarray) -> str:
         """A sentence saying why u is outside the chart (for error messages)."""
@@ -200,7 +232,14 @@ class ExplicitManifold:
 
     # ------------------------------------------------------------------------------------------ differential
     def dphi_at(self, q: np.ndarray) -> np.ndarray:
-        """Dphi (14x8) at the configuration q = phi(u), by the inverse function theorem."""
+        """Dphi (14x8) at the configuration q = phi(u), by the inverse function theorem (compiled kernel)."""
+        D = np.empty((14, 8))
+        if _chart.dphi_one(np.ascontiguousarray(q, dtype=np.float64), *self._kin, self._ad_grasp_inv, D):
+            return D
+        return self.dphi_at_pinocchio(q)  # J6 exactly singular: LAPACK's answer, as before
+
+    def dphi_at_pinocchio(self, q: np.ndarray) -> np.ndarray:
+        """`dphi_at` from pinocchio's Jacobians and LAPACK: the reference the compiled Dphi is tested against."""
         _, _, JL, JR = self.robot.tcp_poses_and_jacobians(q)
         rhs = np.empty((6, 8))
         rhs[:, :7] = self._ad_grasp_inv @ JL
@@ -210,6 +249,12 @@ class ExplicitManifold:
         D[7:13] = dgesv(JR[:, :6], rhs)[2]
         D[13, 7] = 1.0
         return D
+
+    def dphi_batch(self, Q: np.ndarray) -> np.ndarray:
+        """Dphi (N, 14, 8) at configurations Q (N, 14) on the chart (NaN where the follower's J6 is exactly
+        singular)."""
+        Q = np.ascontiguousarray(Q, dtype=np.float64).reshape(-1, 14)
+        return _chart.dphi_batch(Q, *self._kin, self._ad_grasp_inv)[0]
 
     def phi_dphi(self, u: np.ndarray, margin: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(phi(u) (14,), Dphi(u) (14x8)); ChartError outside the chart (`margin` as in `try_phi`)."""
@@ -239,11 +284,11 @@ class ExplicitManifold:
         while len(out) < n and tries < limit:
             U = rng.uniform(self.lower, self.upper, size=(256, 8))
             tries += len(U)
-            for u in U[self.reachable(U)]:
-                if self.try_phi(u) is not None:
-                    out.append(u)
-                    if len(out) == n:
-                        break
+            U = U[self.reachable(U)]
+            for u in U[self.phi_batch(U)[1]]:
+                out.append(u)
+                if len(out) == n:
+                    break
         if len(out) < n:
             raise ChartError(f"found only {len(out)} of {n} chart points in {tries} uniform samples")
         return np.array(out)

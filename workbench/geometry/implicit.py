@@ -3,6 +3,11 @@
 h(q) = log6(X_grasp^-1 X_L(q)^-1 X_R(q)) in R^6, (v; w) order, where X_L, X_R are the world poses of the two
 `panda_hand_tcp` frames and X_grasp the right TCP's pose in the left TCP's frame. Its Jacobian H (6x14) is analytic:
 H = Jlog6(E) [-Ad(X_R^-1 X_L) J_L^b, J_R^b], with E = X_grasp^-1 X_L^-1 X_R and J^b the body (LOCAL) Jacobians.
+
+h, H and the Newton projection without a metric run on the compiled kernels of `workbench.kernels.projection`
+(same kinematics arrays as pinocchio's model, log6/Jlog6 written in numba); the pinocchio versions stay as
+`constraint_pinocchio`, `constraint_and_jacobian_pinocchio` and `project_reference`, the references of
+tests/test_kernels_geometry.py. The metric-weighted projection stays in numpy.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import pinocchio as pin
 from scipy.linalg.lapack import dposv
 
 from workbench.errors import ProjectionError
+from workbench.kernels import projection as _proj
 from workbench.robot import BimanualPanda
 
 
@@ -45,15 +51,38 @@ class ImplicitManifold:
         self.max_step = max_step
         self.max_displacement = max_displacement
         self._damping6 = damping * np.eye(6)
+        placements, parents = robot.kinematic_arrays()
+        tcp = np.stack([robot.model.frames[robot.tcp_frame[s]].placement.homogeneous for s in ("left", "right")])
+        for s in ("left", "right"):
+            if robot.model.frames[robot.tcp_frame[s]].parentJoint != robot.joint7[s]:
+                raise RuntimeError(f"the {s} TCP frame is not attached to joint 7")
+        # arrays of the compiled constraint (workbench.kernels.projection): model, TCP offsets, X_grasp^-1
+        self._kin = (placements, parents, np.ascontiguousarray(tcp), np.ascontiguousarray(self.grasp_inv.homogeneous))
 
     # ------------------------------------------------------------------------------------------ constraint
     def constraint(self, q: np.ndarray) -> np.ndarray:
         """h(q) (6,): grasp error, translation (m) then rotation (rad), in the right TCP's frame."""
-        XL, XR = self.robot.tcp_placements(q)
-        return pin.log6(self.grasp_inv * XL.actInv(XR)).vector
+        h, _ = _proj.constraint_batch(np.ascontiguousarray(q, dtype=np.float64).reshape(1, 14), *self._kin, False)
+        return h[0]
 
     def constraint_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """h(q) (6,) and H = Dh(q) (6x14), from one kinematics pass."""
+        h, H = _proj.constraint_batch(np.ascontiguousarray(q, dtype=np.float64).reshape(1, 14), *self._kin, True)
+        return h[0], H[0]
+
+    def constraint_batch(self, Q: np.ndarray, jacobian: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """h (N, 6) of configurations Q (N, 14) and, with `jacobian`, H (N, 6, 14) (else None)."""
+        h, H = _proj.constraint_batch(np.ascontiguousarray(Q, dtype=np.float64).reshape(-1, 14), *self._kin,
+                                      bool(jacobian))
+        return h, (H if jacobian else None)
+
+    def constraint_pinocchio(self, q: np.ndarray) -> np.ndarray:
+        """`constraint` from pinocchio's kinematics and log6 (the reference of the compiled one)."""
+        XL, XR = self.robot.tcp_placements(q)
+        return pin.log6(self.grasp_inv * XL.actInv(XR)).vector
+
+    def constraint_and_jacobian_pinocchio(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`constraint_and_jacobian` from pinocchio's Jacobians, log6 and Jlog6 (the reference)."""
         XL, XR, JL, JR = self.robot.tcp_poses_and_full_jacobians(q)
         rel = XL.actInv(XR)
         E = self.grasp_inv * rel
@@ -72,7 +101,33 @@ class ImplicitManifold:
         instead, whose correction is G-orthogonal to the tangent space. Steps longer than `max_step` (rad) are
         scaled down. A projection that moves any joint further than `max_displacement` (rad) from the input has left
         the input's neighbourhood and fails. Never raises: a failure is a result with `converged=False`.
+        Without a metric this is one call of the compiled `workbench.kernels.projection.project_state`.
         """
+        if metric is not None:
+            return self.project_reference(q, metric, tolerance, max_iterations)
+        tol = self.tolerance if tolerance is None else tolerance
+        iters = self.max_iterations if max_iterations is None else max_iterations
+        out = np.empty(14)
+        converged, k, residual = _proj.project_one(
+            np.ascontiguousarray(q, dtype=np.float64), *self._kin, float(tol), int(iters), float(self.damping),
+            float(self.max_step), float(self.max_displacement), out)
+        return ProjectionResult(out, bool(converged), int(k), float(residual))
+
+    def project_batch(self, X: np.ndarray, tolerance: float | None = None,
+                      max_iterations: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`project` (no metric) of each row of X (N, 14): projected configurations (N, 14), converged (N,) bool and
+        the final residuals max |h| (N,). One compiled call for the whole batch."""
+        tol = self.tolerance if tolerance is None else tolerance
+        iters = self.max_iterations if max_iterations is None else max_iterations
+        Q, converged, _, residual = _proj.project_batch(
+            np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 14), *self._kin, float(tol), int(iters),
+            float(self.damping), float(self.max_step), float(self.max_displacement))
+        return Q, converged, residual
+
+    def project_reference(self, q: np.ndarray, metric=None, tolerance: float | None = None,
+                          max_iterations: int | None = None) -> ProjectionResult:
+        """`project` in numpy on pinocchio's h and H: the metric-weighted projection, and the reference the
+        compiled projection is tested against (metric None)."""
         tol = self.tolerance if tolerance is None else tolerance
         iters = self.max_iterations if max_iterations is None else max_iterations
         q0 = np.asarray(q, dtype=float)
@@ -81,11 +136,11 @@ class ImplicitManifold:
         travelled = 0.0  # sum of step sizes: an upper bound of the displacement, checked exactly only when large
         for k in range(iters + 1):
             if k:  # after a step, test convergence on h alone: the Jacobian is only needed for another step
-                h = self.constraint(q)
+                h = self.constraint_pinocchio(q)
                 residual = max(map(abs, h.tolist()))
                 if residual <= tol:
                     return ProjectionResult(q, True, k, residual)
-            h, H = self.constraint_and_jacobian(q)
+            h, H = self.constraint_and_jacobian_pinocchio(q)
             residual = max(map(abs, h.tolist()))  # scalar math: cheaper than numpy reductions on 6 entries
             if residual <= tol:
                 return ProjectionResult(q, True, k, residual)

@@ -1,0 +1,328 @@
+"""The compiled chart (workbench.kernels.chart) and projection (workbench.kernels.projection) against the references
+they replace: frankik's IK and FK, the frankik chart (`ExplicitManifold.try_phi_frankik`), pinocchio's Jacobians,
+log6 and Jlog6, and the numpy Newton projection (`ImplicitManifold.project_reference`); Jacobians also against
+finite differences."""
+
+import frankik
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from workbench.geometry.explicit import _TCP_TO_IK
+from workbench.kernels import chart as kc
+from workbench.kernels import projection as kp
+
+PANDA_LO, PANDA_HI = kc.PANDA_Q_LO, kc.PANDA_Q_HI
+
+
+def _measure(q):
+    """Singularity measure |sin q2 sin(q4 - beta) w| of one arm's joints (..., 7)."""
+    w = np.cos(q[..., 4]) * (kc.A4 * (1 - np.cos(q[..., 3])) - kc.D3 * np.sin(q[..., 3]))
+    return np.abs(np.sin(q[..., 1]) * np.sin(q[..., 3] - kc.BETA) * w)
+
+
+@pytest.fixture(scope="module")
+def test_u(ws):
+    """20,000 seeded parameter points: uniform in the box (reachable ones) and scattered around chart points."""
+    ex = ws.explicit
+    rng = np.random.default_rng(20261216)
+    box = rng.uniform(ex.lower, ex.upper, size=(60000, 8))
+    box = box[ex.reachable(box)][:10000]
+    centres = ex.sample(np.random.default_rng(5), 100)
+    near = np.repeat(centres, 100, axis=0) + 0.3 * rng.standard_normal((10000, 8))
+    return np.concatenate([box, near])
+
+
+# ------------------------------------------------------------------------------------------ Panda FK and IK
+def test_panda_fk_matches_frankik():
+    rng = np.random.default_rng(0)
+    T = np.empty((4, 4))
+    for q in rng.uniform(PANDA_LO, PANDA_HI, size=(2000, 7)):
+        kc.panda_tcp_into(q, T)
+        assert np.max(np.abs(T - frankik.fk(q))) < 1e-13
+
+
+def test_ik_matches_frankik_ik_full():
+    """Same finite rows as frankik's ik_full (the same four branches, the same strict limits) and the same solutions
+    to 1e-9 away from branch boundaries, FK residual < 1e-12 on every row, and the original q among the solutions
+    whenever it lies on He's elbow branch (q4 < -0.467) with a margin. A wrist root whose q2 lies in frankik's snap
+    zone (|cos q2| > 0.99999: frankik sets q2 = 0, q1 = q_actual[0]) is not compared there."""
+    rng = np.random.default_rng(1)
+    Q = rng.uniform(PANDA_LO, PANDA_HI, size=(20000, 7))
+    F = np.stack([frankik.fk(q) @ _TCP_TO_IK for q in Q])
+    sols = kc.panda_ik_batch(F, Q[:, 6].copy(), PANDA_LO, PANDA_HI)
+    wide_lo, wide_hi = PANDA_LO.copy(), PANDA_HI.copy()
+    wide_lo[[0, 1, 2, 4]], wide_hi[[0, 1, 2, 4]] = -4.0, 4.0  # every shoulder solution, to find the snap zone
+    wide = kc.panda_ik_batch(F, Q[:, 6].copy(), wide_lo, wide_hi)
+    T = np.empty((4, 4))
+    compared = skipped = 0
+    for q, f, mine, free in zip(Q, F, sols, wide, strict=True):
+        ref = frankik.ik_full(f, frankik.kQDefault, q[6], False)
+        tcp = f @ np.linalg.inv(_TCP_TO_IK)
+        for root in range(2):
+            rows = slice(2 * root, 2 * root + 2)
+            if np.any(np.abs(np.cos(free[rows, 1])) > kc.SHOULDER_SNAP_COS):
+                skipped += 1
+                continue
+            np.testing.assert_array_equal(np.isfinite(mine[rows, 0]), np.isfinite(ref[rows, 0]))
+        for row_mine, row_ref in zip(mine, ref, strict=True):
+            if not np.isfinite(row_mine[0]):
+                continue
+            kc.panda_tcp_into(row_mine, T)
+            assert np.max(np.abs(T - tcp)) < 1e-12
+            if abs(np.cos(row_mine[1])) < 0.9999 and _measure(row_mine) >= 0.01:
+                assert np.max(np.abs(row_mine - row_ref)) < 1e-9
+                compared += 1
+        if q[3] < -0.47 and _measure(q) >= 0.01:
+            finite = mine[np.isfinite(mine[:, 0])]
+            assert np.min(np.max(np.abs(finite - q), axis=1)) < 1e-9
+    assert compared > 20000 and skipped < 100
+
+
+# ------------------------------------------------------------------------------------------ the chart
+def _assert_same_configuration(ex, u, q, ref) -> bool:
+    """q = ref to 1e-9 where the follower's singularity measure is >= 1e-3 (True); nearer a branch boundary
+    (False) frankik's law-of-cosines angles drift by up to ~1e-8: there q = ref to 1e-6 and q's FK residual
+    against the follower target < 1e-12."""
+    if _measure(q[7:]) >= 1e-3:
+        assert np.max(np.abs(q - ref)) <= 1e-9
+        return True
+    T = np.empty((4, 4))
+    kc.panda_tcp_into(q[7:], T)
+    assert np.max(np.abs(T - ex.follower_target(u[:7]))) <= 1e-12
+    assert np.max(np.abs(q - ref)) <= 1e-6
+    return False
+
+
+@pytest.mark.parametrize("margin", [None, 0.0])
+def test_chart_matches_frankik_chart(ws, test_u, margin):
+    """phi_batch and try_phi decide exactly as the frankik chart and give its configurations to 1e-9 (with margin
+    0: as `_assert_same_configuration`)."""
+    ex = ws.explicit
+    Q, ok = ex.phi_batch(test_u, margin)
+    n_in = n_near = 0
+    for u, q, inside in zip(test_u, Q, ok, strict=True):
+        ref = ex.try_phi_frankik(u, margin)
+        assert inside == (ref is not None)
+        if not inside:
+            assert np.all(np.isnan(q))
+            continue
+        n_in += 1
+        n_near += not _assert_same_configuration(ex, u, q, ref)
+    assert n_in > 3000
+    assert n_near == 0 if margin is None else n_near > 0
+    for u, q, inside in zip(test_u[::50], Q[::50], ok[::50], strict=True):
+        single = ex.try_phi(u, margin)
+        assert (single is not None) == inside
+        if inside:
+            np.testing.assert_array_equal(single, q)
+
+
+def _u_for_follower(ex, q_right, rng):
+    """A parameter point u whose grasp puts the follower at q_right (7,): the leader from the kernel IK at a random
+    q7, or None when the leader cannot reach."""
+    target = np.linalg.inv(ex._pre) @ frankik.fk(q_right) @ np.linalg.inv(ex.grasp)
+    sols = np.empty((4, 7))
+    for q7 in rng.uniform(-2.8, 2.8, size=20):
+        kc.panda_ik_into(target @ _TCP_TO_IK, q7, PANDA_LO, PANDA_HI, sols)
+        rows = sols[np.isfinite(sols[:, 0])]
+        if len(rows):
+            return np.concatenate([rows[0], q_right[6:]])
+    return None
+
+
+@pytest.mark.parametrize("margin", [None, 0.0])
+def test_chart_matches_frankik_near_the_shoulder_snap(ws, margin):
+    """Follower configurations with small |q2| (frankik snaps q2 to 0 where |cos q2| > 0.99999): the compiled
+    chart decides as the frankik chart on both sides of the snap, and rejects inside it."""
+    ex = ws.explicit
+    rng = np.random.default_rng(21)
+    decided = {"inside": 0, "snap": 0}
+    for q2 in [1e-4, 2e-3, 4e-3, 4.4e-3, 4.5e-3, 5e-3, 1e-2, 3e-2]:
+        for _ in range(25):
+            qr = rng.uniform(PANDA_LO, PANDA_HI)
+            qr[1] = q2 * ex.shoulder
+            qr[3] = rng.uniform(-2.5, -0.6)  # He's elbow branch
+            qr[4] = rng.uniform(-1.5, 1.5) if ex.wrist > 0 else rng.choice([-1, 1]) * rng.uniform(1.65, 2.85)
+            u = _u_for_follower(ex, qr, rng)
+            if u is None:
+                continue
+            rows = np.empty((4, 7))
+            kc.panda_ik_into(ex.follower_target(u[:7]) @ _TCP_TO_IK, u[7], PANDA_LO, PANDA_HI, rows)
+            on_branch = np.any(np.max(np.abs(rows - qr), axis=1) < 1e-9)  # qr is the chart's IK solution at u
+            mine, ref = ex.try_phi(u, margin), ex.try_phi_frankik(u, margin)
+            assert (mine is None) == (ref is None)
+            if mine is not None:
+                decided["inside"] += 1
+                _assert_same_configuration(ex, u, mine, ref)
+                assert abs(np.cos(mine[8])) <= kc.SHOULDER_SNAP_COS
+            if on_branch and abs(np.cos(q2)) > kc.SHOULDER_SNAP_COS:
+                assert mine is None
+                decided["snap"] += 1
+    assert decided["inside"] > 0 and decided["snap"] > 20, decided
+
+
+def test_dphi_batch_matches_pinocchio(ws, chart_points):
+    ex = ws.explicit
+    Q = np.array([ex.phi(u) for u in chart_points])
+    D = ex.dphi_batch(Q)
+    for q, d in zip(Q, D, strict=True):
+        ref = ex.dphi_at_pinocchio(q)
+        assert np.max(np.abs(d - ref)) <= 1e-9
+        np.testing.assert_array_equal(ex.dphi_at(q), d)
+
+
+def test_dphi_batch_matches_finite_differences(ws, chart_points):
+    ex = ws.explicit
+    eps = 1e-6
+    U = chart_points[:40]
+    Q, ok = ex.phi_batch(U)
+    assert ok.all()
+    D = ex.dphi_batch(Q)
+    for u, d in zip(U, D, strict=True):
+        steps = eps * np.eye(8)
+        Qp, okp = ex.phi_batch(u + steps)
+        Qm, okm = ex.phi_batch(u - steps)
+        assert okp.all() and okm.all()
+        fd = ((Qp - Qm) / (2 * eps)).T
+        assert np.linalg.norm(fd - d) <= 1e-6 * np.linalg.norm(d)
+
+
+def test_body_jacobians_match_pinocchio(ws):
+    robot = ws.robot
+    ex = ws.explicit
+    rng = np.random.default_rng(4)
+    Q = rng.uniform(robot.limits.q_lo, robot.limits.q_hi, size=(200, 14))
+    X, J = kc.tcp_poses_and_jacobians_batch(Q, *ex._kin)
+    for q, x, j in zip(Q, X, J, strict=True):
+        XL, XR, JL, JR = robot.tcp_poses_and_jacobians(q)
+        assert np.max(np.abs(x[0] - XL.homogeneous)) < 1e-12
+        assert np.max(np.abs(x[1] - XR.homogeneous)) < 1e-12
+        assert np.max(np.abs(j[0] - JL)) < 1e-12
+        assert np.max(np.abs(j[1] - JR)) < 1e-12
+
+
+# ------------------------------------------------------------------------------------------ log6, Jlog6
+ANGLES = [0.0, 1e-12, 1e-8, 1e-6, 1e-4, 1e-3, 0.01, 0.049, 0.051, 0.3, 1.0, 2.0, 3.0, np.pi - 0.05, np.pi - 1e-2,
+          np.pi - 1e-4, np.pi - 1e-6, np.pi - 1e-9]
+
+
+def _transforms(rng, theta, n=50):
+    out = []
+    for _ in range(n):
+        axis = rng.standard_normal(3)
+        axis /= np.linalg.norm(axis)
+        out.append(pin.exp6(np.concatenate([rng.standard_normal(3), theta * axis])).homogeneous)
+    return np.stack(out)
+
+
+@pytest.mark.parametrize("theta", ANGLES)
+def test_log6_matches_pinocchio(theta):
+    rng = np.random.default_rng(int(1e6 * theta) % 2**32)
+    M = _transforms(rng, theta)
+    L = kp.log6_batch(M)
+    for m, x in zip(M, L, strict=True):
+        assert np.max(np.abs(x - pin.log6(pin.SE3(m)).vector)) <= 1e-9
+        assert np.max(np.abs(pin.exp6(x).homogeneous - m)) <= 1e-12
+        assert np.linalg.norm(x[3:]) <= np.pi + 1e-15
+
+
+def test_log6_at_pi_is_a_logarithm():
+    """At theta = pi the axis sign is arbitrary (both are logarithms): exp6(log6(M)) = M."""
+    rng = np.random.default_rng(9)
+    for m, x in zip(M := _transforms(rng, np.pi), kp.log6_batch(M), strict=True):
+        assert np.max(np.abs(pin.exp6(x).homogeneous - m)) <= 1e-12
+        assert abs(np.linalg.norm(x[3:]) - np.pi) <= 1e-12
+
+
+def _jlog6_fd(M, eps=1e-6):
+    J = np.empty((6, 6))
+    for k in range(6):
+        d = np.zeros(6)
+        d[k] = eps
+        lp = kp.log6_batch((M @ pin.exp6(d).homogeneous)[None])[0]
+        lm = kp.log6_batch((M @ pin.exp6(-d).homogeneous)[None])[0]
+        J[:, k] = (lp - lm) / (2 * eps)
+    return J
+
+
+@pytest.mark.parametrize("theta", ANGLES)
+def test_jlog6_matches_finite_differences_and_pinocchio(theta):
+    """Jlog6 against central differences of log6 under right perturbations (except within 1e-3 of pi, where the
+    differences would straddle log's cut at pi), and against pin.Jlog6 to 1e-9 except for 1e-4 <= theta <= 3e-3,
+    where pinocchio's own Jlog6 is measured to be off by up to 3e-5 (against a 40-digit mpmath reference; the
+    kernel was within 2e-16 there)."""
+    rng = np.random.default_rng(int(1e6 * theta) % 2**32 + 1)
+    M = _transforms(rng, theta, 20)
+    JL = kp.jlog6_batch(M)
+    for m, j in zip(M, JL, strict=True):
+        if theta < np.pi - 1e-3:
+            assert np.max(np.abs(j - _jlog6_fd(m))) <= 1e-8
+        if not 1e-4 <= theta <= 3e-3:
+            assert np.max(np.abs(j - pin.Jlog6(pin.SE3(m)))) <= 1e-9
+
+
+# ------------------------------------------------------------------------------------------ h, H, projection
+@pytest.fixture(scope="module")
+def manifold_points(ws):
+    """300 configurations on the manifold, from seeded chart points."""
+    ex = ws.explicit
+    U = ex.sample(np.random.default_rng(11), 300)
+    Q, ok = ex.phi_batch(U)
+    assert ok.all()
+    return Q
+
+
+def test_constraint_matches_pinocchio(ws, manifold_points):
+    im = ws.implicit
+    rng = np.random.default_rng(12)
+    X = manifold_points + 0.1 * rng.standard_normal(manifold_points.shape)
+    h, H = im.constraint_batch(X, jacobian=True)
+    for x, hk, Hk in zip(X, h, H, strict=True):
+        h_ref, H_ref = im.constraint_and_jacobian_pinocchio(x)
+        assert np.max(np.abs(hk - h_ref)) <= 1e-12
+        assert np.max(np.abs(Hk - H_ref)) <= 1e-12
+        np.testing.assert_array_equal(im.constraint(x), hk)
+        h1, H1 = im.constraint_and_jacobian(x)
+        np.testing.assert_array_equal(h1, hk)
+        np.testing.assert_array_equal(H1, Hk)
+
+
+def test_constraint_jacobian_matches_finite_differences(ws, manifold_points):
+    im = ws.implicit
+    rng = np.random.default_rng(13)
+    eps = 1e-6
+    for x in manifold_points[:30] + 0.05 * rng.standard_normal((30, 14)):
+        H = im.constraint_jacobian(x)
+        steps = eps * np.eye(14)
+        hp, _ = im.constraint_batch(x + steps)
+        hm, _ = im.constraint_batch(x - steps)
+        fd = ((hp - hm) / (2 * eps)).T
+        assert np.max(np.abs(fd - H)) <= 1e-7 * max(1.0, np.max(np.abs(H)))
+
+
+@pytest.mark.parametrize(("sigma", "tolerance", "max_iterations"),
+                         [(1e-4, None, None), (1e-2, None, None), (0.1, None, None), (0.5, None, None),
+                          (1.5, None, None), (0.1, 1e-6, 2), (0.3, 1e-10, 4)])
+def test_projection_matches_reference(ws, manifold_points, sigma, tolerance, max_iterations):
+    """project_batch and project (no metric) against the numpy projection on pinocchio: the same converged flags
+    and iteration counts, configurations to 1e-9 and residuals to 1e-12 (1e-9 unconverged), on seeded perturbations
+    of manifold points (sigma 1.5 exercises the failure paths)."""
+    im = ws.implicit
+    rng = np.random.default_rng(int(100 * sigma) + (max_iterations or 0))
+    X = manifold_points + sigma * rng.standard_normal(manifold_points.shape)
+    Q, converged, residual = im.project_batch(X, tolerance, max_iterations)
+    for k, x in enumerate(X):
+        ref = im.project_reference(x, tolerance=tolerance, max_iterations=max_iterations)
+        assert converged[k] == ref.converged
+        if np.isfinite(ref.residual) and ref.residual < 10.0:
+            assert np.max(np.abs(Q[k] - ref.q)) <= 1e-9
+            assert abs(residual[k] - ref.residual) <= (1e-12 if ref.converged else 1e-9)
+        single = im.project(x, tolerance=tolerance, max_iterations=max_iterations)
+        assert single.converged == ref.converged and single.iterations == ref.iterations
+        np.testing.assert_array_equal(single.q, Q[k])
+        assert single.residual == residual[k]
+    if sigma <= 0.1 and tolerance is None:
+        assert converged.all()
+    if sigma >= 1.5:
+        assert not converged.all()
