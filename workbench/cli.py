@@ -6,6 +6,7 @@ Errors of the WorkbenchError family are printed without a traceback and exit wit
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -408,6 +409,23 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        return _output_closed()
+
+
+def _output_closed() -> int:
+    """Standard output was closed early (`workbench validate X | head`): say so once, exit 2, no traceback (and
+    none at interpreter exit, when Python flushes stdout again)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    error = WorkbenchError("standard output was closed before everything was written (broken pipe); the result "
+                           "was not shown in full: run without `| head`, or write it to a file")
+    with contextlib.suppress(OSError):
+        print(f"error: {error}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ import time
 import numpy as np
 
 from workbench.context import Workspace
+from workbench.errors import ChartError
 from workbench.planning.postprocess import measure_lengths
 from workbench.session import MotionResult, Session
 from workbench.timing import Trajectory, retime
@@ -28,7 +29,10 @@ def configurations(ws: Workspace, representation: str, path: np.ndarray) -> np.n
     if representation == "explicit":
         Q, ok = ws.explicit.phi_batch(np.asarray(path, dtype=float))
         if not ok.all():
-            raise ValueError("a path point lies outside the explicit chart")
+            k = int(np.argmin(ok))
+            raise ChartError(f"waypoint {k} of {len(ok)} of the path lies outside the explicit chart (u = "
+                             f"{np.round(np.asarray(path)[k], 4).tolist()}): the motion cannot be turned into joint "
+                             "configurations; plan it again")
         return Q
     return np.asarray(path, dtype=float)
 

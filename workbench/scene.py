@@ -28,6 +28,10 @@ COMPARTMENTS = ("B", "M", "T")
 PROBLEMS = tuple((a, b) for a in COMPARTMENTS for b in COMPARTMENTS if a != b)
 DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "bimanual_shelf.toml"
 MAX_SCENE_BYTES = 1_000_000
+MAX_URDF_BYTES = 5_000_000
+MAX_COORDINATE = 10.0  # m: every position and size in a scene (a workbench stands in a room, not in 1e308 m)
+PANDA_JOINTS = (*(f"panda_joint{i}" for i in range(1, 8)), "panda_finger_joint1", "panda_finger_joint2")
+PANDA_LINKS = ("panda_link0", "panda_hand", "panda_hand_tcp")
 
 
 def robots_dir() -> Path:
@@ -128,6 +132,11 @@ class _Reader:
     def fail(self, key: str, problem: str) -> SceneError:
         return SceneError(f"{self.path}: key '{self.prefix}{key}': {problem}")
 
+    def shown(self, value: object) -> str:
+        """`value` for an error message, cut to 80 characters (a 400-digit integer stays readable)."""
+        text = repr(value)
+        return text if len(text) <= 80 else f"{text[:60]}... ({len(text)} characters)"
+
     def table(self, key: str) -> _Reader:
         value = self.data.get(key)
         if value is None:
@@ -144,9 +153,9 @@ class _Reader:
             return default
         value = self.data.get(key)
         if not isinstance(value, str):
-            raise self.fail(key, "missing" if value is None else f"expected a string, got {value!r}")
+            raise self.fail(key, "missing" if value is None else f"expected a string, got {self.shown(value)}")
         if choices is not None and value not in choices:
-            raise self.fail(key, f"must be one of {', '.join(choices)}, got {value!r}")
+            raise self.fail(key, f"must be one of {', '.join(choices)}, got {self.shown(value)}")
         return value
 
     def number(self, key: str, lo: float = -math.inf, hi: float = math.inf, default: float | None = None) -> float:
@@ -154,8 +163,11 @@ class _Reader:
             return default
         value = self.data.get(key)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(key, "missing" if value is None else f"expected a number, got {value!r}")
-        value = float(value)
+            raise self.fail(key, "missing" if value is None else f"expected a number, got {self.shown(value)}")
+        try:
+            value = float(value)
+        except OverflowError:
+            raise self.fail(key, f"must be a finite number in [{lo}, {hi}], got {self.shown(value)}") from None
         if not math.isfinite(value) or not lo <= value <= hi:
             raise self.fail(key, f"must be a finite number in [{lo}, {hi}], got {value}")
         return value
@@ -163,24 +175,33 @@ class _Reader:
     def sign(self, key: str) -> int:
         value = self.data.get(key)
         if value not in (-1, 1) or isinstance(value, bool):
-            raise self.fail(key, f"must be +1 or -1, got {value!r}")
+            raise self.fail(key, f"must be +1 or -1, got {self.shown(value)}")
         return int(value)
 
-    def vector(self, key: str, n: int, positive: bool = False, default: list[float] | None = None) -> np.ndarray:
+    def vector(self, key: str, n: int, positive: bool = False, default: list[float] | None = None,
+               bound: float | None = None) -> np.ndarray:
+        """`n` finite numbers; with `bound`, each of magnitude at most `bound`."""
         if key not in self.data and default is not None:
             return np.array(default, dtype=float)
         value = self.data.get(key)
         if not isinstance(value, list):
-            raise self.fail(key, "missing" if value is None else f"expected a list of {n} numbers, got {value!r}")
+            raise self.fail(key, "missing" if value is None else f"expected a list of {n} numbers, got "
+                                 f"{self.shown(value)}")
         if len(value) != n:
             raise self.fail(key, f"expected {n} numbers, got {len(value)}")
         if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
-            raise self.fail(key, f"expected {n} numbers, got {value!r}")
-        arr = np.array(value, dtype=float)
+            raise self.fail(key, f"expected {n} numbers, got {self.shown(value)}")
+        try:
+            arr = np.array([float(v) for v in value], dtype=float)
+        except OverflowError:
+            raise self.fail(key, f"a number is too large for a float: {self.shown(value)}") from None
         if not np.all(np.isfinite(arr)):
             raise self.fail(key, "contains a non-finite number")
         if positive and np.any(arr <= 0):
             raise self.fail(key, "every entry must be positive")
+        if bound is not None and np.any(np.abs(arr) > bound):
+            raise self.fail(key, f"every entry must lie within [-{bound:g}, {bound:g}] (m or rad), got "
+                                 f"{self.shown(value)}")
         return arr
 
     def unknown(self, allowed: set[str]) -> None:
@@ -199,7 +220,27 @@ def load_scene(path: str | os.PathLike[str] | None = None) -> Scene:
         raise SceneError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"{path}: TOML syntax error: {exc}") from exc
+    except RecursionError:
+        raise SceneError(f"{path}: arrays or tables nested too deeply to be a scene file") from None
     return _parse(path, data)
+
+
+def check_panda_urdf(path: Path, where: _Reader) -> None:
+    """Refuse a URDF that is not a Franka Panda's (the kinematics, the analytic IK and the limits are the Panda's)."""
+    import xml.etree.ElementTree as ET
+
+    raw = read_bytes_capped(path, MAX_URDF_BYTES, "URDF", SceneError)
+    try:
+        root = ET.fromstring(raw)
+    except (ET.ParseError, RecursionError, ValueError) as exc:
+        raise where.fail("urdf", f"{path} is not readable XML ({exc})") from None
+    joints = {j.get("name") for j in root.iter("joint")}
+    links = {link.get("name") for link in root.iter("link")}
+    missing = [j for j in PANDA_JOINTS if j not in joints] + [k for k in PANDA_LINKS if k not in links]
+    if root.tag != "robot" or missing:
+        absent = ", ".join(missing[:5]) or "robot"
+        raise where.fail("urdf", f"{path.name} is not a Franka Panda URDF (missing {absent}); the workbench's "
+                                 "kinematics and IK are the Panda's: use panda_description/urdf/panda.urdf")
 
 
 def _parse(path: Path, data: dict[str, Any]) -> Scene:
@@ -208,7 +249,7 @@ def _parse(path: Path, data: dict[str, Any]) -> Scene:
                  "compartments"})
     version = top.data.get("schema_version")
     if version != SCHEMA_VERSION:
-        raise top.fail("schema_version", f"this workbench reads version {SCHEMA_VERSION}, got {version!r}")
+        raise top.fail("schema_version", f"this workbench reads version {SCHEMA_VERSION}, got {top.shown(version)}")
     name = top.string("name")
 
     robot = top.table("robot")
@@ -220,6 +261,7 @@ def _parse(path: Path, data: dict[str, Any]) -> Scene:
     urdf_path = robots_dir() / urdf_rel
     if not urdf_path.is_file():
         raise robot.fail("urdf", f"no such file in example-robot-data: {urdf_rel}")
+    check_panda_urdf(urdf_path, robot)
     finger = robot.number("finger_opening", 0.0, 0.04)
 
     arms = top.table("arms")
@@ -228,13 +270,14 @@ def _parse(path: Path, data: dict[str, Any]) -> Scene:
     for side in ("left", "right"):
         arm = arms.table(side)
         arm.unknown({"base_xyz", "base_rpy"})
-        bases.append(pose_matrix(arm.vector("base_xyz", 3), arm.vector("base_rpy", 3, default=[0.0, 0.0, 0.0])))
+        bases.append(pose_matrix(arm.vector("base_xyz", 3, bound=MAX_COORDINATE),
+                                 arm.vector("base_rpy", 3, default=[0.0, 0.0, 0.0], bound=2 * math.pi)))
 
     book = top.table("book")
     book.unknown({"size", "mass", "inertia"})
-    size = book.vector("size", 3, positive=True)
+    size = book.vector("size", 3, positive=True, bound=MAX_COORDINATE)
     mass = book.number("mass", 1e-6, 100.0)
-    inertia = book.vector("inertia", 3, positive=True)
+    inertia = book.vector("inertia", 3, positive=True, bound=1e3)
     a, b, c = inertia
     if a + b < c or a + c < b or b + c < a:
         raise book.fail("inertia", "principal moments violate the triangle inequality (not a physical body)")
@@ -243,10 +286,10 @@ def _parse(path: Path, data: dict[str, Any]) -> Scene:
     grasp.unknown({"left_tcp_xyz", "left_tcp_rpy", "right_tcp_xyz", "right_tcp_rpy"})
     tcp = {}
     for side in ("left", "right"):
-        xyz = grasp.vector(f"{side}_tcp_xyz", 3)
+        xyz = grasp.vector(f"{side}_tcp_xyz", 3, bound=MAX_COORDINATE)
         if np.any(np.abs(xyz) > size / 2 + 1e-9):
             raise grasp.fail(f"{side}_tcp_xyz", f"the hand's TCP must lie on the book (half size {size / 2})")
-        tcp[side] = pose_matrix(xyz, grasp.vector(f"{side}_tcp_rpy", 3))
+        tcp[side] = pose_matrix(xyz, grasp.vector(f"{side}_tcp_rpy", 3, bound=2 * math.pi))
     if np.linalg.norm(tcp["left"][:3, 3] - tcp["right"][:3, 3]) < 0.05:
         raise grasp.fail("right_tcp_xyz", "the two hands' TCPs are closer than 5 cm")
 
@@ -272,7 +315,8 @@ def _parse(path: Path, data: dict[str, Any]) -> Scene:
             raise shelf.fail(f"boxes[{i}]", "expected a table")
         r = _Reader(path, entry, f"shelf.boxes[{i}].")
         r.unknown({"name", "size", "xyz"})
-        boxes.append(Box(r.string("name"), r.vector("size", 3, positive=True), r.vector("xyz", 3)))
+        boxes.append(Box(r.string("name"), r.vector("size", 3, positive=True, bound=MAX_COORDINATE),
+                         r.vector("xyz", 3, bound=MAX_COORDINATE)))
     names = [b.name for b in boxes]
     if len(set(names)) != len(names):
         raise shelf.fail("boxes", "box names must be unique")
@@ -283,9 +327,10 @@ def _parse(path: Path, data: dict[str, Any]) -> Scene:
     for cname in COMPARTMENTS:
         comp = comps.table(cname)
         comp.unknown({"book_xyz", "book_rpy", "q", "opening_lo", "opening_hi"})
-        pose = pose_matrix(comp.vector("book_xyz", 3), comp.vector("book_rpy", 3))
-        q = comp.vector("q", 14) if comp.has("q") else None
-        lo, hi = comp.vector("opening_lo", 3), comp.vector("opening_hi", 3)
+        pose = pose_matrix(comp.vector("book_xyz", 3, bound=MAX_COORDINATE),
+                           comp.vector("book_rpy", 3, bound=2 * math.pi))
+        q = comp.vector("q", 14, bound=2 * math.pi) if comp.has("q") else None
+        lo, hi = comp.vector("opening_lo", 3, bound=MAX_COORDINATE), comp.vector("opening_hi", 3, bound=MAX_COORDINATE)
         if np.any(hi <= lo):
             raise comp.fail("opening_hi", "must exceed opening_lo on every axis")
         compartments[cname] = Compartment(cname, pose, q, lo, hi)

@@ -50,6 +50,7 @@ class App:
         self.drawings: dict[str, Drawing] = {}
         self.selected: str | None = None
         self.notifications: list[tuple[str, str, str]] = []
+        self.refusals: list[str] = []
         self.measurements: dict[str, float] = {}
         self._next_index = 1
         self._clicked_at = 0.0
@@ -59,6 +60,9 @@ class App:
         self.runner = JobRunner(self._on_progress, self._on_finish, lambda msg: self.error(msg),
                                 self._on_idle, job_factory=job_factory, warm_scene=str(scene.path))
         self.panel = Panel(server, self)
+        from .server import install_message_guards
+
+        install_message_guards(server, export.MAX_UPLOAD_BYTES, self._refused)
         self.playback.on_time = self._on_playback_time
         self.panel.refresh_sessions()
         self.problem_changed(None)
@@ -71,6 +75,13 @@ class App:
         for c in clients:
             with contextlib.suppress(Exception):  # a browser that just left
                 c.add_notification(title, body, color=color, auto_close_seconds=8.0, with_close_button=True)
+
+    def _refused(self, client_id: int, reason: str) -> None:
+        """A browser's message was refused (`server.install_message_guards`): tell that browser only."""
+        self.refusals.append(reason)
+        client = self.server.get_clients().get(client_id)
+        if client is not None:
+            self.notify("Refused", reason, "red", client)
 
     def error(self, message: str, client: viser.ClientHandle | None = None) -> None:
         self.set_status(f"**Error:** {message}")
@@ -305,9 +316,14 @@ class App:
 
     def show_start(self) -> None:
         """Pose the arms at the chosen start compartment's configuration."""
-        q = self.ws.scene.compartments[self.panel.start.value].q
+        start = self.panel.start.value
+        compartment = self.ws.scene.compartments.get(start)
+        if compartment is None:
+            raise WorkbenchError(f"no compartment {str(start)[:20]!r}: pick one of "
+                                 f"{', '.join(self.ws.scene.compartments)}")
+        q = compartment.q
         if q is None:
-            raise WorkbenchError(f"compartment {self.panel.start.value} has no resolved configuration: run "
+            raise WorkbenchError(f"compartment {start} has no resolved configuration: run "
                                  "`workbench scene resolve`")
         with self.robot_lock:
             pose = self.ws.robot.book_pose(q)
@@ -363,7 +379,12 @@ class App:
         except WorkbenchError as exc:
             self.error(f"cannot load the upload: {exc}", client)
             return False
-        return self.load_path(path, client)
+        if not self.load_path(path, client):
+            import shutil
+
+            shutil.rmtree(path.parent, ignore_errors=True)  # an upload that does not load is not kept
+            return False
+        return True
 
     def load_path(self, json_path: Path, client: viser.ClientHandle | None = None) -> bool:
         """Replace the results with a saved session's. Errors become a notification and the status line."""

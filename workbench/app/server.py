@@ -21,8 +21,10 @@ point is `install_origin_guard()`, which wraps that `serve` so that viser's `pro
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import http
+import math
 import os
 import signal
 import sys
@@ -144,6 +146,110 @@ def new_server(host: str = "127.0.0.1", port: int = 0, allow_origin: Iterable[st
     server = viser.ViserServer(host=host, port=port, verbose=False, **kw)
     allow_origins(server.get_port(), extra, host=host)
     return server
+
+
+# ------------------------------------------------------------------------------------------- message guards
+
+MAX_TEXT_CHARS = 256
+
+
+def refusal(handle, updates: dict) -> str | None:
+    """Why a browser's GUI update `updates` for `handle` is refused, or None when it may be applied.
+
+    A browser only sets an input's value: any other property (disabled, options, min, ...) is refused; a value
+    must have the input's type and lie in its options or range."""
+    import viser
+
+    label = getattr(handle, "label", "?")
+    if set(updates) != {"value"}:
+        return f"{label}: a browser may set only an input's value, not {', '.join(sorted(map(str, updates)))}"
+    value = updates["value"]
+    if isinstance(handle, viser.GuiButtonHandle):
+        return None
+    if isinstance(handle, (viser.GuiDropdownHandle, viser.GuiButtonGroupHandle)):
+        if not isinstance(value, str) or value not in tuple(handle.options):
+            return f"{label}: {str(value)[:40]!r} is not one of {', '.join(map(str, handle.options))}"
+        return None
+    if isinstance(handle, viser.GuiCheckboxHandle):
+        return None if isinstance(value, bool) else f"{label}: expected true or false, got {str(value)[:40]!r}"
+    if isinstance(handle, viser.GuiTextHandle):
+        if not isinstance(value, str) or len(value) > MAX_TEXT_CHARS:
+            return f"{label}: expected text of at most {MAX_TEXT_CHARS} characters"
+        return None
+    if isinstance(handle, (viser.GuiNumberHandle, viser.GuiSliderHandle)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            return f"{label}: expected a finite number, got {str(value)[:40]!r}"
+        lo, hi = handle.min, handle.max
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            return f"{label}: {value!r} is outside [{lo}, {hi}]"
+        if isinstance(handle.value, int) and not float(value).is_integer():
+            return f"{label}: expected a whole number, got {value!r}"
+        return None
+    return f"{label}: this control does not take values from the browser"
+
+
+def install_message_guards(server, max_upload_bytes: int, on_refused=None) -> None:
+    """Check what browsers send before viser applies it, so that one bad message is refused for its sender only.
+
+    GUI updates (`refusal`) that fail are dropped, the sender's control is reset to the shared value and
+    `on_refused(client_id, reason)` is called; file uploads that declare more than `max_upload_bytes`, or whose
+    parts add up to more than they declared, are dropped while they stream in, before the parts pile up in
+    memory. viser 1.1.1 registers `GuiApi._handle_gui_updates`, `_handle_file_transfer_start` and `_part` on the
+    server's message registry (`WebsockMessageHandler`); each is replaced by a guard that calls it."""
+    import viser
+    from viser import _messages
+
+    gui, registry = server.gui, server._websock_server
+
+    def refuse(client_id, reason: str, resync=None) -> None:
+        client = server.get_clients().get(client_id)
+        if client is not None and resync is not None:
+            uuid, value = resync
+            with contextlib.suppress(Exception):
+                client._websock_connection.queue_message(_messages.GuiUpdateMessage(uuid, {"value": value}))
+        if on_refused is not None:
+            on_refused(client_id, reason)
+
+    original_update = gui._handle_gui_updates
+
+    async def gui_updates(client_id, message) -> None:
+        handle = gui._gui_input_handle_from_uuid.get(message.uuid)
+        if handle is None:
+            return
+        reason = refusal(handle, dict(message.updates)) if isinstance(message.updates, dict) else "malformed"
+        if reason is not None:
+            current = None if isinstance(handle, viser.GuiButtonHandle) else handle.value
+            refuse(client_id, reason, None if current is None else (message.uuid, current))
+            return
+        await original_update(client_id, message)
+
+    original_start, original_part = gui._handle_file_transfer_start, gui._handle_file_transfer_part
+
+    def transfer_start(client_id, message) -> None:
+        size, parts = message.size_bytes, message.part_count
+        if not (isinstance(size, int) and isinstance(parts, int) and 0 <= size <= max_upload_bytes
+                and 0 <= parts <= max(1, size)):
+            refuse(client_id, f"upload {str(message.filename)[:80]!r} refused: {size} bytes declared; the limit is "
+                              f"{max_upload_bytes}")
+            return
+        original_start(client_id, message)
+
+    def transfer_part(client_id, message) -> None:
+        state = gui._current_file_upload_states.get(message.transfer_uuid)
+        if state is None:
+            return
+        if state["client_id"] != client_id or \
+                state["transferred_bytes"] + len(message.content) > state["total_bytes"]:
+            gui._current_file_upload_states.pop(message.transfer_uuid, None)
+            refuse(client_id, f"upload {state['filename'][:80]!r} refused: more bytes arrived than it declared")
+            return
+        original_part(client_id, message)
+
+    for cls, old, new in ((_messages.GuiUpdateMessage, original_update, gui_updates),
+                          (_messages.FileTransferStartUpload, original_start, transfer_start),
+                          (_messages.FileTransferPart, original_part, transfer_part)):
+        registry.unregister_handler(cls, old)
+        registry.register_handler(cls, new)
 
 
 def build_app(server, ws, sessions_dir: str | os.PathLike[str] | None = None, test_lighting: bool | None = None,
