@@ -50,3 +50,8 @@ class Workspace:
         """InducedGeometry for `representation` ('explicit'|'implicit') and `metric` ('flat'|'euclidean'|'kinetic')."""
         manifold = self.explicit if representation == "explicit" else self.implicit
         return InducedGeometry(manifold, make_metric(metric, self.robot))
+
+
+def load_workspace(path=None) -> Workspace:
+    """The Workspace of the scene file at `path` (default: the shipped scenes/bimanual_shelf.toml)."""
+    return Workspace.load(path)

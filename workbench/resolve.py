@@ -70,6 +70,26 @@ def candidates(scene: Scene, explicit: ExplicitManifold, checker: CollisionCheck
     return out
 
 
+def configuration_for_book_pose(scene: Scene, explicit: ExplicitManifold, checker: CollisionChecker,
+                                book_pose: np.ndarray, leader_label: tuple[int, int] | None = None,
+                                grid: int = 24) -> np.ndarray:
+    """A configuration q (14,) on the chart's branch, collision-free and within limits, that holds the book at
+    `book_pose` (4x4, world frame): the best-scored candidate (see `candidates`), on the leader IK branch
+    `leader_label` when one such candidate exists. SceneError when no candidate holds the book there."""
+    pose = np.asarray(book_pose, dtype=float)
+    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)) or not np.allclose(pose[3], [0, 0, 0, 1]) or \
+            not np.allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-6) or np.linalg.det(pose[:3, :3]) < 0:
+        raise SceneError("a book pose must be a finite 4x4 rigid transform (rotation and translation, last row "
+                         "0 0 0 1)")
+    cands = candidates(scene, explicit, checker, pose, grid)
+    if not cands:
+        raise SceneError(f"no collision-free configuration on the chart's branch holds the book at "
+                         f"{np.round(pose[:3, 3], 3).tolist()} m: the pose is out of the arms' reach, in collision, "
+                         f"or off the chart's IK branch")
+    preferred = [c for c in cands if c[0] == leader_label]
+    return max(preferred or cands, key=lambda c: c[1])[2]
+
+
 def resolve_scene(scene: Scene, grid: int = 48, progress=None) -> dict[str, Resolved]:
     """Resolved configurations of all compartments; SceneError when a compartment has no valid configuration."""
     robot = BimanualPanda(scene)

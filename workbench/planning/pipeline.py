@@ -11,22 +11,40 @@ import numpy as np
 
 from workbench.context import Workspace
 from workbench.errors import WorkbenchError
+from workbench.geometry.explicit import branch_label
 from workbench.planning.grrt import GRRTStar, PlannerSettings, PlanningError, solve_with_restarts
 from workbench.planning.postprocess import measure_lengths, postprocess
 from workbench.planning.space import make_space
 from workbench.planning.verify import verify_path
-from workbench.scene import COMPARTMENTS
+from workbench.resolve import configuration_for_book_pose
 
 REPRESENTATIONS = ("explicit", "implicit")
+GRASP_TOLERANCE = 1e-8  # max |h(q)| of a given start or goal configuration
+
+Endpoint = str | np.ndarray  # a compartment's name, a configuration q (14,) rad, or a book pose (4, 4) in the world
 
 
-@dataclass(frozen=True)
+def _endpoint_kind(endpoint: object) -> str:
+    if isinstance(endpoint, str):
+        return "compartment"
+    shape = np.shape(endpoint)
+    if shape == (14,):
+        return "configuration"
+    if shape == (4, 4):
+        return "book pose"
+    raise WorkbenchError(f"a start or goal is a compartment name, a configuration (14,) or a book pose (4, 4); "
+                         f"got {type(endpoint).__name__} of shape {shape}")
+
+
+@dataclass(frozen=True, eq=False)
 class PlanRequest:
-    """What to plan. `budget` is the anytime budget in seconds, shared by `restarts` independent G-RRT* runs whose
-    paths post-processing chooses from (`solve_with_restarts`); `max_iterations` makes a run exactly repeatable."""
+    """What to plan. `start` and `goal` are each a compartment of the scene (its name), a configuration q (14,) on
+    the grasp manifold, or a book pose (4x4, world frame) resolved onto the chart's branch. `budget` is the anytime
+    budget in seconds, shared by `restarts` independent G-RRT* runs whose paths post-processing chooses from
+    (`solve_with_restarts`); `max_iterations` caps the iterations (then a run is exactly repeatable)."""
 
-    start: str
-    goal: str
+    start: Endpoint
+    goal: Endpoint
     representation: str = "explicit"
     metric: str = "euclidean"
     budget: float = 10.0
@@ -37,11 +55,12 @@ class PlanRequest:
     restarts: int = 3
 
     def validate(self) -> None:
-        if self.start not in COMPARTMENTS or self.goal not in COMPARTMENTS:
-            raise WorkbenchError(f"start and goal must be compartments {', '.join(COMPARTMENTS)}; "
-                                 f"got {self.start!r} -> {self.goal!r}")
-        if self.start == self.goal:
+        kinds = _endpoint_kind(self.start), _endpoint_kind(self.goal)
+        if kinds == ("compartment", "compartment") and self.start == self.goal:
             raise WorkbenchError("start and goal are the same compartment")
+        if kinds[0] == kinds[1] != "compartment" and np.array_equal(np.asarray(self.start, dtype=float),
+                                                                     np.asarray(self.goal, dtype=float)):
+            raise WorkbenchError(f"start and goal are the same {kinds[0]}")
         if self.representation not in REPRESENTATIONS:
             raise WorkbenchError(f"representation must be explicit or implicit, got {self.representation!r}")
         if self.metric not in ("flat", "euclidean", "kinetic"):
@@ -77,6 +96,49 @@ class PlanOutcome:
     verification: str = ""
 
 
+def endpoint_configuration(ws: Workspace, endpoint: Endpoint, what: str = "endpoint") -> np.ndarray:
+    """The configuration q (14,) of a start or goal (see `PlanRequest`): a compartment's stored configuration, a
+    given configuration (checked to lie on the grasp manifold, within limits and collision-free), or a book pose
+    resolved onto the chart's branch (on the leader branch of the scene's compartments when possible).
+    PlanningError with the reason when it has none."""
+    kind = _endpoint_kind(endpoint)
+    if kind == "compartment":
+        comps = ws.scene.compartments
+        if endpoint not in comps:
+            raise PlanningError(f"{what} {endpoint!r} is not a compartment of the scene ({', '.join(comps)})")
+        if comps[endpoint].q is None:
+            raise PlanningError(f"compartment {endpoint} has no resolved configuration: run `workbench scene resolve`")
+        return np.asarray(comps[endpoint].q, dtype=float)
+    if kind == "book pose":
+        stored = [c.q for c in ws.scene.compartments.values() if c.q is not None]
+        label = branch_label(stored[0][:7]) if stored else None
+        try:
+            return configuration_for_book_pose(ws.scene, ws.explicit, ws.collision, endpoint, label)
+        except WorkbenchError as exc:
+            raise PlanningError(f"{what}: {exc}") from exc
+    q = np.asarray(endpoint, dtype=float)
+    if not np.all(np.isfinite(q)):
+        raise PlanningError(f"{what} configuration has non-finite entries")
+    residual = float(np.max(np.abs(ws.implicit.constraint(q))))
+    if residual > GRASP_TOLERANCE:
+        raise PlanningError(f"{what} configuration does not hold the book (grasp error |h| = {residual:.2e}, "
+                            f"tolerance {GRASP_TOLERANCE:.0e}): project it onto the grasp manifold first")
+    if not ws.collision.valid(q):
+        pairs = ws.collision.colliding_pairs(q)
+        why = f"in collision ({', '.join(f'{a}-{b}' for a, b in pairs[:3])})" if pairs else "outside the joint limits"
+        raise PlanningError(f"{what} configuration is {why}")
+    return q
+
+
+def endpoint_point(ws: Workspace, space, endpoint: Endpoint, what: str = "endpoint") -> np.ndarray:
+    """The planning point of a start or goal in `space`'s coordinates; PlanningError when it is outside the chart."""
+    q = endpoint_configuration(ws, endpoint, what)
+    try:
+        return space.point_of(q)
+    except WorkbenchError as exc:
+        raise PlanningError(f"{what} is outside the chart: {exc}") from exc
+
+
 def plan(request: PlanRequest, ws: Workspace | None = None, progress: Callable[[dict], None] | None = None,
          cancel: Callable[[], bool] | None = None) -> PlanOutcome:
     """Plan, post-process, verify and measure one problem. PlanningError for an invalid start or goal."""
@@ -84,14 +146,8 @@ def plan(request: PlanRequest, ws: Workspace | None = None, progress: Callable[[
     ws = ws or Workspace.load(request.scene_path)
     geo = ws.geometry(request.representation, request.metric)
     space = make_space(geo, ws.collision, seed=request.seed)
-    for name in (request.start, request.goal):
-        if ws.scene.compartments[name].q is None:
-            raise PlanningError(f"compartment {name} has no resolved configuration: run `workbench scene resolve`")
-    try:
-        start = space.point_of(ws.scene.compartments[request.start].q)
-        goal = space.point_of(ws.scene.compartments[request.goal].q)
-    except WorkbenchError as exc:
-        raise PlanningError(f"start or goal is outside the chart: {exc}") from exc
+    start = endpoint_point(ws, space, request.start, "start")
+    goal = endpoint_point(ws, space, request.goal, "goal")
     rng = np.random.default_rng(request.seed)
     planner = GRRTStar(space, PlannerSettings(budget=request.budget))
     result = solve_with_restarts(planner, start, goal, rng, request.restarts, progress=progress, cancel=cancel,

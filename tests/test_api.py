@@ -1,0 +1,61 @@
+"""The public Python API: `import workbench as wb`, the examples, and starts and goals given as configurations or
+book poses."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import workbench as wb
+from workbench.planning.grrt import PlanningError
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_every_public_name_resolves():
+    for name in wb.__all__:
+        assert getattr(wb, name) is not None
+    with pytest.raises(AttributeError):
+        _ = wb.no_such_name
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in (ROOT / "examples").glob("*.py")))
+def test_examples_run(script, tmp_path):
+    args = [sys.executable, str(ROOT / "examples" / script), "--max-iterations", "2000"]
+    if script == "plan_and_retime.py":
+        args += ["--out", str(tmp_path / "session")]
+    done = subprocess.run(args, capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert done.returncode == 0, done.stdout + done.stderr
+    if script == "plan_and_retime.py":
+        session = wb.load_session(tmp_path / "session" / "example.json")
+        assert session.start == "M" and session.goal == "T"
+
+
+def test_endpoints_resolve_to_configurations(ws):
+    q_m = ws.scene.compartments["M"].q
+    assert np.array_equal(wb.endpoint_configuration(ws, "M"), q_m)
+    assert np.array_equal(wb.endpoint_configuration(ws, q_m), q_m)
+    q = wb.endpoint_configuration(ws, ws.scene.compartments["T"].book_pose)
+    assert np.max(np.abs(ws.implicit.constraint(q))) < 1e-9
+    assert np.allclose(ws.robot.book_pose(q), ws.scene.compartments["T"].book_pose, atol=1e-9)
+    assert ws.collision.valid(q)
+
+
+def test_bad_endpoints_are_refused_with_the_reason(ws):
+    q_m = ws.scene.compartments["M"].q
+    with pytest.raises(PlanningError, match="not a compartment"):
+        wb.endpoint_configuration(ws, "Z")
+    off = q_m.copy()
+    off[9] += 0.05
+    with pytest.raises(PlanningError, match="does not hold the book"):
+        wb.endpoint_configuration(ws, off)
+    far = np.eye(4)
+    far[:3, 3] = [3.0, 0.0, 1.0]
+    with pytest.raises(PlanningError, match="no collision-free configuration"):
+        wb.endpoint_configuration(ws, far)
+    with pytest.raises(wb.WorkbenchError, match="compartment name, a configuration"):
+        wb.PlanRequest(np.zeros(3), "T").validate()
+    with pytest.raises(wb.WorkbenchError, match="same configuration"):
+        wb.PlanRequest(q_m, q_m.copy()).validate()
