@@ -94,18 +94,17 @@ class PlanningSpace:
         qa, qb = self.configuration(x), self.configuration(y)
         if qa is None or qb is None or (check and not self.state_valid(qb)):
             return None
-        T = [0.0, 1.0]
-        Q = [qa, qb]
+        T = np.array([0.0, 1.0])
+        Q = np.stack([qa, qb])
         left, right = np.array([0]), np.array([1])  # intervals still to split, as indices into T and Q
         for depth in range(max_depth + 1):
-            Qs = np.asarray(Q)
-            long = np.max(np.abs(Qs[right] - Qs[left]), axis=1) > self.resolution
+            long = np.max(np.abs(Q[right] - Q[left]), axis=1) > self.resolution
             left, right = left[long], right[long]
             if not len(left):
                 break
             if depth == max_depth:
                 return None
-            tm = 0.5 * (np.asarray(T)[left] + np.asarray(T)[right])
+            tm = 0.5 * (T[left] + T[right])
             Qm, ok = self._curve_points(x, y, tm)
             if not ok.all():
                 return None
@@ -113,11 +112,11 @@ class PlanningSpace:
             if check and not self.states_valid(Qm).all():
                 return None
             mid = np.arange(len(T), len(T) + len(tm))
-            T.extend(tm.tolist())
-            Q.extend(Qm)
+            T = np.concatenate([T, tm])
+            Q = np.concatenate([Q, Qm])
             left, right = np.concatenate([left, mid]), np.concatenate([mid, right])
         order = np.argsort(T, kind="stable")
-        return [(T[i], Q[i]) for i in order]
+        return list(zip(T[order].tolist(), Q[order], strict=True))
 
     def point_valid(self, x: np.ndarray) -> bool:
         q = self.configuration(x)
@@ -303,12 +302,8 @@ class ImplicitSpace(PlanningSpace):
         return res.q if res.converged and res.residual <= CONSTRAINT_TOLERANCE else None
 
     def _curve_points(self, x: np.ndarray, y: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        Q = np.empty((len(t), 14))
-        ok = np.zeros(len(t), dtype=bool)
-        for i, ti in enumerate(t):
-            res = self.manifold.project((1.0 - ti) * x + ti * y)
-            Q[i], ok[i] = res.q, res.converged and res.residual <= CONSTRAINT_TOLERANCE
-        return Q, ok
+        Q, converged, residual = self.manifold.project_batch((1.0 - t)[:, None] * x + t[:, None] * y)
+        return Q, converged & (residual <= CONSTRAINT_TOLERANCE)
 
 
 def make_space(geometry: InducedGeometry, checker: CollisionChecker, **kw) -> PlanningSpace:
