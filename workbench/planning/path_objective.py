@@ -44,7 +44,7 @@ class PathObjective:
         self.lo, self.hi = space.robot.limits.q_lo, space.robot.limits.q_hi
         self.margins = np.array([r.security_margin for r in space.checker.geom_data.collisionRequests])
         configurations = np.array([space.configuration(x) for x in self.anchor])
-        self.bases = None if self.explicit else [space.manifold.tangent_basis(q) for q in self.anchor[1:-1]]
+        self.bases = None if self.explicit else np.array([space.manifold.tangent_basis(q) for q in self.anchor[1:-1]])
         self.lifted = self.anchor if self.flat else configurations
         mids = 0.5 * (self.lifted[1:] + self.lifted[:-1])
         self.G = None if self.flat or geo.metric.name == "euclidean" else geo.metric.matrix_batch(mids)
@@ -64,9 +64,9 @@ class PathObjective:
         if self.flat:
             J = np.broadcast_to(np.eye(8), (n, 8, 8))
         elif self.explicit:
-            J = np.array([self.space.manifold.dphi_at(self.lifted[i + 1]) for i in range(n)])
+            J = self.space.manifold.dphi_batch(self.lifted[1:-1])
         else:
-            J = np.array(self.bases)
+            J = self.bases
         G = np.broadcast_to(np.eye(J.shape[1]), (n + 1, J.shape[1], J.shape[1])) if self.G is None else self.G
         H = np.zeros((n * 8, n * 8))
         for i in range(n):
@@ -82,25 +82,22 @@ class PathObjective:
         by z (n, 8), or None when a vertex leaves the chart or its projection fails. Implicit: dq/dz = P(q) B_i with
         P(q) = B(q) B(q)^T the tangent projector at the retracted point (the retraction's differential)."""
         space = self.space
-        X, Q, J = [], [], []
-        for i, zi in enumerate(np.reshape(z, self.shape)):
-            if self.explicit:
-                u = self.anchor[i + 1] + zi
-                q = space.manifold.try_phi(u)
-                if q is None:
-                    return None
-                X.append(u)
-                Q.append(q)
-                J.append(space.manifold.dphi_at(q))
-            else:
-                res = space.manifold.retract(self.anchor[i + 1], self.bases[i] @ zi)
-                if not res.converged or res.residual > CONSTRAINT_TOLERANCE:
-                    return None
-                B = space.manifold.tangent_basis(res.q)
-                X.append(res.q)
-                Q.append(res.q)
-                J.append(B @ (B.T @ self.bases[i]))
-        return np.array(X), np.array(Q), np.array(J)
+        Z = np.reshape(z, self.shape)
+        if self.explicit:
+            X = self.anchor[1:-1] + Z
+            Q, ok = space.manifold.phi_batch(X)
+            if not ok.all():
+                return None
+            return X, Q, space.manifold.dphi_batch(Q)
+        retracted = self.anchor[1:-1] + np.einsum("nij,nj->ni", self.bases, Z)
+        Q, converged, residual = space.manifold.project_batch(retracted)
+        if not (converged & (residual <= CONSTRAINT_TOLERANCE)).all():
+            return None
+        _, H = space.manifold.constraint_batch(Q, jacobian=True)
+        # the tangent projector P = I - H^T (H H^T)^-1 H at each retracted point, applied to the anchor's basis
+        HB = np.einsum("nij,njk->nik", H, self.bases)
+        correction = np.einsum("nji,njk->nik", H, np.linalg.solve(np.einsum("nij,nkj->nik", H, H), HB))
+        return Q, Q, self.bases - correction
 
     def path(self, z: np.ndarray) -> np.ndarray | None:
         """The whole path (N, dim) for offsets z, or None (see `vertices`)."""
@@ -114,7 +111,7 @@ class PathObjective:
         if got is None:
             return None
         X, Q, JQ = got
-        if not all(self.space.state_valid(q) for q in Q):
+        if not self.space.states_valid(Q).all():
             return None
         inner, J = (X, np.broadcast_to(np.eye(8), (self.n, 8, 8))) if self.flat else (Q, JQ)
         P = np.concatenate([self.lifted[:1], inner, self.lifted[-1:]])
@@ -133,11 +130,10 @@ class PathObjective:
                 grad[i] += JQ[i].T @ g_q
         # the local curves' midpoints m_k (k = 0..n), with dm_k / d(either end) = Dphi(m_k) / 2 or I / 2
         ends = np.concatenate([self.anchor[:1], X, self.anchor[-1:]])
-        for k in range(self.n + 1):
-            got_m = self._midpoint(ends[k], ends[k + 1])
-            if got_m is None:
-                return None
-            m, Jm = got_m
+        got_m = self._midpoints(ends)
+        if got_m is None:
+            return None
+        for k, (m, Jm) in enumerate(zip(*got_m, strict=True)):
             f_k, g_m = self._clearance_penalty(m)
             if not f_k:
                 continue
@@ -148,15 +144,18 @@ class PathObjective:
                     grad[j] += g_end if self.explicit else JQ[j].T @ g_end
         return f, grad
 
-    def _midpoint(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """(m (14,), dm / d(planning point)) at the midpoint of the local curve between planning points a and b:
-        phi of the chord midpoint (explicit), or the joint chord's midpoint itself (implicit: within O(step^2) of
-        the projected chord, ~1e-3 rad, and the edge check that follows is exact)."""
-        space = self.space
-        if self.explicit:
-            q = space.manifold.try_phi(0.5 * (a + b))
-            return None if q is None else (q, space.manifold.dphi_at(q))
-        return 0.5 * (a + b), np.eye(14)
+    def _midpoints(self, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(M (n+1, 14), dM / d(planning point) (n+1, 14, dim)) at the midpoints of the local curves between
+        consecutive planning points `ends` (n+2, dim): phi of the chord midpoints (explicit), or the joint chords'
+        midpoints themselves (implicit: within O(step^2) of the projected chord, ~1e-3 rad, and the edge check that
+        follows is exact). None when a chord midpoint leaves the chart."""
+        mids = 0.5 * (ends[1:] + ends[:-1])
+        if not self.explicit:
+            return mids, np.broadcast_to(np.eye(14), (len(mids), 14, 14))
+        M, ok = self.space.manifold.phi_batch(mids)
+        if not ok.all():
+            return None
+        return M, self.space.manifold.dphi_batch(M)
 
     def _clearance_penalty(self, q: np.ndarray) -> tuple[float, np.ndarray]:
         """(PENALTY * sum gap^2, its gradient (14,) in q) over the witness rows of q closer than margin + BUFFER."""
