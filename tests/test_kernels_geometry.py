@@ -326,3 +326,41 @@ def test_projection_matches_reference(ws, manifold_points, sigma, tolerance, max
         assert converged.all()
     if sigma >= 1.5:
         assert not converged.all()
+
+
+def test_tangent_projector_matches_svd_basis(ws, manifold_points):
+    im = ws.implicit
+    S, M, P = np.empty((6, 6)), np.empty((6, 14)), np.empty((14, 14))
+    for q in manifold_points[:50]:
+        H = im.constraint_jacobian(q)
+        assert kp.tangent_projector_into(H, S, M, P)
+        B = im.tangent_basis_of(H)
+        assert np.max(np.abs(P - B @ B.T)) <= 1e-12
+
+
+@pytest.mark.parametrize("metric", ["euclidean", "kinetic"])
+@pytest.mark.parametrize("step", [0.05, 0.6])
+def test_midpoint_distance_batch_matches_induced_geometry(ws, metric, step):
+    """The compiled implicit midpoint distance equals InducedGeometry.distance (paper eq. 12) to 1e-9 relative, and
+    is inf exactly where it is (steps of 0.6 in u make some inverse retractions fail)."""
+    ex, im = ws.explicit, ws.implicit
+    geo = ws.geometry("implicit", metric)
+    rng = np.random.default_rng(31 + int(10 * step))
+    U = ex.sample(rng, 60)
+    V = U + step * rng.standard_normal(U.shape) / np.sqrt(8)
+    Qa, oka = ex.phi_batch(U)
+    Qb, okb = ex.phi_batch(V)
+    keep = oka & okb
+    Qa, Qb = Qa[keep], Qb[keep]
+    assert len(Qa) >= 20
+    got = im.midpoint_distance_batch(Qa, Qb, None if metric == "euclidean" else geo.metric,
+                                     geo.inverse_retraction_tolerance)
+    ref = np.array([geo.distance(a, b) for a, b in zip(Qa, Qb, strict=True)])
+    np.testing.assert_array_equal(np.isfinite(got), np.isfinite(ref))
+    fin = np.isfinite(ref)
+    assert fin.sum() >= 10
+    assert np.max(np.abs(got[fin] - ref[fin]) / ref[fin]) <= 1e-9
+    if step < 0.1:
+        assert fin.all()
+    else:
+        assert not fin.all()

@@ -124,6 +124,33 @@ class ImplicitManifold:
             float(self.damping), float(self.max_step), float(self.max_displacement))
         return Q, converged, residual
 
+    def midpoint_tangents_batch(self, X: np.ndarray, Y: np.ndarray, tolerance: float = 1e-8,
+                                max_iterations: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The implicit midpoint distance's ingredients (paper eq. 12) for pairs of rows of X, Y (N, 14) on Q, in one
+        compiled call: mid = R_x(R_x^-1(y) / 2) (N, 14), d = R_mid^-1(y) - R_mid^-1(x) (N, 14) and ok (N,) bool
+        (False where a retraction or inverse retraction fails: NaN rows). `tolerance` (rad, max-abs) and
+        `max_iterations` are those of `inverse_retract`; the tangent projector is I - H^T (H H^T)^-1 H (= B B^T)."""
+        proj = np.array([self.tolerance, self.max_iterations, self.damping, self.max_step, self.max_displacement],
+                        dtype=float)
+        return _proj.midpoint_tangents_batch(
+            np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 14),
+            np.ascontiguousarray(Y, dtype=np.float64).reshape(-1, 14), *self._kin, proj, float(tolerance),
+            int(max_iterations))
+
+    def midpoint_distance_batch(self, X: np.ndarray, Y: np.ndarray, metric=None,
+                                tolerance: float = 1e-8) -> np.ndarray:
+        """Midpoint distances (N,) between rows of X and Y (N, 14) on Q: sqrt(d^T G(mid) d) with `midpoint_tangents_
+        batch`, G from `metric` (an AmbientMetric; None: Euclidean); inf where a retraction fails. Equals
+        InducedGeometry.distance of the implicit representation."""
+        mid, d, ok = self.midpoint_tangents_batch(X, Y, tolerance)
+        out = np.full(len(ok), np.inf)
+        if metric is None:
+            out[ok] = np.sqrt(np.einsum("ij,ij->i", d[ok], d[ok]))
+        elif ok.any():
+            G = metric.matrix_batch(mid[ok])
+            out[ok] = np.sqrt(np.einsum("ij,ijk,ik->i", d[ok], G, d[ok]))
+        return out
+
     def project_reference(self, q: np.ndarray, metric=None, tolerance: float | None = None,
                           max_iterations: int | None = None) -> ProjectionResult:
         """`project` in numpy on pinocchio's h and H: the metric-weighted projection, and the reference the

@@ -166,19 +166,21 @@ def _inverse_times(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
 
 @nb.njit(cache=True)
 def constraint_state(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray,
-                     grasp_inv: np.ndarray, with_jacobian: bool, T: np.ndarray, X: np.ndarray, J: np.ndarray,
-                     W: np.ndarray, L: np.ndarray, K: np.ndarray, h: np.ndarray, H: np.ndarray) -> None:
+                     grasp_inv: np.ndarray, with_jacobian: bool, poses_ready: bool, T: np.ndarray, X: np.ndarray,
+                     J: np.ndarray, W: np.ndarray, L: np.ndarray, K: np.ndarray, h: np.ndarray, H: np.ndarray) -> None:
     """h(q) (6,) into h and, when `with_jacobian`, H = Dh(q) (6, 14) into H, for q (14,) rad.
 
     grasp_inv (4, 4): X_grasp^-1. Scratch: T (14, 4, 4), X (2, 4, 4), J (2, 6, 7), W (2, 4, 4) (X_L^-1 X_R and E),
-    L (6, 6) (Jlog6(E)), K (6, 14) ([-Ad(X_R^-1 X_L) J_L^b, J_R^b]).
+    L (6, 6) (Jlog6(E)), K (6, 14) ([-Ad(X_R^-1 X_L) J_L^b, J_R^b]). `poses_ready`: T, X, W and h already hold this
+    q's values (a previous call at the same q), so only H is computed.
     """
-    tcp_poses_into(q, placements, parents, tcp, T, X)
     rel = W[0]
     E = W[1]
-    _inverse_times(X[0], X[1], rel)
-    mul_homogeneous(grasp_inv, rel, E)
-    log6_into(E, h)
+    if not poses_ready:
+        tcp_poses_into(q, placements, parents, tcp, T, X)
+        _inverse_times(X[0], X[1], rel)
+        mul_homogeneous(grasp_inv, rel, E)
+        log6_into(E, h)
     if not with_jacobian:
         return
     body_jacobians_into(T, X, J)
@@ -222,7 +224,7 @@ def constraint_batch(Q: np.ndarray, placements: np.ndarray, parents: np.ndarray,
     H = np.empty((n if with_jacobian else 0, 6, 14))
     T, X, J, W, L, K, Hs, _, _ = _scratch()
     for i in range(n):
-        constraint_state(Q[i], placements, parents, tcp, grasp_inv, with_jacobian, T, X, J, W, L, K, h[i],
+        constraint_state(Q[i], placements, parents, tcp, grasp_inv, with_jacobian, False, T, X, J, W, L, K, h[i],
                          H[i] if with_jacobian else Hs)
     return h, H
 
@@ -298,11 +300,12 @@ def project_state(q0: np.ndarray, placements: np.ndarray, parents: np.ndarray, t
     k = 0
     for k in range(max_iterations + 1):
         if k:
-            constraint_state(q, placements, parents, tcp, grasp_inv, False, T, X, J, W, L, K, h, H)
+            constraint_state(q, placements, parents, tcp, grasp_inv, False, False, T, X, J, W, L, K, h, H)
             residual = _max_abs(h)
             if residual <= tolerance:
                 return True, k, residual
-        constraint_state(q, placements, parents, tcp, grasp_inv, True, T, X, J, W, L, K, h, H)
+        # H at the same q (after a step, h and the poses are those just computed)
+        constraint_state(q, placements, parents, tcp, grasp_inv, True, k > 0, T, X, J, W, L, K, h, H)
         residual = _max_abs(h)
         if residual <= tolerance:
             return True, k, residual
@@ -373,3 +376,139 @@ def project_batch(Q0: np.ndarray, placements: np.ndarray, parents: np.ndarray, t
         iterations[i] = k
         residual[i] = r
     return Q, converged, iterations, residual
+
+
+# ------------------------------------------------------------------------------------------ retractions, distance
+@nb.njit(cache=True)
+def tangent_projector_into(H: np.ndarray, S: np.ndarray, M: np.ndarray, P: np.ndarray) -> bool:
+    """P (14, 14) = I - H^T (H H^T)^-1 H, the orthogonal projector onto ker H for H (6, 14) of full rank (the
+    B B^T of an orthonormal kernel basis B). Scratch S (6, 6), M (6, 14). False when H H^T is not numerically
+    positive definite."""
+    n = H.shape[1]
+    for r in range(6):
+        for c in range(r + 1):
+            s = 0.0
+            for j in range(n):
+                s += H[r, j] * H[c, j]
+            S[r, c] = s
+            S[c, r] = s
+    for j in range(6):  # Cholesky S = L L^T in the lower triangle
+        s = S[j, j]
+        for k in range(j):
+            s -= S[j, k] * S[j, k]
+        if not s > 0.0:
+            return False
+        d = math.sqrt(s)
+        S[j, j] = d
+        for i in range(j + 1, 6):
+            t = S[i, j]
+            for k in range(j):
+                t -= S[i, k] * S[j, k]
+            S[i, j] = t / d
+    for c in range(n):  # M = S^-1 H, column by column
+        for i in range(6):
+            t = H[i, c]
+            for k in range(i):
+                t -= S[i, k] * M[k, c]
+            M[i, c] = t / S[i, i]
+        for i in range(5, -1, -1):
+            t = M[i, c]
+            for k in range(i + 1, 6):
+                t -= S[k, i] * M[k, c]
+            M[i, c] = t / S[i, i]
+    for r in range(n):
+        for c in range(n):
+            s = 0.0
+            for k in range(6):
+                s += H[k, r] * M[k, c]
+            P[r, c] = (1.0 if r == c else 0.0) - s
+    return True
+
+
+@nb.njit(cache=True)
+def _inverse_retract(q: np.ndarray, target: np.ndarray, P: np.ndarray, tolerance: float, max_iterations: int,
+                     placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray, grasp_inv: np.ndarray,
+                     proj: np.ndarray, T: np.ndarray, X: np.ndarray, J: np.ndarray, W: np.ndarray, L: np.ndarray,
+                     K: np.ndarray, H: np.ndarray, h: np.ndarray, S: np.ndarray, z: np.ndarray, zq: np.ndarray,
+                     v: np.ndarray) -> bool:
+    """R_q^-1(target) into v (14,): v <- P (target - q), then v <- v + P (target - R_q(v)) until
+    max |target - R_q(v)| <= tolerance; `ImplicitManifold.inverse_retract`. proj (5,): the projection's tolerance,
+    max_iterations, damping, max_step, max_displacement; each retraction is projected to
+    min(proj tolerance, 0.1 tolerance). False when a retraction fails or the iteration runs out."""
+    n = q.shape[0]
+    for i in range(n):
+        z[i] = target[i] - q[i]
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += P[i, j] * z[j]
+        v[i] = s
+    inner = min(proj[0], 0.1 * tolerance)
+    for _ in range(max_iterations):
+        for i in range(n):
+            z[i] = q[i] + v[i]
+        converged, _, _ = project_state(z, placements, parents, tcp, grasp_inv, inner, int(proj[1]), proj[2],
+                                        proj[3], proj[4], T, X, J, W, L, K, H, h, S, zq)
+        if not converged:
+            return False
+        for i in range(n):
+            z[i] = target[i] - zq[i]
+        if _max_abs(z) <= tolerance:
+            return True
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += P[i, j] * z[j]
+            v[i] += s
+    return False
+
+
+@nb.njit(cache=True)
+def midpoint_tangents_batch(Xa: np.ndarray, Xb: np.ndarray, placements: np.ndarray, parents: np.ndarray,
+                            tcp: np.ndarray, grasp_inv: np.ndarray, proj: np.ndarray, tolerance: float,
+                            max_iterations: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The implicit midpoint distance's ingredients (paper eq. 12) for pairs of manifold points Xa, Xb (N, 14):
+    mid = R_x(R_x^-1(y) / 2) and d = R_mid^-1(y) - R_mid^-1(x) (N, 14) each, and ok (N,) (False: a retraction
+    or an inverse retraction failed; the distance is then inf). The distance is sqrt(d^T G(mid) d) for the ambient
+    metric G. proj (5,) as in `_inverse_retract`; tolerance (rad, max-abs) and max_iterations of the inverse
+    retractions (`InducedGeometry.inverse_retraction_tolerance`, `ImplicitManifold.inverse_retract`)."""
+    n = Xa.shape[0]
+    mid = np.full((n, 14), np.nan)
+    d = np.full((n, 14), np.nan)
+    ok = np.zeros(n, dtype=np.bool_)
+    T, X, J, W, L, K, H, h, S = _scratch()
+    M = np.empty((6, 14))
+    P = np.empty((14, 14))
+    z = np.empty(14)
+    zq = np.empty(14)
+    va = np.empty(14)
+    vb = np.empty(14)
+    m = np.empty(14)
+    for i in range(n):
+        x, y = Xa[i], Xb[i]
+        constraint_state(x, placements, parents, tcp, grasp_inv, True, False, T, X, J, W, L, K, h, H)
+        if not tangent_projector_into(H, S, M, P):
+            continue
+        if not _inverse_retract(x, y, P, tolerance, max_iterations, placements, parents, tcp, grasp_inv, proj,
+                                T, X, J, W, L, K, H, h, S, z, zq, va):
+            continue
+        for j in range(14):
+            z[j] = x[j] + 0.5 * va[j]
+        converged, _, _ = project_state(z, placements, parents, tcp, grasp_inv, proj[0], int(proj[1]), proj[2],
+                                        proj[3], proj[4], T, X, J, W, L, K, H, h, S, m)
+        if not converged:
+            continue
+        constraint_state(m, placements, parents, tcp, grasp_inv, True, False, T, X, J, W, L, K, h, H)
+        if not tangent_projector_into(H, S, M, P):
+            continue
+        if not _inverse_retract(m, y, P, tolerance, max_iterations, placements, parents, tcp, grasp_inv, proj,
+                                T, X, J, W, L, K, H, h, S, z, zq, va):
+            continue
+        if not _inverse_retract(m, x, P, tolerance, max_iterations, placements, parents, tcp, grasp_inv, proj,
+                                T, X, J, W, L, K, H, h, S, z, zq, vb):
+            continue
+        for j in range(14):
+            mid[i, j] = m[j]
+            d[i, j] = va[j] - vb[j]
+        ok[i] = True
+    return mid, d, ok
