@@ -1,0 +1,307 @@
+"""The compiled sphere checker against coal: coverage of every hull, conservativeness on 10^5 states, exact answers of
+the checker's fast paths, and the primitive tests on their own."""
+
+import dataclasses
+
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+import trimesh
+
+from workbench.collision import CollisionChecker
+from workbench.kernels import spheres as kern
+from workbench.kernels.kinematics import joint_transforms
+from workbench.spheres import cover_excess, cover_hull, sphere_model, verify_cover
+
+
+def _geometry_points(go) -> np.ndarray:
+    """Vertices (n, 3) of a geometry object in its parent joint's frame: hull vertices or box corners."""
+    g = go.geometry
+    if isinstance(g, coal.Box):
+        h = np.asarray(g.halfSide)
+        P = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+    else:
+        P = np.asarray(g.points())
+    M = go.placement.homogeneous
+    return P @ M[:3, :3].T + M[:3, 3]
+
+
+def _near_states(ws, rng, n, sigma):
+    """n configurations (n, 14): the stored compartment configurations plus Gaussian noise of `sigma` rad."""
+    Qs = np.array([ws.scene.compartments[c].q for c in "BMT"])
+    return Qs[rng.integers(0, 3, n)] + sigma * rng.standard_normal((n, 14))
+
+
+def _violations(cc: CollisionChecker, Q: np.ndarray) -> tuple[int, int]:
+    """(states the sphere checker calls free, of which coal finds in collision)."""
+    free = cc.certainly_free(Q)
+    bad = sum(not cc.coal_free(q) for q in Q[free])
+    return int(free.sum()), bad
+
+
+# ------------------------------------------------------------------------------------------------ coverage
+def _worst_excess(geo, cc, g: int, rng) -> float:
+    """How far (m) the worst of geometry g's vertices, 2000 random points inside its hull and 2000 on its surface lies
+    outside the union of its body's primitives (<= 0: all covered)."""
+    P = _geometry_points(cc.geom_model.geometryObjects[g])
+    hull = trimesh.convex.convex_hull(P)
+    inside = rng.dirichlet(np.full(len(hull.vertices), 0.05), size=2000) @ hull.vertices
+    surface, _ = trimesh.sample.sample_surface(hull, 2000, seed=int(rng.integers(1 << 31)))
+    return float(np.max(cover_excess(geo, int(geo.geom_body[g]), np.concatenate([P, inside, surface]))))
+
+
+def test_every_hull_and_finger_box_is_covered(ws):
+    """Every vertex, and the whole hull (random points inside and on it), of every geometry lies in its body's
+    spheres and boxes and in the body's bounding sphere."""
+    cc = ws.collision
+    geo = cc.fast_model.geometry
+    verify_cover(geo, cc)
+    rng = np.random.default_rng(11)
+    for g, go in enumerate(cc.geom_model.geometryObjects):
+        assert _worst_excess(geo, cc, g, rng) <= 1e-9, go.name
+
+
+def test_cover_of_a_slab_shaped_hull():
+    """A long thin box and a flat-ended cylinder: a few primitives cover every vertex; the box is covered exactly
+    (its slabs are boxes), the cylinder's primitives reach less than half its radius beyond it."""
+    from workbench.spheres import _SPHERE_DIRECTIONS, _overshoot, box_corners
+
+    rng = np.random.default_rng(3)
+    for mesh, allowed in ((trimesh.creation.box((0.3, 0.08, 0.05)), 1e-6),
+                          (trimesh.creation.cylinder(0.05, 0.3, sections=32), 0.025)):
+        V = mesh.vertices @ trimesh.transformations.random_rotation_matrix(rng.random(3))[:3, :3].T
+        hull = trimesh.convex.convex_hull(V)
+        cover = cover_hull(V)
+        n = len(cover.radii) + len(cover.box_halves)
+        assert 3 <= n <= 40
+        d = np.full(len(V), np.inf)
+        reach = 0.0
+        for c, r in zip(cover.centres, cover.radii, strict=True):
+            d = np.minimum(d, np.linalg.norm(V - c, axis=1) - r)
+            reach = max(reach, _overshoot(hull, c + r * _SPHERE_DIRECTIONS))
+        for R, c, h in zip(cover.box_rotations, cover.box_centres, cover.box_halves, strict=True):
+            d = np.minimum(d, np.max(np.abs((V - c) @ R) - h, axis=1))
+            reach = max(reach, _overshoot(hull, c + box_corners(h) @ R.T))
+        assert d.max() <= 1e-12
+        assert reach < allowed
+
+
+def test_a_shrunk_primitive_is_detected(ws):
+    """The coverage checks fail when one sphere or one box of a link is made 20 % smaller: the test above can fail."""
+    cc = ws.collision
+    geo = cc.fast_model.geometry
+    names = [go.name for go in cc.geom_model.geometryObjects]
+    g = names.index("left_panda_link1_0")
+    s_lo, s_hi, k_lo, k_hi, _ = geo.body_info[geo.geom_body[g]]
+    assert s_hi > s_lo and k_hi > k_lo
+    rng = np.random.default_rng(13)
+    sph = geo.sph_local.copy()
+    big = s_lo + int(np.argmax(sph[s_lo:s_hi, 3]))
+    sph[big, 3] *= 0.8
+    assert _worst_excess(dataclasses.replace(geo, sph_local=sph), cc, g, rng) > 1e-3
+    half = geo.box_half.copy()
+    half[k_lo] *= 0.8
+    shrunk = dataclasses.replace(geo, box_half=half)
+    assert _worst_excess(shrunk, cc, g, rng) > 1e-3
+    with pytest.raises(RuntimeError, match="does not cover"):
+        fingers = geo.box_half.copy()
+        fingers[geo.body_info[geo.geom_body[names.index("left_panda_leftfinger_0")], 2]] *= 0.8
+        verify_cover(dataclasses.replace(geo, box_half=fingers), cc)
+
+
+def test_shrunk_model_breaks_conservativeness(ws):
+    """With every primitive at half size the fast checker calls colliding states free: the conservativeness test
+    below has teeth."""
+    cc = ws.collision
+    model = cc.fast_model
+    g = model.geometry
+    sph = g.sph_local.copy()
+    sph[:, 3] *= 0.5
+    small = dataclasses.replace(g, sph_local=sph, box_half=g.box_half * 0.5)
+    args = dataclasses.replace(model, geometry=small).args
+    Q = _near_states(ws, np.random.default_rng(5), 3000, 0.1)
+    free = kern.certainly_free_batch(Q, *args)
+    assert sum(not cc.coal_free(q) for q in Q[free]) > 0
+
+
+# ------------------------------------------------------------------------------------------------ conservativeness
+def test_conservative_on_1e5_random_states(ws):
+    """10^5 uniform joint-box states: coal finds none of the states the fast checker calls free in collision."""
+    cc = ws.collision
+    lim = ws.robot.limits
+    Q = np.random.default_rng(2026).uniform(lim.q_lo, lim.q_hi, size=(100_000, 14))
+    free, bad = _violations(cc, Q)
+    assert bad == 0
+    assert free > 40_000  # and it decides most of the free half of the box without coal
+
+
+def test_conservative_near_the_compartments(ws):
+    """Where obstacles are close: the stored configurations with noise from 5 mrad to 0.15 rad, and the contact
+    checker (margin 0), a wide margin and the FR3 scene's self-collision margin."""
+    rng = np.random.default_rng(17)
+    cc = ws.collision
+    decided = []
+    for sigma in (0.005, 0.02, 0.05, 0.15):
+        Q = _near_states(ws, rng, 6000, sigma)
+        free, bad = _violations(cc, Q)
+        assert bad == 0, sigma
+        decided.append(free / len(Q))
+    assert decided[0] > 0.9  # near the stored configurations almost every state is decided without coal
+    for checker in (ws.contact, CollisionChecker(ws.robot, margin=0.03)):
+        free, bad = _violations(checker, _near_states(ws, rng, 4000, 0.05))
+        assert bad == 0 and free > 0
+
+
+def test_conservative_with_a_self_collision_margin(ws):
+    from workbench.context import Workspace
+    from workbench.scene import DEFAULT_SCENE
+
+    fr3 = Workspace.load(DEFAULT_SCENE.with_name("bimanual_shelf_fr3.toml"))
+    cc = fr3.collision
+    assert fr3.scene.self_collision_margin > cc.margin
+    model = cc.fast_model
+    names = [b.name for b in model.geometry.bodies]
+    same_arm = [names[a].split("_")[0] == names[b].split("_")[0] for a, b in model.pair_ab]
+    assert np.allclose(model.pair_margin[same_arm], fr3.scene.self_collision_margin + 1e-6)
+    rng = np.random.default_rng(23)
+    lim = fr3.robot.limits
+    Q = np.concatenate([rng.uniform(lim.q_lo, lim.q_hi, size=(6000, 14)), _near_states(fr3, rng, 3000, 0.1)])
+    free, bad = _violations(cc, Q)
+    assert bad == 0 and free > 100
+
+
+def test_conservative_along_planner_edges(ws):
+    """States on the explicit planning space's edges from each compartment towards random chart points."""
+    from workbench.planning.space import make_space
+
+    space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, bound_samples=20)
+    rng = np.random.default_rng(29)
+    cc = ws.collision
+    states = []
+    for c in "BMT":
+        u0 = ws.explicit.chart(ws.scene.compartments[c].q)
+        for _ in range(40):
+            Q = space.edge_states(u0, u0 + 0.4 * rng.standard_normal(8) / np.sqrt(8))
+            if Q is not None:
+                states.append(Q)
+    Q = np.concatenate(states)
+    assert len(Q) > 500
+    free, bad = _violations(cc, Q)
+    assert bad == 0
+    assert free > 0.8 * sum(cc.coal_free(q) for q in Q)  # most free edge states are decided without coal
+
+
+# ------------------------------------------------------------------------------------------------ exact answers
+def test_fast_paths_answer_exactly_like_coal(ws):
+    cc = ws.collision
+    plain = CollisionChecker(ws.robot, fast=False)
+    lim = ws.robot.limits
+    rng = np.random.default_rng(31)
+    Q = np.concatenate([rng.uniform(lim.q_lo, lim.q_hi, size=(1500, 14)), _near_states(ws, rng, 1500, 0.05)])
+    ref = np.array([plain.collision_free(q) for q in Q])
+    cc.reset_fast_stats()
+    np.testing.assert_array_equal(cc.free_batch(Q), ref)
+    assert cc.fast_stats["states"] == len(Q) and 0 < cc.fast_stats["coal"] < len(Q)
+    np.testing.assert_array_equal([cc.collision_free(q) for q in Q[:500]], ref[:500])
+    np.testing.assert_array_equal(cc.valid_batch(Q), plain.valid_batch(Q))
+    for k in range(0, 3000, 100):  # edges of 20 consecutive states: some valid, some not
+        E = Q[k:k + 20] if k % 200 else np.linspace(Q[k], Q[k] + 0.01, 20)
+        assert cc.edge_valid(E) == plain.edge_valid(E)
+    qa, qb = ws.scene.compartments["B"].q, ws.scene.compartments["T"].q
+    edge = np.linspace(qa, qb, 64)
+    assert cc.edge_valid(edge) == plain.edge_valid(edge) is False
+    assert cc.edge_valid(np.linspace(qa, qa + 1e-3, 16)) is True
+
+
+def test_first_uncertain_resumes(ws):
+    cc = ws.collision
+    args = cc.fast_model.args
+    qa, qb = ws.scene.compartments["B"].q, ws.scene.compartments["T"].q
+    Q = np.linspace(qa, qb, 40)
+    free = cc.certainly_free(Q)
+    expected = list(np.flatnonzero(~free))
+    found, i = [], 0
+    while (j := kern.first_uncertain(Q, i, *args)) < len(Q):
+        found.append(j)
+        i = j + 1
+    assert found == expected and expected
+
+
+# ------------------------------------------------------------------------------------------------ primitives
+def test_world_spheres_follow_pinocchio(ws):
+    """Sphere centres placed by the kernel's own forward kinematics sit where pinocchio puts their joint frames."""
+    cc = ws.collision
+    g = cc.fast_model.geometry
+    rng = np.random.default_rng(37)
+    data = ws.robot.model.createData()
+    for _ in range(20):
+        q = rng.uniform(ws.robot.limits.q_lo, ws.robot.limits.q_hi)
+        W, WB = kern.world_spheres(q, g.placements, g.parents, g.sph_parent, g.sph_local, g.box_parent, g.box_local)
+        T = joint_transforms(q, g.placements, g.parents)
+        pin.forwardKinematics(ws.robot.model, data, q)
+        for s in range(len(g.sph_parent)):
+            j = int(g.sph_parent[s])
+            M = np.eye(4) if j < 0 else data.oMi[j + 1].homogeneous
+            assert np.allclose(W[s, :3], M[:3, :3] @ g.sph_local[s, :3] + M[:3, 3], atol=1e-12)
+            assert j < 0 or np.allclose(T[j], M, atol=1e-12)
+        k = int(g.box_body.tolist().index([b.name for b in g.bodies].index("book")))
+        book = pin.updateFramePlacement(ws.robot.model, data, ws.robot.book_frame).homogeneous
+        assert np.allclose(WB[k, :, :3], book[:3, :3], atol=1e-12) and np.allclose(WB[k, :, 3], book[:3, 3])
+
+
+def _random_rotation(rng):
+    Qm, R = np.linalg.qr(rng.standard_normal((3, 3)))
+    return Qm * np.sign(np.diag(R))
+
+
+def test_box_box_and_sphere_box_lower_bounds_against_coal():
+    """boxes_apart(margin) only when coal's distance exceeds margin, and it finds most well-separated pairs; the same
+    for the point-box distance of the sphere test."""
+    rng = np.random.default_rng(41)
+    req, found, far = coal.DistanceRequest(), 0, 0
+    for _ in range(3000):
+        ha, hb = rng.uniform(0.005, 0.2, 3), rng.uniform(0.005, 0.2, 3)
+        Ra, Rb = _random_rotation(rng), _random_rotation(rng)
+        if rng.random() < 0.2:
+            Rb = Ra.copy()  # parallel axes: the degenerate cross products
+        ca, cb = rng.uniform(-0.3, 0.3, 3), rng.uniform(-0.3, 0.3, 3)
+        res = coal.DistanceResult()
+        d = coal.distance(coal.Box(*(2 * ha)), coal.Transform3s(Ra, ca), coal.Box(*(2 * hb)),
+                          coal.Transform3s(Rb, cb), req, res)
+        margin = rng.uniform(0.0, 0.05)
+        apart = kern.boxes_apart(Ra, ca, ha, Rb, cb, hb, margin)
+        assert not apart or d > margin - 1e-9
+        far += d > margin + 0.05
+        found += apart and d > margin + 0.05
+    assert found > 0.5 * far
+    # sphere vs box: the kernel's test is exact (up to rounding)
+    ws_half = np.array([0.1, 0.05, 0.02])
+    R = _random_rotation(rng)
+    c = np.array([0.1, -0.2, 0.3])
+    box = dict(box_parent=np.array([-1]), box_local=np.concatenate([R, c[:, None]], axis=1)[None],
+               box_half=ws_half[None])
+    for _ in range(500):
+        x = c + rng.uniform(-0.3, 0.3, 3)
+        r, margin = rng.uniform(0.0, 0.1), 0.005
+        res = coal.DistanceResult()
+        d = coal.distance(coal.Sphere(r), coal.Transform3s(np.eye(3), x), coal.Box(*(2 * ws_half)),
+                          coal.Transform3s(R, c), req, res)
+        W = np.array([[*x, r]])
+        WB = box["box_local"].copy()
+        apart = kern._sphere_box_apart(W, 0, WB, box["box_half"], 0, margin)
+        if abs(d - margin) > 1e-9:
+            assert apart == (d > margin)
+
+
+def test_model_pairs_are_the_checkers_pairs(ws):
+    cc = ws.collision
+    model = sphere_model(cc)
+    geo = model.geometry
+    body_pairs = {frozenset(p) for p in model.pair_ab.tolist()}
+    from_coal = {frozenset((int(geo.geom_body[a]), int(geo.geom_body[b]))) for a, b in cc.pairs}
+    assert body_pairs == from_coal
+    names = [b.name for b in geo.bodies]
+    assert frozenset((names.index("book"), names.index("left_panda_hand"))) not in body_pairs
+    assert frozenset((names.index("book"), names.index("shelf_board_1"))) in body_pairs
+    assert np.allclose(model.pair_margin, cc.margin + 1e-6)

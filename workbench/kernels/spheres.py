@@ -1,0 +1,380 @@
+"""Conservative collision test of a batch of states on sphere sets and boxes, compiled with numba.
+
+The model (built from the collision meshes by `workbench.spheres`) is a list of *bodies*, each a union of spheres and
+oriented boxes, and a list of body *pairs*, each with its margin (m). Arrays:
+
+    placements (J, 4, 4), parents (J,)   the kinematic tree (as in `kernels.kinematics`): joint j turns about its own
+                                         z axis by q[j] rad; its world pose is T[parents[j]] @ placements[j] @ Rz(q[j])
+    sph_parent (S,) int                  joint index each sphere moves with, -1 for the world
+    sph_local  (S, 4)                    (x, y, z, r): centre in that joint's frame (world frame for -1), radius, m
+    body_info  (B, 5) int                (s_lo, s_hi, k_lo, k_hi, bound): the body is the union of spheres
+                                         s_lo..s_hi-1 and boxes k_lo..k_hi-1; bound = index of a sphere (in sph_*)
+                                         that contains the whole body
+    box_parent (K,) int                  joint index each box moves with, -1 for the world
+    box_local  (K, 3, 4)                 box pose (rotation | centre) in that joint's frame (world for -1)
+    box_half   (K, 3)                    half side lengths along the box's own axes, m
+    pair_ab    (P, 2) int                the two bodies of each checked pair
+    pair_margin (P,)                     the pair is "separated" when its distance exceeds this, m
+
+A state is *certainly free* when every pair is separated by more than its margin, judged by lower bounds on the
+distance between the bodies: sphere-sphere and sphere-box distances are exact, box-box uses the separating-axis
+theorem (the largest gap over the 15 axes, each a lower bound on the distance). As long as each sphere set covers its
+body's geometry, "certainly free" implies that an exact checker with the same pairs and margins finds no collision;
+the converse does not hold (a state that is not certainly free may still be free).
+
+Every kernel is pure: it reads arrays and writes only its scratch and output. The forward kinematics is repeated here
+(rather than imported from `kinematics`) because numba's on-disk cache does not notice edits to functions in other
+files that a cached function calls.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+PARALLEL_EPS = 1e-9  # |e_i x f_j| below this: the cross axis is degenerate (parallel faces are tested already)
+
+
+@nb.njit(cache=True, _nrt=False)
+def _fk_into(q, placements, parents, T):
+    """World poses T (J, 4, 4) of every joint frame for q (J,) rad (rows 0..2 written; row 3 left untouched)."""
+    J = placements.shape[0]
+    for j in range(J):
+        c = np.cos(q[j])
+        s = np.sin(q[j])
+        p = parents[j]
+        for r in range(3):
+            if p < 0:
+                m0 = placements[j, r, 0]
+                m1 = placements[j, r, 1]
+                m2 = placements[j, r, 2]
+                m3 = placements[j, r, 3]
+            else:
+                a0 = T[p, r, 0]
+                a1 = T[p, r, 1]
+                a2 = T[p, r, 2]
+                m0 = a0 * placements[j, 0, 0] + a1 * placements[j, 1, 0] + a2 * placements[j, 2, 0]
+                m1 = a0 * placements[j, 0, 1] + a1 * placements[j, 1, 1] + a2 * placements[j, 2, 1]
+                m2 = a0 * placements[j, 0, 2] + a1 * placements[j, 1, 2] + a2 * placements[j, 2, 2]
+                m3 = a0 * placements[j, 0, 3] + a1 * placements[j, 1, 3] + a2 * placements[j, 2, 3] + T[p, r, 3]
+            T[j, r, 0] = c * m0 + s * m1
+            T[j, r, 1] = -s * m0 + c * m1
+            T[j, r, 2] = m2
+            T[j, r, 3] = m3
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _place_sphere(T, sph_parent, sph_local, W, s):
+    """World centre and radius of sphere s into W[s]."""
+    p = sph_parent[s]
+    x = sph_local[s, 0]
+    y = sph_local[s, 1]
+    z = sph_local[s, 2]
+    if p < 0:
+        W[s, 0] = x
+        W[s, 1] = y
+        W[s, 2] = z
+    else:
+        W[s, 0] = T[p, 0, 0] * x + T[p, 0, 1] * y + T[p, 0, 2] * z + T[p, 0, 3]
+        W[s, 1] = T[p, 1, 0] * x + T[p, 1, 1] * y + T[p, 1, 2] * z + T[p, 1, 3]
+        W[s, 2] = T[p, 2, 0] * x + T[p, 2, 1] * y + T[p, 2, 2] * z + T[p, 2, 3]
+    W[s, 3] = sph_local[s, 3]
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _place_box(T, box_parent, box_local, WB, k):
+    """World pose WB[k] = (R | centre) of box k from the joint poses T."""
+    p = box_parent[k]
+    if p < 0:
+        for r in range(3):
+            for c in range(4):
+                WB[k, r, c] = box_local[k, r, c]
+        return
+    for r in range(3):
+        t0 = T[p, r, 0]
+        t1 = T[p, r, 1]
+        t2 = T[p, r, 2]
+        WB[k, r, 0] = t0 * box_local[k, 0, 0] + t1 * box_local[k, 1, 0] + t2 * box_local[k, 2, 0]
+        WB[k, r, 1] = t0 * box_local[k, 0, 1] + t1 * box_local[k, 1, 1] + t2 * box_local[k, 2, 1]
+        WB[k, r, 2] = t0 * box_local[k, 0, 2] + t1 * box_local[k, 1, 2] + t2 * box_local[k, 2, 2]
+        WB[k, r, 3] = t0 * box_local[k, 0, 3] + t1 * box_local[k, 1, 3] + t2 * box_local[k, 2, 3] + T[p, r, 3]
+
+
+@nb.njit(cache=True, _nrt=False)
+def _place(q, placements, parents, sph_parent, sph_local, box_parent, box_local, T, W, WB):
+    """Forward kinematics, then every world sphere W (S, 4) = (centre, r) and box WB (K, 3, 4) = (R | centre)."""
+    _fk_into(q, placements, parents, T)
+    for s in range(sph_parent.shape[0]):
+        _place_sphere(T, sph_parent, sph_local, W, s)
+    for k in range(box_parent.shape[0]):
+        _place_box(T, box_parent, box_local, WB, k)
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _spheres_apart(W, i, j, margin):
+    """True when spheres i and j of W are separated by more than margin."""
+    dx = W[i, 0] - W[j, 0]
+    dy = W[i, 1] - W[j, 1]
+    dz = W[i, 2] - W[j, 2]
+    reach = W[i, 3] + W[j, 3] + margin
+    return dx * dx + dy * dy + dz * dz > reach * reach
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _ball_box_apart(x, y, z, r, WB, box_half, k, margin):
+    """True when the ball (centre (x, y, z), radius r) is farther than margin from box k (world pose WB[k], half sides
+    box_half[k]): the exact point-box distance minus r."""
+    dx = x - WB[k, 0, 3]
+    dy = y - WB[k, 1, 3]
+    dz = z - WB[k, 2, 3]
+    l0 = abs(WB[k, 0, 0] * dx + WB[k, 1, 0] * dy + WB[k, 2, 0] * dz) - box_half[k, 0]
+    l1 = abs(WB[k, 0, 1] * dx + WB[k, 1, 1] * dy + WB[k, 2, 1] * dz) - box_half[k, 1]
+    l2 = abs(WB[k, 0, 2] * dx + WB[k, 1, 2] * dy + WB[k, 2, 2] * dz) - box_half[k, 2]
+    d2 = 0.0
+    if l0 > 0.0:
+        d2 += l0 * l0
+    if l1 > 0.0:
+        d2 += l1 * l1
+    if l2 > 0.0:
+        d2 += l2 * l2
+    reach = r + margin
+    return d2 > reach * reach
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _sphere_box_apart(W, i, WB, box_half, k, margin):
+    """True when sphere i of W is farther than margin from box k."""
+    return _ball_box_apart(W[i, 0], W[i, 1], W[i, 2], W[i, 3], WB, box_half, k, margin)
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _box_radius(box_half, k):
+    """Radius of box k's circumscribed ball (half its diagonal), m."""
+    return np.sqrt(box_half[k, 0] * box_half[k, 0] + box_half[k, 1] * box_half[k, 1] + box_half[k, 2] * box_half[k, 2])
+
+
+@nb.njit(cache=True, _nrt=False)
+def _axis_gap(n0, n1, n2, C, D, ha, hb):
+    """Gap between boxes A and B along the unit axis n (in A's frame): |D.n| - r_A(n) - r_B(n), a lower bound on
+    their distance. C (3, 3) = R_A^T R_B (B's axes as columns in A's frame), D (3,) = centre offset in A's frame."""
+    ra = ha[0] * abs(n0) + ha[1] * abs(n1) + ha[2] * abs(n2)
+    rb = 0.0
+    for j in range(3):
+        rb += hb[j] * abs(n0 * C[0, j] + n1 * C[1, j] + n2 * C[2, j])
+    return abs(n0 * D[0] + n1 * D[1] + n2 * D[2]) - ra - rb
+
+
+@nb.njit(cache=True, _nrt=False)
+def _boxes_apart(WB, box_half, ka, kb, margin, C, D):
+    """True when the separating-axis test finds an axis along which boxes ka and kb are more than margin apart.
+    C (3, 3) and D (3,) are scratch."""
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = WB[ka, 0, i] * WB[kb, 0, j] + WB[ka, 1, i] * WB[kb, 1, j] + WB[ka, 2, i] * WB[kb, 2, j]
+    for i in range(3):
+        D[i] = (WB[ka, 0, i] * (WB[kb, 0, 3] - WB[ka, 0, 3]) + WB[ka, 1, i] * (WB[kb, 1, 3] - WB[ka, 1, 3])
+                + WB[ka, 2, i] * (WB[kb, 2, 3] - WB[ka, 2, 3]))
+    ha = box_half[ka]
+    hb = box_half[kb]
+    for i in range(3):  # A's faces
+        n0 = 1.0 if i == 0 else 0.0
+        n1 = 1.0 if i == 1 else 0.0
+        n2 = 1.0 if i == 2 else 0.0
+        if _axis_gap(n0, n1, n2, C, D, ha, hb) > margin:
+            return True
+    for j in range(3):  # B's faces
+        if _axis_gap(C[0, j], C[1, j], C[2, j], C, D, ha, hb) > margin:
+            return True
+    for i in range(3):  # edge-edge axes e_i x f_j
+        for j in range(3):
+            f0 = C[0, j]
+            f1 = C[1, j]
+            f2 = C[2, j]
+            if i == 0:
+                n0, n1, n2 = 0.0, -f2, f1
+            elif i == 1:
+                n0, n1, n2 = f2, 0.0, -f0
+            else:
+                n0, n1, n2 = -f1, f0, 0.0
+            length = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            if length < PARALLEL_EPS:
+                continue
+            if _axis_gap(n0 / length, n1 / length, n2 / length, C, D, ha, hb) > margin:
+                return True
+    return False
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _box_box_apart(WB, box_half, ka, kb, margin, C, D):
+    """True when boxes ka and kb are certainly more than margin apart: the circumscribed ball of either box clears
+    the other box (cheap), or the separating-axis test finds a gap."""
+    if _ball_box_apart(WB[ka, 0, 3], WB[ka, 1, 3], WB[ka, 2, 3], _box_radius(box_half, ka), WB, box_half, kb, margin):
+        return True
+    if _ball_box_apart(WB[kb, 0, 3], WB[kb, 1, 3], WB[kb, 2, 3], _box_radius(box_half, kb), WB, box_half, ka, margin):
+        return True
+    return _boxes_apart(WB, box_half, ka, kb, margin, C, D)
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _solid_box(body_info, b):
+    """Index of body b's box when the body is that one box alone (a shelf board, the book), else -1."""
+    if body_info[b, 0] == body_info[b, 1] and body_info[b, 3] - body_info[b, 2] == 1:
+        return body_info[b, 2]
+    return -1
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _pair_apart(a, b, margin, body_info, W, WB, box_half, C, D):
+    """True when bodies a and b (whose bounding spheres do not clear each other, whose primitives are placed in W and
+    WB) are certainly separated by more than margin: every primitive of a against every primitive of b. A primitive is
+    first tested against b's bounding sphere, or directly against b's box when b is one box."""
+    bound_b = body_info[b, 4]
+    kb_solid = _solid_box(body_info, b)
+    for i in range(body_info[a, 0], body_info[a, 1]):
+        if kb_solid >= 0:
+            if not _sphere_box_apart(W, i, WB, box_half, kb_solid, margin):
+                return False
+            continue
+        if _spheres_apart(W, i, bound_b, margin):
+            continue
+        for j in range(body_info[b, 0], body_info[b, 1]):
+            if not _spheres_apart(W, i, j, margin):
+                return False
+        for k in range(body_info[b, 2], body_info[b, 3]):
+            if not _sphere_box_apart(W, i, WB, box_half, k, margin):
+                return False
+    for ka in range(body_info[a, 2], body_info[a, 3]):
+        if kb_solid >= 0:
+            if not _box_box_apart(WB, box_half, ka, kb_solid, margin, C, D):
+                return False
+            continue
+        if _sphere_box_apart(W, bound_b, WB, box_half, ka, margin):
+            continue
+        for j in range(body_info[b, 0], body_info[b, 1]):
+            if not _sphere_box_apart(W, j, WB, box_half, ka, margin):
+                return False
+        for kb in range(body_info[b, 2], body_info[b, 3]):
+            if not _box_box_apart(WB, box_half, ka, kb, margin, C, D):
+                return False
+    return True
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, b):
+    """Place body b's spheres in W and its boxes in WB."""
+    for s in range(body_info[b, 0], body_info[b, 1]):
+        _place_sphere(T, sph_parent, sph_local, W, s)
+    for k in range(body_info[b, 2], body_info[b, 3]):
+        _place_box(T, box_parent, box_local, WB, k)
+
+
+@nb.njit(cache=True, _nrt=False)
+def _state_free(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
+                pair_margin, T, W, WB, C, D, placed):
+    """Whether q is certainly free. Bounding spheres first; a body's own primitives are placed only when one of its
+    pairs needs them (placed (B,) bool scratch)."""
+    _fk_into(q, placements, parents, T)
+    B = body_info.shape[0]
+    for b in range(B):
+        _place_sphere(T, sph_parent, sph_local, W, body_info[b, 4])
+        placed[b] = False
+        if _solid_box(body_info, b) >= 0:  # shelf boards, the book: placed now, they take part in the first tests
+            _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, b)
+            placed[b] = True
+    for p in range(pair_ab.shape[0]):
+        a = pair_ab[p, 0]
+        b = pair_ab[p, 1]
+        m = pair_margin[p]
+        if _spheres_apart(W, body_info[a, 4], body_info[b, 4], m):
+            continue
+        kb = _solid_box(body_info, b)
+        if kb >= 0 and _sphere_box_apart(W, body_info[a, 4], WB, box_half, kb, m):
+            continue
+        ka = _solid_box(body_info, a)
+        if ka >= 0 and _sphere_box_apart(W, body_info[b, 4], WB, box_half, ka, m):
+            continue
+        if not placed[a]:
+            _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, a)
+            placed[a] = True
+        if not placed[b]:
+            _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, b)
+            placed[b] = True
+        if not _pair_apart(a, b, m, body_info, W, WB, box_half, C, D):
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def certainly_free_batch(Q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
+                         pair_ab, pair_margin):
+    """(N,) bool for configurations Q (N, J) rad: True where every pair is separated by more than its margin.
+
+    Each state stops at its first pair that is not certainly separated. Arrays as in the module docstring.
+    """
+    N = Q.shape[0]
+    out = np.empty(N, dtype=np.bool_)
+    T = np.empty((placements.shape[0], 4, 4))
+    W = np.empty((sph_parent.shape[0], 4))
+    WB = np.empty((box_parent.shape[0], 3, 4))
+    C = np.empty((3, 3))
+    D = np.empty(3)
+    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    for i in range(N):
+        out[i] = _state_free(Q[i], placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
+                             box_half, pair_ab, pair_margin, T, W, WB, C, D, placed)
+    return out
+
+
+@nb.njit(cache=True)
+def first_uncertain(Q, start, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
+                    pair_ab, pair_margin):
+    """Index of the first state of Q (N, J) rad, at or after `start`, that is not certainly free; N when there is
+    none. For an edge whose states are ordered coarse to fine, the caller checks the returned state exactly and, if it
+    is free, resumes from the next index."""
+    N = Q.shape[0]
+    T = np.empty((placements.shape[0], 4, 4))
+    W = np.empty((sph_parent.shape[0], 4))
+    WB = np.empty((box_parent.shape[0], 3, 4))
+    C = np.empty((3, 3))
+    D = np.empty(3)
+    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    for i in range(start, N):
+        if not _state_free(Q[i], placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
+                           box_half, pair_ab, pair_margin, T, W, WB, C, D, placed):
+            return i
+    return N
+
+
+@nb.njit(cache=True, _nrt=False)
+def certainly_free_one(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
+                       pair_ab, pair_margin, T, W, WB, C, D, placed):
+    """certainly_free_batch for one configuration q (J,) rad, with caller-owned scratch: T (J, 4, 4), W (S, 4),
+    WB (K, 3, 4), C (3, 3), D (3,), placed (B,) bool. No allocation."""
+    return _state_free(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
+                       pair_ab, pair_margin, T, W, WB, C, D, placed)
+
+
+@nb.njit(cache=True)
+def world_spheres(q, placements, parents, sph_parent, sph_local, box_parent, box_local):
+    """World spheres (S, 4) = (centre m, radius m) and world boxes (K, 3, 4) = (rotation | centre) at q (J,) rad,
+    for tests and drawing."""
+    T = np.empty((placements.shape[0], 4, 4))
+    W = np.empty((sph_parent.shape[0], 4))
+    WB = np.empty((box_parent.shape[0], 3, 4))
+    _place(q, placements, parents, sph_parent, sph_local, box_parent, box_local, T, W, WB)
+    return W, WB
+
+
+@nb.njit(cache=True)
+def boxes_apart(Ra, ca, ha, Rb, cb, hb, margin):
+    """Separating-axis test of two oriented boxes (rotation (3, 3), centre (3,), half sides (3,), world frame): True
+    when some axis shows them more than margin (m) apart. For tests."""
+    WB = np.empty((2, 3, 4))
+    WB[0, :, :3] = Ra
+    WB[0, :, 3] = ca
+    WB[1, :, :3] = Rb
+    WB[1, :, 3] = cb
+    H = np.empty((2, 3))
+    H[0] = ha
+    H[1] = hb
+    return _boxes_apart(WB, H, 0, 1, margin, np.empty((3, 3)), np.empty(3))
