@@ -9,8 +9,6 @@ Theorem 1 makes both give the same length for the same physical path.
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 
 from workbench.errors import WorkbenchError
@@ -103,18 +101,35 @@ class InducedGeometry:
 
     def distances(self, x: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """Midpoint distances (N,) from x to each row of Y (N, dim)."""
-        if self.explicit and self.flat:
-            return np.linalg.norm(Y - x, axis=1)
-        return np.array([self.distance(x, y) for y in Y])
+        Y = np.asarray(Y, dtype=float)
+        return self.pair_distances(np.broadcast_to(np.asarray(x, dtype=float), Y.shape), Y)
+
+    def pair_distances(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """Midpoint distances c(x_i, y_i) (N,) of paired rows of X and Y (N, dim), in compiled batches: the metric
+        at phi of the chord midpoint along Dphi d (explicit), or at the retraction midpoint between the inverse
+        retractions (implicit); inf where the chart or a retraction fails. Equal to `distance` row by row."""
+        X, Y = np.asarray(X, dtype=float), np.asarray(Y, dtype=float)
+        if self.explicit:
+            D = Y - X
+            if self.flat:
+                return np.sqrt(np.einsum("ij,ij->i", D, D))
+            out = np.full(len(X), np.inf)
+            Q, ok = self.manifold.phi_batch(0.5 * (X + Y))
+            if ok.any():
+                Dd = np.einsum("nij,nj->ni", self.manifold.dphi_batch(Q[ok]), D[ok])
+                out[ok] = np.sqrt(np.einsum("ni,nij,nj->n", Dd, self.metric.matrix_batch(Q[ok]), Dd))
+            return out
+        metric = None if self.metric.name == "euclidean" else self.metric
+        return self.manifold.midpoint_distance_batch(X, Y, metric, tolerance=self.inverse_retraction_tolerance)
 
     def length(self, path: np.ndarray) -> float:
         """Induced length of a discretized path (N, dim): the sum of midpoint distances of its steps."""
-        path = np.asarray(path, dtype=float)
-        return float(sum(self.distance(a, b) for a, b in itertools.pairwise(path)))
+        return float(np.sum(self.step_lengths(path)))
 
     def step_lengths(self, path: np.ndarray) -> np.ndarray:
         """Midpoint distances (N-1,) of a path's steps."""
-        return np.array([self.distance(a, b) for a, b in itertools.pairwise(path)])
+        path = np.asarray(path, dtype=float)
+        return self.pair_distances(path[:-1], path[1:])
 
     def energy(self, path: np.ndarray) -> float:
         """Discrete energy E = (1/2) sum_i c_i^2 / dt with dt = 1/(N-1): the path traversed in unit time."""
