@@ -5,6 +5,11 @@ grasping hands and their fingers, and self-collision within each arm except adja
 SRDF marks as never or always in contact. A pair collides when its distance is below `margin` (m).
 `valid(q)` also checks joint limits; `valid_batch(Q)` checks a whole edge; `distances(q)` gives signed distances with
 witness points and normals (world frame) for the smoother.
+
+Fast path: `collision_free`, `valid`, `valid_batch`, `edge_valid` and `free_batch` first ask the compiled sphere
+checker (`workbench.spheres`, `workbench.kernels.spheres`: spheres and boxes that cover every hull, the same pairs and
+margins). A state it calls certainly free is free under coal too; every other state goes to coal, so each answer is
+exactly coal's and only its cost changes. `fast_stats` counts the states asked and how many needed coal.
 """
 
 from __future__ import annotations
@@ -16,7 +21,9 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from workbench.kernels import spheres as fast_kernels
 from workbench.robot import SIDES, BimanualPanda
+from workbench.spheres import SphereModel, sphere_model
 
 HAND_BODIES = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 
@@ -45,9 +52,13 @@ def _srdf_disabled(srdf_path) -> set[frozenset[str]]:
 
 
 class CollisionChecker:
-    """Collision queries for the bimanual scene. Owns its own pinocchio Data and GeometryData."""
+    """Collision queries for the bimanual scene. Owns its own pinocchio Data and GeometryData.
 
-    def __init__(self, robot: BimanualPanda, margin: float | None = None) -> None:
+    `fast` (default True) puts the conservative sphere checker in front of coal for the yes/no queries; answers are
+    coal's either way. The sphere model is built on first use (cached per robot and on disk, see `workbench.spheres`).
+    """
+
+    def __init__(self, robot: BimanualPanda, margin: float | None = None, fast: bool = True) -> None:
         scene = robot.scene
         self.robot = robot
         self.model = robot.model
@@ -79,6 +90,39 @@ class CollisionChecker:
         # coal's dynamic AABB tree (inflated by the margin) prunes far pairs before GJK; pinocchio's callback keeps
         # only our pairs. Measured 16 us against 126 us for the plain loop over all 557 pairs.
         self._broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, gm, self.geom_data)
+        self.fast = fast
+        self._fast_model: SphereModel | None = None
+        self._fast_args: tuple = ()
+        self._fast_scratch: tuple = ()
+        self.fast_stats = {"states": 0, "coal": 0}
+
+    # ------------------------------------------------------------------------------------------ fast checker
+    @property
+    def fast_model(self) -> SphereModel:
+        """The sphere model of this checker's pairs and margins (built on first use)."""
+        if self._fast_model is None:
+            model = sphere_model(self)
+            g = model.geometry
+            self._fast_args = model.args
+            self._fast_scratch = (np.empty((len(g.parents), 4, 4)), np.empty((len(g.sph_parent), 4)),
+                                  np.empty((len(g.box_parent), 3, 4)), np.empty((3, 3)), np.empty(3),
+                                  np.empty(len(g.bodies), dtype=np.bool_))
+            self._fast_model = model
+        return self._fast_model
+
+    def certainly_free(self, Q: np.ndarray) -> np.ndarray:
+        """(N,) bool for configurations Q (N, 14) rad: True where the sphere checker proves every pair clear of its
+        margin (then coal agrees); False says nothing. Joint limits are not looked at."""
+        _ = self.fast_model
+        return fast_kernels.certainly_free_batch(np.ascontiguousarray(Q, dtype=float).reshape(-1, 14),
+                                                 *self._fast_args)
+
+    def coal_free(self, q: np.ndarray) -> bool:
+        """coal's answer alone: True when no checked pair is closer than its margin at q (14,)."""
+        return not pin.computeCollisions(self.model, self.data, self._broadphase, q, True)
+
+    def reset_fast_stats(self) -> None:
+        self.fast_stats = dict.fromkeys(self.fast_stats, 0)
 
     def _side(self, index: int) -> str | None:
         name = self.geom_model.geometryObjects[index].name
@@ -125,8 +169,29 @@ class CollisionChecker:
 
     # ------------------------------------------------------------------------------------------ queries
     def collision_free(self, q: np.ndarray) -> bool:
-        """True when no checked pair is closer than the margin at q (14,)."""
-        return not pin.computeCollisions(self.model, self.data, self._broadphase, q, True)
+        """True when no checked pair is closer than the margin at q (14,): the sphere checker first, coal when it
+        cannot tell."""
+        stats = self.fast_stats
+        stats["states"] += 1
+        if self.fast:
+            _ = self.fast_model
+            if fast_kernels.certainly_free_one(np.ascontiguousarray(q, dtype=float), *self._fast_args,
+                                               *self._fast_scratch):
+                return True
+        stats["coal"] += 1
+        return self.coal_free(q)
+
+    def free_batch(self, Q: np.ndarray) -> np.ndarray:
+        """(N,) bool: coal's collision_free for each configuration of Q (N, 14), the sphere checker deciding first.
+        Joint limits are not looked at."""
+        Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, 14)
+        self.fast_stats["states"] += len(Q)
+        free = self.certainly_free(Q) if self.fast else np.zeros(len(Q), dtype=bool)
+        rest = np.flatnonzero(~free)
+        self.fast_stats["coal"] += len(rest)
+        for i in rest:
+            free[i] = self.coal_free(Q[i])
+        return free
 
     def valid(self, q: np.ndarray) -> bool:
         """True when q (14,) is within the joint limits and collision-free."""
@@ -134,16 +199,37 @@ class CollisionChecker:
 
     def valid_batch(self, Q: np.ndarray) -> np.ndarray:
         """(N,) bool validity of the configurations Q (N, 14), e.g. the states of one edge."""
+        Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, 14)
         ok = self.robot.within_limits_batch(Q)
-        for i in np.flatnonzero(ok):
-            ok[i] = self.collision_free(Q[i])
+        idx = np.flatnonzero(ok)
+        ok[idx] = self.free_batch(Q[idx])
         return ok
 
     def edge_valid(self, Q: np.ndarray) -> bool:
-        """True when every state of an edge Q (N, 14) is valid; stops at the first invalid state."""
+        """True when every state of an edge Q (N, 14) is valid. States are taken in the given order (coarse to fine
+        gives the earliest exit): the sphere checker runs ahead to the first state it cannot clear, coal decides that
+        one, and the first state in collision ends the check."""
+        Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, 14)
         if not self.robot.within_limits_batch(Q).all():
             return False
-        return all(self.collision_free(q) for q in Q)
+        if not self.fast:
+            self.fast_stats["states"] += len(Q)
+            for q in Q:
+                self.fast_stats["coal"] += 1
+                if not self.coal_free(q):
+                    return False
+            return True
+        _ = self.fast_model
+        i, n = 0, len(Q)
+        while True:
+            j = fast_kernels.first_uncertain(Q, i, *self._fast_args)
+            self.fast_stats["states"] += min(j + 1, n) - i
+            if j >= n:
+                return True
+            self.fast_stats["coal"] += 1
+            if not self.coal_free(Q[j]):
+                return False
+            i = j + 1
 
     def colliding_pairs(self, q: np.ndarray) -> list[tuple[str, str]]:
         """Names of every pair in collision at q (for messages and tests)."""
