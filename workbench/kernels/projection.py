@@ -1,6 +1,8 @@
 """The implicit grasp constraint h(q) = 0, its Jacobian and the damped Newton projection onto it, compiled with numba.
 
-Pure functions over arrays; nothing here imports from `workbench` outside `workbench.kernels`.
+Pure functions over arrays; nothing here imports from `workbench` outside `workbench.kernels.chart` (whose kinematics
+these kernels call: numba's on-disk cache does not notice edits to chart.py here, so delete
+`workbench/kernels/__pycache__` after editing it).
 
 h(q) = log6(E) (6,), E = X_grasp^-1 X_L(q)^-1 X_R(q), (v; w) order (m; rad), X_L, X_R the world poses of the two
 `panda_hand_tcp` frames; H = Dh(q) (6, 14) = Jlog6(E) [-Ad(X_R^-1 X_L) J_L^b, J_R^b] with the body (LOCAL)
