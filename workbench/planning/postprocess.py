@@ -23,25 +23,36 @@ from workbench.planning.space import PlanningSpace
 SUBSTEP = 0.1  # rad: longest parameter step over which one midpoint distance measures a post-processing edge
 
 
-def step_cost(space: PlanningSpace, a: np.ndarray, b: np.ndarray) -> float:
-    """Induced length of one short step (<= SUBSTEP). Explicit: the midpoint distance |b - a|_g(mid). Implicit: the
-    G-length of the joint chord at its midpoint, equal to the induced length to second order and free of the
-    inverse retractions that make the implicit midpoint distance ~20x dearer."""
+def step_costs(space: PlanningSpace, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Induced lengths (K,) of short steps A[k] -> B[k] (<= SUBSTEP), in one batch. Explicit: the midpoint distance
+    |b - a|_g(mid). Implicit: the G-length of the joint chord at its midpoint, equal to the induced length to second
+    order and free of the inverse retractions that make the implicit midpoint distance ~20x dearer."""
     if space.geometry.explicit:
-        return space.cost(a, b)
-    d = b - a
-    return float(np.sqrt(d @ space.geometry.metric.matrix(0.5 * (a + b)) @ d))
+        space.stats["cost_evaluations"] += len(A)
+        return space.geometry.pair_distances(A, B)
+    D = B - A
+    G = space.geometry.metric.matrix_batch(0.5 * (A + B))
+    return np.sqrt(np.einsum("ki,kij,kj->k", D, G, D))
+
+
+def curve_points(space: PlanningSpace, x: np.ndarray, y: np.ndarray, step: float) -> np.ndarray | None:
+    """Points (m+1, dim) along the local curve x -> y (x and y included), admitted onto the manifold, no planning
+    coordinate moving more than `step` between consecutive points; None when one is not admitted."""
+    m = max(1, int(np.ceil(np.max(np.abs(y - x)) / step)))
+    if m == 1:
+        return np.stack([x, y])
+    P, ok = space.admit_batch(x + (y - x) * (np.arange(1, m) / m)[:, None])
+    if not ok.all():
+        return None
+    return np.concatenate([x[None], P, y[None]])
 
 
 def edge_length(space: PlanningSpace, x: np.ndarray, y: np.ndarray) -> float:
     """Induced length of the local curve x -> y, summed over sub-steps of <= SUBSTEP."""
-    m = max(1, int(np.ceil(np.max(np.abs(y - x)) / SUBSTEP)))
-    if m == 1:
-        return step_cost(space, x, y)
-    pts = [x] + [space.admit(x + (y - x) * (k / m)) for k in range(1, m)] + [y]
-    if any(p is None for p in pts):
+    pts = curve_points(space, x, y, SUBSTEP)
+    if pts is None:
         return np.inf
-    return float(sum(step_cost(space, a, b) for a, b in itertools.pairwise(pts)))
+    return float(np.sum(step_costs(space, pts[:-1], pts[1:])))
 
 
 def path_length(space: PlanningSpace, path: np.ndarray) -> float:
@@ -87,10 +98,10 @@ def partial_shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Gene
         t = (np.arange(i, j + 1) - i) / (j - i)
         cand = path[i:j + 1].copy()
         cand[:, mask] = path[i, mask] + t[:, None] * (path[j, mask] - path[i, mask])
-        admitted = [cand[0]] + [space.admit(p) for p in cand[1:-1]] + [cand[-1]]
-        if any(p is None for p in admitted):
+        inner, ok = space.admit_batch(cand[1:-1])
+        if not ok.all():
             continue
-        cand = np.array(admitted)
+        cand[1:-1] = inner
         new = np.array([edge_length(space, a, b) for a, b in itertools.pairwise(cand)])
         if new.sum() >= seg[i:j].sum() - 1e-9:
             continue
@@ -102,15 +113,13 @@ def partial_shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Gene
 
 def densify(space: PlanningSpace, path: np.ndarray, step: float) -> np.ndarray:
     """Insert points along each local curve so that no planning coordinate moves more than `step`."""
-    out = [path[0]]
+    out = [path[:1]]
     for a, b in itertools.pairwise(path):
-        m = max(1, int(np.ceil(np.max(np.abs(b - a)) / step)))
-        for k in range(1, m + 1):
-            p = b if k == m else space.admit(a + (b - a) * (k / m))
-            if p is None:
-                raise ValueError("a local curve left the manifold while densifying")
-            out.append(p)
-    return np.array(out)
+        pts = curve_points(space, a, b, step)
+        if pts is None:
+            raise ValueError("a local curve left the manifold while densifying")
+        out.append(pts[1:])
+    return np.concatenate(out)
 
 
 def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, points: int = 48, rounds: int = 3,
@@ -216,31 +225,41 @@ def measure_lengths(ws: Workspace, representation: str, path: np.ndarray) -> dic
     densified to <= 0.02 rad of joint motion per step (explicit: sum |du|_g(mid); implicit: the tangent
     component of each joint step at the projected midpoint under G_Q). The explicit sub-step midpoints are taken
     on the chart's branch without its singularity margin: the path was checked at discrete states only, and a
-    point between two of them may lie inside the margin."""
+    point between two of them may lie inside the margin. All sub-steps of the path are evaluated in one batch."""
+    from workbench.errors import ChartError, ProjectionError
     from workbench.geometry.metrics import Euclidean, KineticEnergy
 
     metrics = {"euclidean": Euclidean(), "kinetic": KineticEnergy(ws.robot)}
-    out = dict.fromkeys(metrics, 0.0)
-    for a, b in itertools.pairwise(path):
-        if representation == "explicit":
-            qa, qb = ws.explicit.phi(a), ws.explicit.phi(b)
-        else:
-            qa, qb = a, b
+    path = np.asarray(path, dtype=float)
+    explicit = representation == "explicit"
+    Qv = np.array([ws.explicit.phi(x) for x in path]) if explicit else path
+    starts, ends = [], []  # sub-step end points in planning coordinates
+    for a, b, qa, qb in zip(path[:-1], path[1:], Qv[:-1], Qv[1:], strict=True):
         m = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / 0.02)))
-        t = np.linspace(0.0, 1.0, m + 1)
-        if representation == "explicit":
-            pts = a + t[:, None] * (b - a)
-            for p0, p1 in itertools.pairwise(pts):
-                q, D = ws.explicit.phi_dphi(0.5 * (p0 + p1), margin=0.0)  # between checked states
-                v = D @ (p1 - p0)
-                for name, metric in metrics.items():
-                    out[name] += float(np.sqrt(v @ metric.matrix(q) @ v))
-        else:
-            pts = [qa] + [ws.implicit.project_or_raise((1 - s) * a + s * b) for s in t[1:-1]] + [qb]
-            for p0, p1 in itertools.pairwise(pts):
-                mid = ws.implicit.project_or_raise(0.5 * (p0 + p1))
-                B = ws.implicit.tangent_basis(mid)
-                xi = B.T @ (p1 - p0)
-                for name, metric in metrics.items():
-                    out[name] += float(np.sqrt(xi @ (B.T @ metric.matrix(mid) @ B) @ xi))
-    return out
+        t = np.linspace(0.0, 1.0, m + 1)[:, None]
+        pts = a + t * (b - a)
+        if not explicit and m > 1:
+            inner, ok, _ = ws.implicit.project_batch(pts[1:-1])
+            if not ok.all():
+                raise ProjectionError("a projected chord of the path left the manifold's projection basin")
+            pts[1:-1] = inner
+        starts.append(pts[:-1])
+        ends.append(pts[1:])
+    if not starts:
+        return dict.fromkeys(metrics, 0.0)
+    P0, P1 = np.concatenate(starts), np.concatenate(ends)
+    if explicit:
+        Q, ok = ws.explicit.phi_batch(0.5 * (P0 + P1), margin=0.0)  # between checked states
+        if not ok.all():
+            raise ChartError("a sub-step midpoint of the path lies outside the explicit chart's branch")
+        V = np.einsum("kij,kj->ki", ws.explicit.dphi_batch(Q), P1 - P0)
+    else:
+        Q, ok, _ = ws.implicit.project_batch(0.5 * (P0 + P1))
+        if not ok.all():
+            raise ProjectionError("a sub-step midpoint of the path does not project onto the manifold")
+        _, H = ws.implicit.constraint_batch(Q, jacobian=True)
+        D = P1 - P0  # its tangent component at the midpoint: P D with P = I - H^T (H H^T)^-1 H = B B^T
+        V = D - np.einsum("kji,kj->ki", H, np.linalg.solve(np.einsum("kij,klj->kil", H, H),
+                                                             np.einsum("kij,kj->ki", H, D)[..., None])[..., 0])
+    return {name: float(np.sum(np.sqrt(np.einsum("ki,kij,kj->k", V, metric.matrix_batch(Q), V))))
+            for name, metric in metrics.items()}

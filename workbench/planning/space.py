@@ -166,6 +166,11 @@ class PlanningSpace:
         """Turn a raw sample into a planning point (project it, or check it lies in the chart), or None."""
         raise NotImplementedError
 
+    def admit_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`admit` of each row of X (K, dim) in one batch: the planning points (K, dim) and a (K,) bool mask of the
+        rows admitted (the others are undefined)."""
+        raise NotImplementedError
+
     def steer(self, x: np.ndarray, y: np.ndarray, eta: float) -> np.ndarray | None:
         raise NotImplementedError
 
@@ -228,6 +233,10 @@ class ExplicitSpace(PlanningSpace):
     def admit(self, x: np.ndarray) -> np.ndarray | None:
         return x if self.manifold.try_phi(x) is not None else None
 
+    def admit_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        X = np.asarray(X, dtype=float)
+        return X, self.manifold.phi_batch(X)[1]
+
     def steer(self, x: np.ndarray, y: np.ndarray, eta: float) -> np.ndarray | None:
         """The chord point at distance min(eta, |y - x|) from x, halved up to three times until it lies in the chart."""
         d = y - x
@@ -289,6 +298,15 @@ class ImplicitSpace(PlanningSpace):
         if not res.converged or not self.robot.within_limits(res.q):
             return None
         return res.q
+
+    def admit_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        saved = self.manifold.max_displacement
+        self.manifold.max_displacement = self.sample_displacement
+        try:
+            Q, converged, _ = self.manifold.project_batch(X, max_iterations=50)
+        finally:
+            self.manifold.max_displacement = saved
+        return Q, converged & self.robot.within_limits_batch(Q)
 
     def sample_uniform(self, rng: np.random.Generator) -> np.ndarray | None:
         return self.admit(rng.uniform(self.lo, self.hi))
