@@ -213,8 +213,8 @@ class CollisionChecker:
         if not self.robot.within_limits_batch(Q).all():
             return False
         if not self.fast:
-            self.fast_stats["states"] += len(Q)
             for q in Q:
+                self.fast_stats["states"] += 1
                 self.fast_stats["coal"] += 1
                 if not self.coal_free(q):
                     return False

@@ -3,6 +3,13 @@
 Inputs are seeded chart points near the compartments' configurations; pairs for distances are 0.05 rad apart in u
 (a typical planner edge). Each call is timed on its own with perf_counter_ns; the median over `repeats` calls is
 reported in microseconds.
+
+Collision rows: `collision_free` is the checker's answer (sphere checker first, coal when it cannot tell),
+`collision_free_coal` coal alone (the figure before the sphere checker); `fast_check_one` and
+`fast_check_batch32_per_state` the sphere kernel alone. Rates along planner edges (`edge_rates`): the planning
+spaces' own edge checks (`space.edge_valid`: curve points, limits, collision) on edges from valid states towards
+random samples at the space's range, states validated per second (wall time, one process), with the fast checker
+and with coal alone, and the fraction of those states the fast checker decided without coal.
 """
 
 from __future__ import annotations
@@ -12,11 +19,14 @@ from collections.abc import Callable
 
 import numpy as np
 
+from workbench.collision import CollisionChecker
 from workbench.context import Workspace
+from workbench.kernels import spheres as sphere_kernels
 
 KERNELS = ("phi", "phi_dphi", "project", "tangent_basis", "inverse_retract", "explicit_distance_euclidean",
            "explicit_distance_kinetic", "implicit_distance_euclidean", "implicit_distance_kinetic", "valid",
-           "valid_batch_per_state")
+           "valid_batch_per_state", "collision_free", "collision_free_coal", "collision_free_mixed", "fast_check_one",
+           "fast_check_batch32_per_state")
 
 
 def _median_us(fn: Callable[[int], object], n: int, per: int = 1) -> float:
@@ -28,8 +38,9 @@ def _median_us(fn: Callable[[int], object], n: int, per: int = 1) -> float:
     return float(np.median(times))
 
 
-def run(ws: Workspace, repeats: int = 2000, seed: int = 0) -> dict[str, dict[str, float]]:
-    """Median microseconds per call of every kernel in KERNELS."""
+def run(ws: Workspace, repeats: int = 2000, seed: int = 0, planner_edges: int = 300) -> dict:
+    """Median microseconds per call of every kernel in KERNELS ({name: {"median_us": ...}}), then the rates along
+    planner edges of `edge_rates` (plain numbers, `planner_edges` edges per representation; 0 skips them)."""
     rng = np.random.default_rng(seed)
     ex, im = ws.explicit, ws.implicit
     U = ex.sample(rng, 256)
@@ -47,6 +58,12 @@ def run(ws: Workspace, repeats: int = 2000, seed: int = 0) -> dict[str, dict[str
     m = len(pairs)
     geo = {(r, g): ws.geometry(r, g) for r in ("explicit", "implicit") for g in ("euclidean", "kinetic")}
     checker = ws.collision
+    Qfree = np.concatenate([e for e in edges if checker.valid_batch(e).all()])  # states of collision-free edges
+    _ = checker.fast_model
+    fast_args = checker.fast_model.args
+    g = checker.fast_model.geometry
+    scratch = (np.empty((len(g.parents), 4, 4)), np.empty((len(g.sph_parent), 4)), np.empty((len(g.box_parent), 3, 4)),
+               np.empty((3, 3)), np.empty(3), np.empty(len(g.bodies), dtype=np.bool_))
     kernels: dict[str, tuple[Callable[[int], object], int]] = {
         "phi": (lambda i: ex.try_phi(U[i % len(U)]), 1),
         "phi_dphi": (lambda i: ex.phi_dphi(U[i % len(U)]), 1),
@@ -59,6 +76,11 @@ def run(ws: Workspace, repeats: int = 2000, seed: int = 0) -> dict[str, dict[str
         "implicit_distance_kinetic": (lambda i: geo["implicit", "kinetic"].distance(Qa[i % m], Qb[i % m]), 1),
         "valid": (lambda i: checker.valid(Qa[i % m]), 1),
         "valid_batch_per_state": (lambda i: checker.valid_batch(edges[i % m]), 32),
+        "collision_free": (lambda i: checker.collision_free(Qfree[i % len(Qfree)]), 1),
+        "collision_free_coal": (lambda i: checker.coal_free(Qfree[i % len(Qfree)]), 1),
+        "collision_free_mixed": (lambda i: checker.collision_free(Qa[i % m]), 1),
+        "fast_check_one": (lambda i: sphere_kernels.certainly_free_one(Qa[i % m], *fast_args, *scratch), 1),
+        "fast_check_batch32_per_state": (lambda i: sphere_kernels.certainly_free_batch(edges[i % m], *fast_args), 32),
     }
     out = {}
     for name in KERNELS:
@@ -67,14 +89,94 @@ def run(ws: Workspace, repeats: int = 2000, seed: int = 0) -> dict[str, dict[str
             fn(i)
         n = repeats if per == 1 else max(50, repeats // 16)
         out[name] = {"median_us": _median_us(fn, n, per)}
+    for name, Q in (("collision_free", Qfree), ("collision_free_mixed", Qa)):
+        checker.reset_fast_stats()
+        free = sum(checker.collision_free(q) for q in Q)
+        out[name]["coal_fraction"] = checker.fast_stats["coal"] / len(Q)
+        out[name]["free_fraction"] = free / len(Q)
+    if planner_edges:
+        out.update(edge_rates(ws, edges=planner_edges, seed=seed))
     return out
 
 
-def format_table(result: dict[str, dict[str, float]], targets: dict[str, float] | None = None) -> str:
+def _coarse_to_fine(n: int) -> np.ndarray:
+    """Indices 0..n-1 of a sorted edge in bisection order: the end, the midpoint, the quarter points, ..."""
+    order, seen, step = [n - 1], {0, n - 1}, n - 1
+    while step > 1:
+        step = max(1, step // 2)
+        for i in range(step, n - 1, step):
+            if i not in seen:
+                seen.add(i)
+                order.append(i)
+    return np.array(order + [i for i in range(n) if i not in seen and i != 0], dtype=int)
+
+
+def edge_rates(ws: Workspace, edges: int = 300, seed: int = 0) -> dict[str, float]:
+    """States validated per second along planner edges of each representation (Euclidean metric), with the fast
+    checker (`edge_states_per_second_<repr>`) and with coal alone (`..._coal`), and the fraction of validated
+    states that needed coal (`coal_fraction_<repr>`). The same seeded edges are checked both ways.
+
+    `edge_states_per_second_*` times the planning space's edge check (curve points by phi or projection, then
+    collision); `edge_collision_states_per_second_*` the collision part alone, `CollisionChecker.edge_valid` on the
+    same edges' precomputed states (coarse to fine order is the planner's; counted: states examined before an edge's
+    first collision)."""
+    from workbench.planning.space import make_space
+
+    out: dict[str, float] = {}
+    for representation in ("explicit", "implicit"):
+        geometry = ws.geometry(representation, "euclidean")
+        rng = np.random.default_rng(seed)
+        space = make_space(geometry, ws.collision, seed=seed, bound_samples=30)
+        pairs = []
+        while len(pairs) < edges:
+            x = space.sample_uniform(rng)
+            y = space.sample_uniform(rng)
+            if x is None or y is None or not space.point_valid(x):
+                continue
+            z = space.steer(x, y, space.default_range)
+            if z is not None:
+                pairs.append((x, z))
+        states = [Q for Q in (space.edge_states(x, z) for x, z in pairs) if Q is not None]
+        states = [Q[_coarse_to_fine(len(Q))] for Q in states]
+        for label, checker in (("", ws.collision), ("_coal", CollisionChecker(ws.robot, fast=False))):
+            checker.edge_valid(states[0])
+            checker.reset_fast_stats()
+            t0 = time.perf_counter()
+            for Q in states:
+                checker.edge_valid(Q)
+            elapsed = time.perf_counter() - t0
+            out[f"edge_collision_states_per_second_{representation}{label}"] = checker.fast_stats["states"] / elapsed
+        for label, checker in (("", ws.collision), ("_coal", CollisionChecker(ws.robot, fast=False))):
+            space.checker = checker
+            for x, z in pairs[:10]:  # warm up
+                space.edge_valid(x, z)
+            space.reset()
+            checker.reset_fast_stats()
+            t0 = time.perf_counter()
+            valid = sum(space.edge_valid(x, z) for x, z in pairs)
+            elapsed = time.perf_counter() - t0
+            states = checker.fast_stats["states"]
+            out[f"edge_states_per_second_{representation}{label}"] = states / elapsed
+            if not label:
+                out[f"coal_fraction_{representation}"] = checker.fast_stats["coal"] / max(1, states)
+                out[f"valid_edge_fraction_{representation}"] = valid / len(pairs)
+        space.checker = ws.collision
+    return out
+
+
+def format_table(result: dict, targets: dict[str, float] | None = None) -> str:
+    """Markdown table of `run`'s timings; plain numbers (rates, fractions) follow as a second table."""
     lines = ["| kernel | median (us) | target (us) |", "|---|---:|---:|"]
+    rates = []
     for name, v in result.items():
+        if not isinstance(v, dict):
+            rates.append((name, v))
+            continue
         t = (targets or {}).get(name)
-        lines.append(f"| {name} | {v['median_us']:.1f} | {'' if t is None else t} |")
+        lines.append(f"| {name} | {v['median_us']:.2f} | {'' if t is None else t} |")
+    if rates:
+        lines += ["", "| figure | value |", "|---|---:|"]
+        lines += [f"| {name} | {v:,.0f} |" if v > 10 else f"| {name} | {v:.3f} |" for name, v in rates]
     return "\n".join(lines)
 
 
