@@ -1,9 +1,12 @@
 """Independent re-check of a planned path, sharing nothing with the planner but the representation's definition.
 
 Each segment's local curve (the chord in u through phi, or the projected chord in joint space) is resampled
-uniformly and refined until no joint moves more than the resolution between consecutive states; every state must
-satisfy the grasp constraint (|h| <= 1e-8, evaluated by the implicit constraint, not by the chart), lie within the
-joint limits, and be collision-free under pinocchio's plain pair loop (not the planner's broad phase).
+uniformly and refined until no joint moves more than the resolution between consecutive states. The states come
+from the reference implementations, not the planner's compiled kernels: phi through frankik's IK
+(`try_phi_frankik`), the projection in numpy on pinocchio's Jacobians (`project_reference`). Every state must
+satisfy the grasp constraint (|h| <= 1e-8, pinocchio's kinematics and log6, not the chart), lie within the joint
+limits, and be collision-free under coal's exact check of every pair, on a collision model and data of its own
+(never the planner's sphere prefilter).
 """
 
 from __future__ import annotations
@@ -35,8 +38,8 @@ def _segment_states(ws: Workspace, representation: str, a: np.ndarray, b: np.nda
                     max_states: int = 20_000) -> np.ndarray | None:
     def point(t: float) -> np.ndarray | None:
         if representation == "explicit":
-            return ws.explicit.try_phi(a + t * (b - a))
-        res = ws.implicit.project((1 - t) * a + t * b)
+            return ws.explicit.try_phi_frankik(a + t * (b - a))
+        res = ws.implicit.project_reference((1 - t) * a + t * b)
         return res.q if res.converged else None
 
     qa, qb = point(0.0), point(1.0)
@@ -71,7 +74,7 @@ def verify_path(ws: Workspace, representation: str, path: np.ndarray, resolution
         worst_gap = max(worst_gap, float(np.max(np.abs(np.diff(Q, axis=0)))))
         for q in Q:
             total += 1
-            h = float(np.max(np.abs(ws.implicit.constraint(q))))
+            h = float(np.max(np.abs(ws.implicit.constraint_pinocchio(q))))
             worst_h = max(worst_h, h)
             if h > H_TOLERANCE:
                 return PathCheck(False, total, worst_h, worst_gap, f"segment {i}: grasp constraint |h| = {h:.2e}")
