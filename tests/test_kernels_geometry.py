@@ -364,3 +364,23 @@ def test_midpoint_distance_batch_matches_induced_geometry(ws, metric, step):
         assert fin.all()
     else:
         assert not fin.all()
+
+
+def test_chart_matches_frankik_chart_for_the_fr3_scene():
+    """With the FR3's joint ranges (the model's limits intersected with frankik's strict Panda filter) the compiled
+    chart still decides as the frankik chart."""
+    from workbench.context import Workspace
+    from workbench.scene import DEFAULT_SCENE
+
+    ex = Workspace.load(DEFAULT_SCENE.with_name("bimanual_shelf_fr3.toml")).explicit
+    rng = np.random.default_rng(41)
+    centres = ex.sample(rng, 40)
+    U = np.concatenate([np.repeat(centres, 100, axis=0) + 0.4 * rng.standard_normal((4000, 8)),
+                        rng.uniform(ex.lower, ex.upper, size=(4000, 8))])
+    Q, ok = ex.phi_batch(U)
+    for u, q, inside in zip(U, Q, ok, strict=True):
+        ref = ex.try_phi_frankik(u)
+        assert inside == (ref is not None)
+        if inside:
+            assert np.max(np.abs(q - ref)) <= 1e-9
+    assert 300 < ok.sum() < len(U)
