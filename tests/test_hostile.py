@@ -460,3 +460,95 @@ def test_oversized_upload_is_refused_while_streaming(app_server):
     assert len(app.refusals) == refusals + 2, app.refusals
     assert "huge.zip" in app.refusals[-2] and "liar.zip" in app.refusals[-1]
     assert not server.gui._current_file_upload_states
+
+
+# ------------------------------------------------------------------------------------------- silently wrong scenes
+
+
+def _compartment_edit(text: str, compartment: str, key: str, value: str) -> str:
+    i = text.index(f"[compartments.{compartment}]")
+    j = text.index(f"{key} =", i)
+    k = text.index("\n", j)
+    return text[:j] + f"{key} = {value}" + text[k:]
+
+
+WRONG_SCENES = {
+    "book moved 3 m, q kept": (_compartment_edit(SCENE_TEXT, "T", "book_xyz", "[0.42, 0.0, 3.91]"),
+                               "compartment T: its stored q holds the book 3000.0 mm"),
+    "book turned 1.5 rad, q kept": (_compartment_edit(SCENE_TEXT, "M", "book_rpy", "[0.0, 0.0, 1.5]"),
+                                    "compartment M: its stored q holds the book 0.0 mm and 85.94 degrees"),
+    "both robots 5 m up": (SCENE_TEXT.replace("base_xyz = [0.0, 0.36, 0.0]", "base_xyz = [0.0, 0.36, 5.0]")
+                           .replace("base_xyz = [0.0, -0.36, 0.0]", "base_xyz = [0.0, -0.36, 5.0]"),
+                           "compartment B: its stored q holds the book 5000.0 mm"),
+    "box through a base link": (SCENE_TEXT.replace("[[shelf.boxes]]", '[[shelf.boxes]]\nname = "plinth"\n'
+                                                   'size = [0.3, 0.3, 0.1]\nxyz = [0.0, -0.36, -0.04]\n\n'
+                                                   "[[shelf.boxes]]", 1),
+                                "shelf box 'plinth' intersects the right robot's base link"),
+}
+
+
+@pytest.mark.parametrize("case", list(WRONG_SCENES))
+def test_silently_wrong_scene_is_refused_by_every_command(tmp_path, case):
+    text, phrase = WRONG_SCENES[case]
+    assert text != SCENE_TEXT
+    scene = _scene(tmp_path, text)
+    for args in (["scene", "check"], ["plan", "--start", "M", "--goal", "T", "--budget", "600",
+                                      "--max-iterations", "100000"]):
+        code, _, err = run_cli("--scene", scene, *args)
+        assert_clean_error(code, err, phrase)
+        if "stored q" in phrase:
+            assert "workbench scene resolve" in err
+
+
+def test_scene_checks_pass_on_the_shipped_scenes(ws):
+    from workbench.context import Workspace
+    from workbench.motion import check_scene
+
+    check_scene(ws)
+    check_scene(Workspace.load(ROOT / "scenes" / "bimanual_shelf_fr3.toml"))
+
+
+# ------------------------------------------------------------------------------------------- plan --out, smooth
+
+
+@pytest.mark.parametrize("out, phrase", [("my plan.json", "1-64 characters"), ("result.txt", "ending in .json"),
+                                         ("existing.json", "already exists")])
+def test_plan_out_is_checked_before_planning(tmp_path, out, phrase):
+    (tmp_path / "existing.json").write_text("{}")
+    # a plan that would run for minutes: the refusal must come first (the subprocess limit would stop it otherwise)
+    code, _, err = run_cli("plan", "--start", "M", "--goal", "T", "--budget", "600", "--max-iterations", "1000000",
+                           "--out", tmp_path / out, cwd=tmp_path)
+    assert_clean_error(code, err, phrase)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["existing.json"]
+
+
+def test_plan_out_force_allows_overwriting(tmp_path):
+    from workbench.cli import _session_target
+
+    (tmp_path / "existing.json").write_text("{}")
+    assert _session_target(str(tmp_path / "existing.json"), force=True) == tmp_path / "existing.json"
+
+
+def test_smooth_does_not_save_a_colliding_result(ws, tmp_path, monkeypatch, capsys):
+    """The straight chord M->T collides; a smoother that returns its seed must not have it saved as 'smoothed'."""
+    from types import SimpleNamespace
+
+    from workbench import motion
+    from workbench.cli import main as cli
+
+    scene = ws.scene
+    q0, q1 = scene.compartments["M"].q, scene.compartments["T"].q
+    u = ws.explicit.chart(q0) + np.linspace(0, 1, 30)[:, None] * (ws.explicit.chart(q1) - ws.explicit.chart(q0))
+    q, ok = ws.explicit.phi_batch(u)
+    assert ok.all() and not ws.contact.valid_batch(q).all()  # the chord is in contact somewhere
+    session = Session(scene_path=str(scene.path), scene_hash=scene.content_hash(), start="M", goal="T",
+                      representation="explicit", metric="euclidean", name="chord",
+                      results=[MotionResult("planned", q=q, u=u, lengths={"euclidean": 1.0, "kinetic": 1.0})])
+    path = save_session(session, tmp_path)
+    before = path.read_bytes()
+    monkeypatch.setattr(motion, "smooth", lambda ws, rep, metric, p: SimpleNamespace(
+        path=np.asarray(p), solve_time=0.0, status="seed", message="no iterate passed the dense check"))
+    assert cli(["smooth", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "in contact" in err and "nothing was saved" in err, err
+    assert path.read_bytes() == before

@@ -73,6 +73,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
                           postprocess=not args.no_postprocess, max_iterations=args.max_iterations,
                           scene_path=args.scene, restarts=args.restarts)
     request.validate()
+    target = _session_target(args.out, args.force) if args.out else None  # refuse a bad --out before planning
+    from workbench.context import Workspace
+    from workbench.motion import check_scene
+
+    ws = Workspace.load(args.scene)
+    check_scene(ws)
     job = Job(request).start()
     bar = tqdm(total=round(args.budget, 1), desc=f"{args.start}->{args.goal} {args.repr}/{args.metric}",
                bar_format="{l_bar}{bar}| {n:.1f}/{total} s {postfix}", file=sys.stderr)
@@ -113,30 +119,59 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from workbench.scene import load_scene
     from workbench.session import save_session, session_from_plan
 
-    session = session_from_plan(out, load_scene(args.scene), name=Path(args.out).stem if args.out else "session")
+    session = session_from_plan(out, load_scene(args.scene), name=target.stem if target else "session")
+    code = 0
     if args.smooth:
-        from workbench.context import Workspace
+        from workbench.errors import SmoothingError
         from workbench.motion import add_smoothed
 
-        session, res = add_smoothed(Workspace.load(args.scene), session)
-        smoothed = session.results[-1]
-        print(f"smoothed ({res.status}, {res.iterations} QPs, {res.solve_time:.2f} s): induced lengths euclidean "
-              f"{smoothed.lengths['euclidean']:.4f}, kinetic {smoothed.lengths['kinetic']:.4f}; retimed duration "
-              f"{smoothed.timings['duration']:.2f} s")
-    if args.out:
-        target = Path(args.out)
-        target.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            session, res = add_smoothed(ws, session)
+        except SmoothingError as exc:
+            print(f"error: {exc}" + ("; saving the planned motion only" if target else ""), file=sys.stderr)
+            code = 1
+        else:
+            smoothed = session.results[-1]
+            print(f"smoothed ({res.status}, {res.iterations} QPs, {res.solve_time:.2f} s): induced lengths euclidean "
+                  f"{smoothed.lengths['euclidean']:.4f}, kinetic {smoothed.lengths['kinetic']:.4f}; retimed duration "
+                  f"{smoothed.timings['duration']:.2f} s")
+    if target is not None:
+        _session_target(args.out, args.force)  # still free (another run may have written it meanwhile)
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise WorkbenchError(f"--out {args.out}: cannot create folder {target.parent} "
+                                 f"({exc.strerror or exc})") from exc
         print(f"wrote {save_session(session, target.parent)}")
-    return 0
+    return code
+
+
+def _session_target(out: str, force: bool) -> Path:
+    """The session JSON that `--out` names, checked before any work: FOLDER/NAME.json with NAME of A-Z a-z 0-9 _ -,
+    not an existing session unless `force`."""
+    from workbench.session import check_name
+
+    target = Path(out)
+    if target.suffix != ".json":
+        raise WorkbenchError(f"--out {out}: a session is saved as NAME.json (with NAME.npz beside it); give a path "
+                             f"ending in .json, e.g. --out {target.with_suffix('.json').name}")
+    check_name(target.stem, "--out file name (before .json)")
+    if target.is_dir():
+        raise WorkbenchError(f"--out {out} is a folder; give FOLDER/NAME.json")
+    if not force and (target.exists() or target.with_suffix(".npz").exists()):
+        raise WorkbenchError(f"--out {out}: a session of that name already exists; choose another name, or add "
+                             "--force to overwrite it")
+    return target
 
 
 def cmd_smooth(args: argparse.Namespace) -> int:
     from workbench.context import Workspace
-    from workbench.motion import add_smoothed
+    from workbench.motion import add_smoothed, check_scene
     from workbench.session import load_session, save_session
 
     path = Path(args.session)
     ws = Workspace.load(args.scene)
+    check_scene(ws)
     session = load_session(path, scene=ws.scene)
     session, res = add_smoothed(ws, session)
     smoothed = session.results[-1]
@@ -281,8 +316,10 @@ def cmd_scene_resolve(args: argparse.Namespace) -> int:
 def cmd_scene_check(args: argparse.Namespace) -> int:
     from workbench.bench.scene_report import report
     from workbench.context import Workspace
+    from workbench.motion import check_scene
 
     ws = Workspace.load(args.scene)
+    check_scene(ws)
     text, ok = report(ws)
     print(text)
     return 0 if ok else 1
@@ -321,6 +358,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--no-postprocess", action="store_true", help="skip shortcutting and smoothing")
     plan.add_argument("--out", help="save the result as a session (FILE.json, with FILE.npz beside it)")
     plan.add_argument("--smooth", action="store_true", help="then SCP-smooth under the metric and retime")
+    plan.add_argument("--force", action="store_true", help="overwrite an existing session named by --out")
     plan.set_defaults(func=cmd_plan)
 
     bp = bench.add_parser("planning", help="Table II planning rows and OMPL peers")

@@ -35,3 +35,7 @@ class FileError(WorkbenchError):
 
 class UploadError(SessionError):
     """An uploaded session archive is refused: malformed, too large, too many members, or an unsupported format."""
+
+
+class SmoothingError(WorkbenchError):
+    """Smoothing produced no motion that may be kept (it collides or leaves the joint ranges)."""

@@ -57,6 +57,7 @@ import pinocchio as pin
 from workbench.context import Workspace
 from workbench.errors import ExportError, WorkbenchError
 from workbench.files import commit_files, read_bytes_capped
+from workbench.motion import check_scene
 from workbench.robot import SIDES, BimanualPanda, JointLimits, VelocityEnvelope
 from workbench.scene import MAX_SCENE_BYTES, Scene, load_scene
 from workbench.session import MAX_JSON_BYTES as MAX_SESSION_BYTES
@@ -221,6 +222,7 @@ def validate(path: str | os.PathLike[str], grasp_mm: float = GRASP_MM, grasp_deg
             problems.append(f"the session was planned on another scene: {session.scene_path} (sha256 "
                             f"{session.scene_hash[:12]}...), checked here in {ref.path} (sha256 {actual[:12]}...)")
     ws = Workspace(ref)
+    check_scene(ws)
     t, q, dq, ddq = _motion_arrays(result, ws, retimed)
     return check_samples(t, q, ws, str(path), tuple(problems), grasp_mm=grasp_mm, grasp_deg=grasp_deg, dq=dq,
                          ddq=ddq, problem=(session.start, session.goal))
@@ -499,6 +501,7 @@ def _export(json_path: Path, out: Path, force: bool) -> tuple[Path, ValidationRe
     session_bytes = _read(json_path, "session", MAX_SESSION_BYTES)
     session, scene, result, retimed = _load_motion(json_path)
     ws = Workspace(scene)
+    check_scene(ws)
     limits = ws.robot.limits
     t, q, dq, ddq = _motion_arrays(result, ws, retimed)
     if problems := _grid_problems(t):
@@ -708,7 +711,9 @@ def _validate_export(folder: Path, grasp_mm: float, grasp_deg: float,
     dq = np.hstack([arms["left"]["dq"], arms["right"]["dq"]])
     ddq = np.hstack([arms["left"]["ddq"], arms["right"]["ddq"]])
     stated = meta.get("problem") if isinstance(meta.get("problem"), dict) else {}
-    return check_samples(t, q, Workspace(scene), str(folder), tuple(problems), grasp_mm, grasp_deg, dq=dq, ddq=ddq,
+    ws = Workspace(scene)
+    check_scene(ws)
+    return check_samples(t, q, ws, str(folder), tuple(problems), grasp_mm, grasp_deg, dq=dq, ddq=ddq,
                          problem=(stated.get("start"), stated.get("goal")))
 
 

@@ -37,6 +37,9 @@ class App:
         self.sessions_dir = Path(sessions_dir) if sessions_dir is not None else export.default_sessions_dir()
         self.test_lighting = test_lighting
         scene = ws.scene
+        from workbench.motion import check_scene
+
+        check_scene(ws)  # the checks every command runs on a scene it loads
         self.robot_lock = threading.RLock()
         self._lock = threading.RLock()
         self._export_lock = threading.Lock()
