@@ -33,7 +33,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 from workbench.errors import SessionError, UploadError, WorkbenchError
-from workbench.files import atomic_write
+from workbench.files import atomic_write, read_bytes_capped
 from workbench.session import check_name, load_session, save_session
 
 from .motions import Motion, motions_of, session_of
@@ -46,6 +46,7 @@ MAX_UPLOAD_BYTES = 300 * 1024 * 1024  # the ZIP as uploaded (checked while it st
 MAX_UNPACKED_BYTES = 256 * 1024 * 1024  # all members together, unpacked
 MAX_UNPACK_RATIO = 50  # ... and at most this times the upload's size (plus UNPACK_SLACK): no zip bombs
 UNPACK_SLACK = 16 * 1024 * 1024
+MAX_RECORDING_BYTES = MAX_UNPACKED_BYTES  # what the replay server reads of a recording or the viewer page
 MAX_MEMBERS = 4 + 64  # json, npz, viser, html and one trajectory CSV per result (session.MAX_RESULTS)
 _PART = r"[A-Za-z0-9_-]{1,64}"
 _MEMBER = re.compile(rf"{_PART}\.(json|npz|viser|html)|{_PART}\.{_PART}\.trajectory\.csv")
@@ -289,6 +290,7 @@ def ensure_recording(json_path: Path) -> Path:
     """The session's `.viser` recording beside its JSON, recorded now if missing (needs its scene file)."""
     viser_path = json_path.with_suffix(".viser")
     if viser_path.is_file():
+        read_bytes_capped(viser_path, MAX_RECORDING_BYTES, "recording", SessionError)  # readable, not a device
         return viser_path
     from workbench.context import Workspace
 
@@ -324,11 +326,19 @@ class _ReplayHandler(http.server.BaseHTTPRequestHandler):
             self.send_header("Location", f"/viser-client/?playbackPath={quote(rec)}")
             self.end_headers()
         elif path in ("/viser-client/", "/viser-client/index.html"):
-            self._send(self.index.read_bytes(), "text/html; charset=utf-8")
+            self._send_file(self.index, "text/html; charset=utf-8")
         elif path == rec:
-            self._send(self.recording.read_bytes(), "application/octet-stream")
+            self._send_file(self.recording, "application/octet-stream")
         else:
             self.send_error(404)
+
+    def _send_file(self, path: Path, content_type: str) -> None:
+        try:
+            data = read_bytes_capped(path, MAX_RECORDING_BYTES, "replay", SessionError)
+        except SessionError as exc:
+            self.send_error(500, str(exc)[:200])
+            return
+        self._send(data, content_type)
 
     def _send(self, data: bytes, content_type: str) -> None:
         self.send_response(200)

@@ -151,9 +151,22 @@ class Panel:
 
     # ------------------------------------------------------------------------------------------- read/update
     def problem(self) -> dict:
-        return {"start": self.start.value, "goal": self.goal.value, "representation": self.representation.value,
-                "metric": self.metric.value, "budget": float(self.budget.value), "seed": int(self.seed.value),
-                "smooth": bool(self.smoothing.value)}
+        """The chosen problem, checked (the server refuses bad browser values before they land; this also covers
+        values set from Python): WorkbenchError naming the control otherwise."""
+        p = {"start": self.start.value, "goal": self.goal.value, "representation": self.representation.value,
+             "metric": self.metric.value, "budget": self.budget.value, "seed": self.seed.value,
+             "smooth": self.smoothing.value}
+        for key, choices in (("start", COMPARTMENTS), ("goal", COMPARTMENTS),
+                             ("representation", ("explicit", "implicit")), ("metric", EXPLICIT_METRICS)):
+            if p[key] not in choices:
+                raise WorkbenchError(f"{key} {str(p[key])[:20]!r} is not one of {', '.join(choices)}")
+        budget, seed = p["budget"], p["seed"]
+        if isinstance(budget, bool) or not isinstance(budget, (int, float)) or not 0.1 <= budget <= 3600.0:
+            raise WorkbenchError(f"budget must be a number of seconds in [0.1, 3600], got {str(budget)[:20]!r}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, float)) or not float(seed).is_integer() \
+                or not 0 <= seed <= 2**31 - 1:
+            raise WorkbenchError(f"seed must be a whole number in [0, 2^31 - 1], got {str(seed)[:20]!r}")
+        return {**p, "budget": float(budget), "seed": int(seed), "smooth": bool(p["smooth"])}
 
     def set_problem(self, start: str, goal: str, representation: str, metric: str) -> None:
         self.start.value, self.goal.value = start, goal
