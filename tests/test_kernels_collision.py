@@ -12,7 +12,7 @@ import trimesh
 from workbench.collision import CollisionChecker
 from workbench.kernels import spheres as kern
 from workbench.kernels.kinematics import joint_transforms
-from workbench.spheres import cover_excess, cover_hull, sphere_model, verify_cover
+from workbench.spheres import MARGIN_TOLERANCE, cover_excess, cover_hull, sphere_model, verify_cover
 
 
 def _geometry_points(go) -> np.ndarray:
@@ -34,10 +34,12 @@ def _near_states(ws, rng, n, sigma):
 
 
 def _violations(cc: CollisionChecker, Q: np.ndarray) -> tuple[int, int]:
-    """(states the sphere checker calls free, of which coal finds in collision)."""
-    free = cc.certainly_free(Q)
-    bad = sum(not cc.coal_free(q) for q in Q[free])
-    return int(free.sum()), bad
+    """(states the sphere checker decides, of which coal disagrees): a state called certainly free must be free under
+    coal, one called certainly colliding must collide. Coal runs on the decided states only."""
+    c = cc.classify(Q)
+    decided = np.flatnonzero(c != 0)
+    bad = sum(cc.coal_free(Q[i]) != (c[i] > 0) for i in decided)
+    return len(decided), bad
 
 
 # ------------------------------------------------------------------------------------------------ coverage
@@ -60,6 +62,34 @@ def test_every_hull_and_finger_box_is_covered(ws):
     rng = np.random.default_rng(11)
     for g, go in enumerate(cc.geom_model.geometryObjects):
         assert _worst_excess(geo, cc, g, rng) <= 1e-9, go.name
+
+
+def _inner_excess(geo, cc) -> float:
+    """How far (m) the worst inner sphere reaches outside its body's hull (<= 0: every inner sphere inside)."""
+    worst = -np.inf
+    for b in range(len(geo.bodies)):
+        i_lo, i_hi = geo.body_info[b, 5:7]
+        if i_hi == i_lo:
+            continue
+        (g,) = geo.bodies[b].geoms  # a link with inner spheres is one hull
+        hull = trimesh.convex.convex_hull(_geometry_points(cc.geom_model.geometryObjects[g]))
+        offsets = np.einsum("ij,ij->i", hull.face_normals, hull.triangles[:, 0])
+        C, R = geo.sph_local[i_lo:i_hi, :3], geo.sph_local[i_lo:i_hi, 3]
+        worst = max(worst, float(np.max(C @ hull.face_normals.T - offsets + R[:, None])))
+    return worst
+
+
+def test_inner_spheres_lie_inside_their_hulls(ws):
+    cc = ws.collision
+    geo = cc.fast_model.geometry
+    assert _inner_excess(geo, cc) <= 0.0
+    exact = [geo.bodies[b].name for b in range(len(geo.bodies)) if geo.body_info[b, 7]]
+    assert "book" in exact and "left_panda_leftfinger" in exact and "left_panda_hand" not in exact
+    grown = geo.sph_local.copy()
+    i_lo, i_hi = geo.body_info[[b.name for b in geo.bodies].index("left_panda_link4"), 5:7]
+    assert i_hi > i_lo
+    grown[i_lo, 3] *= 1.2
+    assert _inner_excess(dataclasses.replace(geo, sph_local=grown), cc) > 1e-3  # the check above can fail
 
 
 def test_cover_of_a_slab_shaped_hull():
@@ -93,7 +123,7 @@ def test_a_shrunk_primitive_is_detected(ws):
     geo = cc.fast_model.geometry
     names = [go.name for go in cc.geom_model.geometryObjects]
     g = names.index("left_panda_link1_0")
-    s_lo, s_hi, k_lo, k_hi, _ = geo.body_info[geo.geom_body[g]]
+    s_lo, s_hi, k_lo, k_hi = geo.body_info[geo.geom_body[g], :4]
     assert s_hi > s_lo and k_hi > k_lo
     rng = np.random.default_rng(13)
     sph = geo.sph_local.copy()
@@ -111,8 +141,8 @@ def test_a_shrunk_primitive_is_detected(ws):
 
 
 def test_shrunk_model_breaks_conservativeness(ws):
-    """With every primitive at half size the fast checker calls colliding states free: the conservativeness test
-    below has teeth."""
+    """With every covering primitive at half size the fast checker calls colliding states free, and with every inner
+    sphere at twice its size it calls free states colliding: the tests below have teeth."""
     cc = ws.collision
     model = cc.fast_model
     g = model.geometry
@@ -123,17 +153,23 @@ def test_shrunk_model_breaks_conservativeness(ws):
     Q = _near_states(ws, np.random.default_rng(5), 3000, 0.1)
     free = kern.certainly_free_batch(Q, *args)
     assert sum(not cc.coal_free(q) for q in Q[free]) > 0
+    inner = g.sph_local.copy()
+    for b in range(len(g.bodies)):
+        inner[g.body_info[b, 5]:g.body_info[b, 6], 3] *= 2.0
+    classify_args = dataclasses.replace(model, geometry=dataclasses.replace(g, sph_local=inner)).classify_args
+    colliding = kern.classify_batch(Q, *classify_args) < 0
+    assert sum(cc.coal_free(q) for q in Q[colliding]) > 0
 
 
 # ------------------------------------------------------------------------------------------------ conservativeness
 def test_conservative_on_1e5_random_states(ws):
-    """10^5 uniform joint-box states: coal finds none of the states the fast checker calls free in collision."""
+    """10^5 uniform joint-box states: coal agrees with every state the fast checker decides (free or colliding)."""
     cc = ws.collision
     lim = ws.robot.limits
     Q = np.random.default_rng(2026).uniform(lim.q_lo, lim.q_hi, size=(100_000, 14))
-    free, bad = _violations(cc, Q)
+    decided, bad = _violations(cc, Q)
     assert bad == 0
-    assert free > 40_000  # and it decides most of the free half of the box without coal
+    assert decided > 80_000  # and it decides most states without coal
 
 
 def test_conservative_near_the_compartments(ws):
@@ -163,7 +199,7 @@ def test_conservative_with_a_self_collision_margin(ws):
     model = cc.fast_model
     names = [b.name for b in model.geometry.bodies]
     same_arm = [names[a].split("_")[0] == names[b].split("_")[0] for a, b in model.pair_ab]
-    assert np.allclose(model.pair_margin[same_arm], fr3.scene.self_collision_margin + 1e-6)
+    assert np.allclose(model.pair_margin[same_arm], fr3.scene.self_collision_margin + MARGIN_TOLERANCE)
     rng = np.random.default_rng(23)
     lim = fr3.robot.limits
     Q = np.concatenate([rng.uniform(lim.q_lo, lim.q_hi, size=(6000, 14)), _near_states(fr3, rng, 3000, 0.1)])
@@ -187,9 +223,12 @@ def test_conservative_along_planner_edges(ws):
                 states.append(Q)
     Q = np.concatenate(states)
     assert len(Q) > 500
-    free, bad = _violations(cc, Q)
-    assert bad == 0
-    assert free > 0.8 * sum(cc.coal_free(q) for q in Q)  # most free edge states are decided without coal
+    free = cc.certainly_free(Q)
+    coal = np.array([cc.coal_free(q) for q in Q])
+    assert not np.any(free & ~coal)
+    assert free.sum() > 0.8 * coal.sum()  # most free edge states are decided without coal
+    c = cc.classify(Q)
+    assert np.array_equal(c > 0, free) and not np.any(coal[c < 0])
 
 
 # ------------------------------------------------------------------------------------------------ exact answers
@@ -304,4 +343,4 @@ def test_model_pairs_are_the_checkers_pairs(ws):
     names = [b.name for b in geo.bodies]
     assert frozenset((names.index("book"), names.index("left_panda_hand"))) not in body_pairs
     assert frozenset((names.index("book"), names.index("shelf_board_1"))) in body_pairs
-    assert np.allclose(model.pair_margin, cc.margin + 1e-6)
+    assert np.allclose(model.pair_margin, cc.margin + MARGIN_TOLERANCE)

@@ -7,9 +7,11 @@ SRDF marks as never or always in contact. A pair collides when its distance is b
 witness points and normals (world frame) for the smoother.
 
 Fast path: `collision_free`, `valid`, `valid_batch`, `edge_valid` and `free_batch` first ask the compiled sphere
-checker (`workbench.spheres`, `workbench.kernels.spheres`: spheres and boxes that cover every hull, the same pairs and
-margins). A state it calls certainly free is free under coal too; every other state goes to coal, so each answer is
-exactly coal's and only its cost changes. `fast_stats` counts the states asked and how many needed coal.
+checker (`workbench.spheres`, `workbench.kernels.spheres`: spheres and boxes that cover every hull, spheres inside
+them, the same pairs and margins). A state it calls certainly free is free under coal too, one it calls certainly
+colliding collides under coal too (inner primitives closer than the margin); every other state goes to coal, so each
+answer is exactly coal's and only its cost changes. `fast_stats` counts the states asked, how many the fast checker
+found colliding and how many needed coal.
 """
 
 from __future__ import annotations
@@ -93,8 +95,9 @@ class CollisionChecker:
         self.fast = fast
         self._fast_model: SphereModel | None = None
         self._fast_args: tuple = ()
+        self._classify_args: tuple = ()
         self._fast_scratch: tuple = ()
-        self.fast_stats = {"states": 0, "coal": 0}
+        self.fast_stats = {"states": 0, "colliding": 0, "coal": 0}
 
     # ------------------------------------------------------------------------------------------ fast checker
     @property
@@ -104,6 +107,7 @@ class CollisionChecker:
             model = sphere_model(self)
             g = model.geometry
             self._fast_args = model.args
+            self._classify_args = model.classify_args
             self._fast_scratch = (np.empty((len(g.parents), 4, 4)), np.empty((len(g.sph_parent), 4)),
                                   np.empty((len(g.box_parent), 3, 4)), np.empty((3, 3)), np.empty(3),
                                   np.empty(len(g.bodies), dtype=np.bool_))
@@ -175,19 +179,30 @@ class CollisionChecker:
         stats["states"] += 1
         if self.fast:
             _ = self.fast_model
-            if fast_kernels.certainly_free_one(np.ascontiguousarray(q, dtype=float), *self._fast_args,
-                                               *self._fast_scratch):
-                return True
+            c = fast_kernels.classify_one(np.ascontiguousarray(q, dtype=float), *self._classify_args,
+                                          *self._fast_scratch)
+            if c:
+                stats["colliding"] += c < 0
+                return c > 0
         stats["coal"] += 1
         return self.coal_free(q)
+
+    def classify(self, Q: np.ndarray) -> np.ndarray:
+        """(N,) int8 for configurations Q (N, 14) rad: 1 certainly free, -1 certainly colliding, 0 for coal to
+        decide (the sphere checker alone; joint limits are not looked at)."""
+        _ = self.fast_model
+        return fast_kernels.classify_batch(np.ascontiguousarray(Q, dtype=float).reshape(-1, 14),
+                                           *self._classify_args)
 
     def free_batch(self, Q: np.ndarray) -> np.ndarray:
         """(N,) bool: coal's collision_free for each configuration of Q (N, 14), the sphere checker deciding first.
         Joint limits are not looked at."""
         Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, 14)
         self.fast_stats["states"] += len(Q)
-        free = self.certainly_free(Q) if self.fast else np.zeros(len(Q), dtype=bool)
-        rest = np.flatnonzero(~free)
+        c = self.classify(Q) if self.fast else np.zeros(len(Q), dtype=np.int8)
+        free = c > 0
+        rest = np.flatnonzero(c == 0)
+        self.fast_stats["colliding"] += int(np.count_nonzero(c < 0))
         self.fast_stats["coal"] += len(rest)
         for i in rest:
             free[i] = self.coal_free(Q[i])
@@ -208,7 +223,8 @@ class CollisionChecker:
     def edge_valid(self, Q: np.ndarray) -> bool:
         """True when every state of an edge Q (N, 14) is valid. States are taken in the given order (coarse to fine
         gives the earliest exit): the sphere checker runs ahead to the first state it cannot clear, coal decides that
-        one, and the first state in collision ends the check."""
+        one unless the sphere checker finds it certainly colliding, and the first state in collision ends the
+        check."""
         Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, 14)
         if not self.robot.within_limits_batch(Q).all():
             return False
@@ -222,10 +238,13 @@ class CollisionChecker:
         _ = self.fast_model
         i, n = 0, len(Q)
         while True:
-            j = fast_kernels.first_uncertain(Q, i, *self._fast_args)
+            j, c = fast_kernels.first_undecided(Q, i, *self._classify_args)
             self.fast_stats["states"] += min(j + 1, n) - i
             if j >= n:
                 return True
+            if c < 0:
+                self.fast_stats["colliding"] += 1
+                return False
             self.fast_stats["coal"] += 1
             if not self.coal_free(Q[j]):
                 return False

@@ -3,17 +3,21 @@
 Built from the collision checker's own geometry, so that it is conservative against coal by construction:
 
 - every convex hull of a Panda link (coal's Convex, in its geometry frame) is cut into convex pieces by a grid aligned
-  with the hull's principal axes (slabs along the longest axis, a few cells across it), and each piece gets one sphere
-  that contains all the piece's vertices. A convex piece lies in a ball iff its vertices do, and the pieces cover the
-  hull, so the spheres cover the hull. Piece vertices are computed exactly: clipping conv(V) by a half-space gives
-  conv(V inside plus every segment between V's points crossing the plane, cut at the plane);
-- the finger pads (coal Boxes) get one sphere each through their 8 corners;
-- the shelf boards, the wall and the book stay boxes (the book is carried by the left arm's joint 7);
+  with the hull's principal axes (slabs along the longest axis, a few cells across it), and each piece gets one
+  sphere or one box (whichever reaches less far beyond the hull) that contains all the piece's vertices. A convex
+  piece lies in a ball (a box) iff its vertices do, and the pieces cover the hull, so the primitives cover the hull.
+  Piece vertices are computed exactly: clipping conv(V) by a half-space gives conv(V inside plus every segment
+  between V's points crossing the plane, cut at the plane);
+- the finger pads, the shelf boards, the wall and the book are coal Boxes and stay those boxes (the book is carried
+  by the left arm's joint 7);
 - bodies are links (all geometries of one link share their pairs), and the pairs and margins are the checker's:
   a body pair is checked when some pair of their geometries is, with the largest of those margins, plus
   MARGIN_TOLERANCE so that coal's own tolerance never decides between the two.
 
-Each body also has a bounding sphere (the smallest sphere found around all its vertices) for a first, cheap test.
+Each body also has a bounding sphere (the smallest sphere found around all its vertices) for a first, cheap test,
+and inner primitives for the opposite certificate ("certainly colliding"): one sphere inside the hull per piece
+(radius = distance from its centre to the nearest face plane), and the boxes themselves for bodies that are boxes
+(fingers, shelf, book). `verify_cover` checks the covering on every vertex whenever a geometry is built or loaded.
 The geometry is built once per robot model (`sphere_geometry`, cached) and combined with each checker's margins
 (`SphereModel`). Frames: sphere centres are in their parent joint's frame (world for fixed bodies), metres.
 """
@@ -33,7 +37,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
-MARGIN_TOLERANCE = 1e-6  # m added to every pair's margin: the fast test is never the one deciding a near-tie
+MARGIN_TOLERANCE = 1e-5  # m added to every pair's margin for "free", taken off it for "colliding": near-ties go to coal
 RADIUS_PAD = 1e-9  # m added to every computed radius (floating-point slack of the covering)
 SLAB_FACTOR = 0.5  # slab thickness along the longest axis, as a fraction of the cross-section cell size
 MAX_CELLS = (24, 4, 3)  # at most this many cells along each principal axis
@@ -71,17 +75,24 @@ class SphereGeometry:
 @dataclass(frozen=True)
 class SphereModel:
     """A SphereGeometry with one checker's body pairs and margins: `pair_ab` (P, 2) body indices, `pair_margin` (P,)
-    m (coal's margin + MARGIN_TOLERANCE). `args` is the argument tuple of the kernels after Q."""
+    m (coal's margin + MARGIN_TOLERANCE), `slack` (m): a pair certainly collides when its inner primitives are
+    closer than pair_margin - slack = coal's margin - MARGIN_TOLERANCE. `args` is the argument tuple of the
+    certainly-free kernels after Q, `classify_args` that of the classify kernels."""
 
     geometry: SphereGeometry
     pair_ab: np.ndarray
     pair_margin: np.ndarray
+    slack: float = 2 * MARGIN_TOLERANCE
 
     @property
     def args(self) -> tuple:
         g = self.geometry
         return (g.placements, g.parents, g.sph_parent, g.sph_local, g.body_info, g.box_parent, g.box_local,
                 g.box_half, self.pair_ab, self.pair_margin)
+
+    @property
+    def classify_args(self) -> tuple:
+        return (*self.args, self.slack)
 
 
 # ------------------------------------------------------------------------------------------------ covering
@@ -133,6 +144,14 @@ class Cover:
     box_rotations: np.ndarray
     box_centres: np.ndarray
     box_halves: np.ndarray
+    inner_centres: np.ndarray
+    inner_radii: np.ndarray
+
+
+def inscribed_radius(hull: trimesh.Trimesh, c: np.ndarray) -> float:
+    """Radius (m) of the largest ball centred at c (3,) inside the convex hull: the distance to its nearest face plane
+    (negative outside)."""
+    return float(np.min(np.einsum("ij,ij->i", hull.face_normals, hull.triangles[:, 0] - c)))
 
 
 def _overshoot(hull: trimesh.Trimesh, points: np.ndarray) -> float:
@@ -155,7 +174,8 @@ def cover_hull(V: np.ndarray, slab_factor: float = SLAB_FACTOR, max_cells: tuple
     The grid is aligned with the principal axes of V (descending extents e1 >= e2 >= e3): n2 = round(e2 / e3) cells
     across the second axis, none across the third, slabs along the first of thickness slab_factor times the
     cross-section cell size. Each non-empty cell's piece of the hull is covered by its enclosing sphere or, when
-    `boxes` and it reaches less far beyond the hull, by its bounding box in the principal frame.
+    `boxes` and it reaches less far beyond the hull, by its bounding box in the principal frame. Each piece also
+    gives an inner sphere (inside the hull), centred at the better of the piece's centroid and its sphere's centre.
     """
     hull = trimesh.convex.convex_hull(V)
     V = np.asarray(hull.vertices, dtype=float)
@@ -174,7 +194,7 @@ def cover_hull(V: np.ndarray, slab_factor: float = SLAB_FACTOR, max_cells: tuple
     n1 = max(1, min(max_cells[0], math.ceil(e[0] / (slab_factor * cell))))
     counts = (n1, n2, 1)
     edges = [np.linspace(lo[k], hi[k], counts[k] + 1) for k in range(3)]
-    centres, radii, rotations, box_centres, halves = [], [], [], [], []
+    centres, radii, rotations, box_centres, halves, inner_c, inner_r = [], [], [], [], [], [], []
     for i in range(counts[0]):
         Pi = _slab(V, axes[0], mean, edges[0][i], edges[0][i + 1], i == 0, i == counts[0] - 1)
         for j in range(counts[1]):
@@ -184,6 +204,11 @@ def cover_hull(V: np.ndarray, slab_factor: float = SLAB_FACTOR, max_cells: tuple
             if len(Pj) == 0:
                 continue
             c, r = enclosing_sphere(Pj)
+            ci = max((Pj.mean(axis=0), c), key=lambda x: inscribed_radius(hull, x))
+            ri = inscribed_radius(hull, ci) * (1.0 - 1e-9) - RADIUS_PAD
+            if ri > 1e-4:
+                inner_c.append(ci)
+                inner_r.append(ri)
             if boxes:
                 L = (Pj - mean) @ axes.T
                 blo, bhi = L.min(axis=0), L.max(axis=0)
@@ -198,7 +223,8 @@ def cover_hull(V: np.ndarray, slab_factor: float = SLAB_FACTOR, max_cells: tuple
             centres.append(c)
             radii.append(r)
     return Cover(np.array(centres).reshape(-1, 3), np.array(radii), np.array(rotations).reshape(-1, 3, 3),
-                 np.array(box_centres).reshape(-1, 3), np.array(halves).reshape(-1, 3))
+                 np.array(box_centres).reshape(-1, 3), np.array(halves).reshape(-1, 3),
+                 np.array(inner_c).reshape(-1, 3), np.array(inner_r))
 
 
 def _slab(P: np.ndarray, axis: np.ndarray, origin: np.ndarray, a: float, b: float, first: bool,
@@ -262,6 +288,8 @@ def build_sphere_geometry(checker, boxes: bool = True) -> SphereGeometry:
             box_half.append(half)
             box_body.append(b)
 
+        inner: list[tuple[np.ndarray, float]] = []
+        exact = all(isinstance(gm.geometryObjects[g].geometry, coal.Box) for g in geoms)
         for g in geoms:
             go = gm.geometryObjects[g]
             geom = go.geometry
@@ -286,12 +314,18 @@ def build_sphere_geometry(checker, boxes: bool = True) -> SphereGeometry:
                     N = np.eye(4)
                     N[:3, :3], N[:3, 3] = R, c
                     add_box(N, half)
+                inner += list(zip(cover.inner_centres, cover.inner_radii, strict=True))
                 points.append(P)
             else:
                 raise RuntimeError(f"geometry {go.name}: unsupported type {type(geom).__name__}")
+        s_hi = len(sph_parent)
+        for c, r in inner:
+            sph_parent.append(parent)
+            sph_local.append((*c, r))
+            sphere_body.append(b)
         c, r = enclosing_sphere(_extreme(np.concatenate(points)))
         bounds.append((parent, c, r))
-        info.append([s_lo, len(sph_parent), k_lo, len(box_parent), -1])
+        info.append([s_lo, s_hi, k_lo, len(box_parent), -1, s_hi, len(sph_parent), int(exact)])
         bodies.append(Body(name, tuple(geoms)))
     S = len(sph_parent)
     for b, (parent, c, r) in enumerate(bounds):  # bounding spheres after the fine ones
@@ -327,7 +361,7 @@ def verify_cover(geo: SphereGeometry, checker, tolerance: float = 1e-12) -> None
 def cover_excess(geo: SphereGeometry, body: int, P: np.ndarray) -> np.ndarray:
     """(n,) how far (m) each point of P (n, 3, body's joint frame) lies outside the union of the body's primitives
     (<= 0: covered), and outside its bounding sphere, whichever is larger."""
-    s_lo, s_hi, k_lo, k_hi, bound = geo.body_info[body]
+    s_lo, s_hi, k_lo, k_hi, bound = geo.body_info[body, :5]
     best = np.full(len(P), np.inf)
     for s in range(s_lo, s_hi):
         c, r = geo.sph_local[s, :3], geo.sph_local[s, 3]
@@ -343,7 +377,7 @@ def cover_excess(geo: SphereGeometry, body: int, P: np.ndarray) -> np.ndarray:
 _CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _ARRAYS = ("placements", "parents", "sph_parent", "sph_local", "sphere_body", "body_info", "box_parent", "box_local",
            "box_half", "box_body", "geom_body")
-CACHE_VERSION = "spheres-1"
+CACHE_VERSION = "spheres-2"
 
 
 def _cache_key(checker) -> str:
@@ -426,7 +460,7 @@ def pair_order_key(geo: SphereGeometry, a: int, b: int) -> int:
 
 
 def _is_solid(geo: SphereGeometry, b: int) -> bool:
-    s_lo, s_hi, k_lo, k_hi, _ = geo.body_info[b]
+    s_lo, s_hi, k_lo, k_hi = geo.body_info[b, :4]
     return s_lo == s_hi and k_hi - k_lo == 1
 
 

@@ -7,9 +7,10 @@ oriented boxes, and a list of body *pairs*, each with its margin (m). Arrays:
                                          z axis by q[j] rad; its world pose is T[parents[j]] @ placements[j] @ Rz(q[j])
     sph_parent (S,) int                  joint index each sphere moves with, -1 for the world
     sph_local  (S, 4)                    (x, y, z, r): centre in that joint's frame (world frame for -1), radius, m
-    body_info  (B, 5) int                (s_lo, s_hi, k_lo, k_hi, bound): the body is the union of spheres
-                                         s_lo..s_hi-1 and boxes k_lo..k_hi-1; bound = index of a sphere (in sph_*)
-                                         that contains the whole body
+    body_info  (B, 8) int                (s_lo, s_hi, k_lo, k_hi, bound, i_lo, i_hi, exact): the body is covered by
+                                         the union of spheres s_lo..s_hi-1 and boxes k_lo..k_hi-1; bound = index of a
+                                         sphere (in sph_*) that contains the whole body; spheres i_lo..i_hi-1 lie
+                                         inside the body, and so do its boxes when exact = 1 (they are its geometry)
     box_parent (K,) int                  joint index each box moves with, -1 for the world
     box_local  (K, 3, 4)                 box pose (rotation | centre) in that joint's frame (world for -1)
     box_half   (K, 3)                    half side lengths along the box's own axes, m
@@ -21,6 +22,12 @@ distance between the bodies: sphere-sphere and sphere-box distances are exact, b
 theorem (the largest gap over the 15 axes, each a lower bound on the distance). As long as each sphere set covers its
 body's geometry, "certainly free" implies that an exact checker with the same pairs and margins finds no collision;
 the converse does not hold (a state that is not certainly free may still be free).
+
+A state is *certainly colliding* when some pair's inner primitives (spheres inside the body, boxes that are the body's
+own geometry) are closer than that pair's margin minus `slack`, judged by upper bounds on the distance: sphere-sphere
+and sphere-box distances are exact, two boxes count only when they overlap along all 15 axes (then the smallest
+overlap is their penetration depth). The primitives lie inside the bodies, so an exact checker finds that pair in
+collision. `classify_*` return 1 (certainly free), -1 (certainly colliding) or 0 (ask the exact checker).
 
 Every kernel is pure: it reads arrays and writes only its scratch and output. The forward kinematics is repeated here
 (rather than imported from `kinematics`) because numba's on-disk cache does not notice edits to functions in other
@@ -302,6 +309,179 @@ def _state_free(q, placements, parents, sph_parent, sph_local, body_info, box_pa
         if not _pair_apart(a, b, m, body_info, W, WB, box_half, C, D):
             return False
     return True
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _boxes_max_gap(WB, box_half, ka, kb, C, D):
+    """The largest gap between boxes ka and kb over the 15 separating axes: a lower bound on their distance when
+    positive, minus their penetration depth when negative (for boxes the 15 axes contain the minimum-translation
+    direction). C (3, 3), D (3,) scratch."""
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = WB[ka, 0, i] * WB[kb, 0, j] + WB[ka, 1, i] * WB[kb, 1, j] + WB[ka, 2, i] * WB[kb, 2, j]
+    for i in range(3):
+        D[i] = (WB[ka, 0, i] * (WB[kb, 0, 3] - WB[ka, 0, 3]) + WB[ka, 1, i] * (WB[kb, 1, 3] - WB[ka, 1, 3])
+                + WB[ka, 2, i] * (WB[kb, 2, 3] - WB[ka, 2, 3]))
+    ha = box_half[ka]
+    hb = box_half[kb]
+    best = -np.inf
+    for i in range(3):
+        g = _axis_gap(1.0 if i == 0 else 0.0, 1.0 if i == 1 else 0.0, 1.0 if i == 2 else 0.0, C, D, ha, hb)
+        best = max(best, g)
+    for j in range(3):
+        best = max(best, _axis_gap(C[0, j], C[1, j], C[2, j], C, D, ha, hb))
+    for i in range(3):
+        for j in range(3):
+            f0 = C[0, j]
+            f1 = C[1, j]
+            f2 = C[2, j]
+            if i == 0:
+                n0, n1, n2 = 0.0, -f2, f1
+            elif i == 1:
+                n0, n1, n2 = f2, 0.0, -f0
+            else:
+                n0, n1, n2 = -f1, f0, 0.0
+            length = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            if length >= PARALLEL_EPS:
+                best = max(best, _axis_gap(n0 / length, n1 / length, n2 / length, C, D, ha, hb))
+    return best
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _ball_box_distance(x, y, z, r, WB, box_half, k):
+    """Distance (m) from the ball (centre (x, y, z), radius r) to box k when positive; when the centre is inside the
+    box, minus (r + its depth inside): an upper bound on the signed distance in every case."""
+    dx = x - WB[k, 0, 3]
+    dy = y - WB[k, 1, 3]
+    dz = z - WB[k, 2, 3]
+    l0 = abs(WB[k, 0, 0] * dx + WB[k, 1, 0] * dy + WB[k, 2, 0] * dz) - box_half[k, 0]
+    l1 = abs(WB[k, 0, 1] * dx + WB[k, 1, 1] * dy + WB[k, 2, 1] * dz) - box_half[k, 1]
+    l2 = abs(WB[k, 0, 2] * dx + WB[k, 1, 2] * dy + WB[k, 2, 2] * dz) - box_half[k, 2]
+    if l0 <= 0.0 and l1 <= 0.0 and l2 <= 0.0:
+        return max(l0, max(l1, l2)) - r
+    d2 = 0.0
+    if l0 > 0.0:
+        d2 += l0 * l0
+    if l1 > 0.0:
+        d2 += l1 * l1
+    if l2 > 0.0:
+        d2 += l2 * l2
+    return np.sqrt(d2) - r
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _pair_colliding(a, b, limit, body_info, W, WB, box_half, C, D):
+    """True when an inner primitive of body a and one of body b are closer than limit (m): W holds the inner spheres
+    and WB the boxes of both bodies."""
+    for i in range(body_info[a, 5], body_info[a, 6]):
+        for j in range(body_info[b, 5], body_info[b, 6]):
+            dx = W[i, 0] - W[j, 0]
+            dy = W[i, 1] - W[j, 1]
+            dz = W[i, 2] - W[j, 2]
+            if np.sqrt(dx * dx + dy * dy + dz * dz) - W[i, 3] - W[j, 3] < limit:
+                return True
+        if body_info[b, 7] == 1:
+            for k in range(body_info[b, 2], body_info[b, 3]):
+                if _ball_box_distance(W[i, 0], W[i, 1], W[i, 2], W[i, 3], WB, box_half, k) < limit:
+                    return True
+    if body_info[a, 7] == 1:
+        for ka in range(body_info[a, 2], body_info[a, 3]):
+            for j in range(body_info[b, 5], body_info[b, 6]):
+                if _ball_box_distance(W[j, 0], W[j, 1], W[j, 2], W[j, 3], WB, box_half, ka) < limit:
+                    return True
+            if body_info[b, 7] == 1:
+                for kb in range(body_info[b, 2], body_info[b, 3]):
+                    gap = _boxes_max_gap(WB, box_half, ka, kb, C, D)
+                    if gap < 0.0 and gap < limit:
+                        return True
+    return False
+
+
+@nb.njit(cache=True, _nrt=False)
+def _state_colliding(body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack, sph_parent, sph_local,
+                     T, W, WB, C, D, placed):
+    """Whether the state whose joint poses are in T (and whose bounding spheres are in W) is certainly colliding:
+    some pair's inner primitives closer than its margin minus slack. Places inner spheres and boxes as needed
+    (placed (B,) bool scratch, reset here)."""
+    B = body_info.shape[0]
+    for b in range(B):
+        placed[b] = False
+    for p in range(pair_ab.shape[0]):
+        a = pair_ab[p, 0]
+        b = pair_ab[p, 1]
+        limit = pair_margin[p] - slack
+        if _spheres_apart(W, body_info[a, 4], body_info[b, 4], limit):
+            continue
+        for c in (a, b):
+            if not placed[c]:
+                for s in range(body_info[c, 5], body_info[c, 6]):
+                    _place_sphere(T, sph_parent, sph_local, W, s)
+                for k in range(body_info[c, 2], body_info[c, 3]):
+                    _place_box(T, box_parent, box_local, WB, k)
+                placed[c] = True
+        if _pair_colliding(a, b, limit, body_info, W, WB, box_half, C, D):
+            return True
+    return False
+
+
+@nb.njit(cache=True, _nrt=False)
+def _classify(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
+              pair_margin, slack, T, W, WB, C, D, placed):
+    """1 certainly free, -1 certainly colliding, 0 undecided, for one configuration q (J,) rad."""
+    if _state_free(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
+                   pair_ab, pair_margin, T, W, WB, C, D, placed):
+        return 1
+    if _state_colliding(body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack, sph_parent,
+                        sph_local, T, W, WB, C, D, placed):
+        return -1
+    return 0
+
+
+@nb.njit(cache=True)
+def classify_batch(Q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
+                   pair_ab, pair_margin, slack):
+    """(N,) int8 for configurations Q (N, J) rad: 1 certainly free, -1 certainly colliding (some pair's inner
+    primitives closer than its margin minus slack, m), 0 for the exact checker to decide."""
+    N = Q.shape[0]
+    out = np.empty(N, dtype=np.int8)
+    T = np.empty((placements.shape[0], 4, 4))
+    W = np.empty((sph_parent.shape[0], 4))
+    WB = np.empty((box_parent.shape[0], 3, 4))
+    C = np.empty((3, 3))
+    D = np.empty(3)
+    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    for i in range(N):
+        out[i] = _classify(Q[i], placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
+                           box_half, pair_ab, pair_margin, slack, T, W, WB, C, D, placed)
+    return out
+
+
+@nb.njit(cache=True, _nrt=False)
+def classify_one(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
+                 pair_margin, slack, T, W, WB, C, D, placed):
+    """classify_batch for one configuration q (J,) rad with caller-owned scratch (as certainly_free_one)."""
+    return _classify(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
+                     pair_ab, pair_margin, slack, T, W, WB, C, D, placed)
+
+
+@nb.njit(cache=True)
+def first_undecided(Q, start, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
+                    box_half, pair_ab, pair_margin, slack):
+    """(i, c) for configurations Q (N, J) rad: the first state i >= start that is not certainly free, with c its
+    classification (-1 certainly colliding, 0 undecided); (N, 1) when every state from start on is certainly free."""
+    N = Q.shape[0]
+    T = np.empty((placements.shape[0], 4, 4))
+    W = np.empty((sph_parent.shape[0], 4))
+    WB = np.empty((box_parent.shape[0], 3, 4))
+    C = np.empty((3, 3))
+    D = np.empty(3)
+    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    for i in range(start, N):
+        c = _classify(Q[i], placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
+                      pair_ab, pair_margin, slack, T, W, WB, C, D, placed)
+        if c != 1:
+            return i, c
+    return N, 1
 
 
 @nb.njit(cache=True)
