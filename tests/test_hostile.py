@@ -138,6 +138,7 @@ SCENE_CASES = {
     "400-digit integer": (SCENE_TEXT.replace("mass = 0.6", "mass = " + "9" * 400, 1), "book.mass"),
     "400-digit in a vector": (SCENE_TEXT.replace("base_xyz = [0.0, 0.36, 0.0]", "base_xyz = [" + "9" * 400
                                                  + ", 0.36, 0.0]", 1), "too large"),
+    "5000-digit integer": (SCENE_TEXT.replace("mass = 0.6", "mass = " + "9" * 5000, 1), "cannot read a value"),
     "400-digit version": (SCENE_TEXT.replace("schema_version = 1", "schema_version = " + "9" * 400, 1),
                           "characters)"),
     "200k nested brackets": (SCENE_TEXT + "\nx = " + "[" * 200_000 + "]" * 200_000 + "\n", "nested too deeply"),

@@ -222,6 +222,8 @@ def load_scene(path: str | os.PathLike[str] | None = None) -> Scene:
         raise SceneError(f"{path}: TOML syntax error: {exc}") from exc
     except RecursionError:
         raise SceneError(f"{path}: arrays or tables nested too deeply to be a scene file") from None
+    except ValueError as exc:  # e.g. an integer of more than 4,300 digits
+        raise SceneError(f"{path}: cannot read a value: {str(exc)[:160]}") from None
     return _parse(path, data)
 
 
