@@ -210,7 +210,11 @@ class CollisionChecker:
 
     def valid(self, q: np.ndarray) -> bool:
         """True when q (14,) is within the joint limits and collision-free."""
-        return self.robot.within_limits(q) and self.collision_free(q)
+        if not self.fast:
+            return self.robot.within_limits(q) and self.collision_free(q)
+        q = np.ascontiguousarray(q, dtype=float)
+        lim = self.robot.limits
+        return fast_kernels.within_box(q, lim.q_lo, lim.q_hi) and self.collision_free(q)
 
     def valid_batch(self, Q: np.ndarray) -> np.ndarray:
         """(N,) bool validity of the configurations Q (N, 14), e.g. the states of one edge."""

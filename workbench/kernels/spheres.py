@@ -534,6 +534,15 @@ def certainly_free_one(q, placements, parents, sph_parent, sph_local, body_info,
                        pair_ab, pair_margin, T, W, WB, C, D, placed)
 
 
+@nb.njit(cache=True, _nrt=False)
+def within_box(q, lo, hi):
+    """True when lo[j] <= q[j] <= hi[j] for every j (q, lo, hi (J,)); False for NaN."""
+    for j in range(q.shape[0]):  # noqa: SIM110 - a loop: numba compiles no generator into all()
+        if not (lo[j] <= q[j] and q[j] <= hi[j]):
+            return False
+    return True
+
+
 @nb.njit(cache=True)
 def world_spheres(q, placements, parents, sph_parent, sph_local, box_parent, box_local):
     """World spheres (S, 4) = (centre m, radius m) and world boxes (K, 3, 4) = (rotation | centre) at q (J,) rad,
