@@ -13,7 +13,7 @@ from workbench.planning.pipeline import PlanRequest, plan
 from workbench.planning.verify import H_TOLERANCE, verify_path
 from workbench.smoothing import SCPSettings, smooth_explicit, smooth_implicit
 from workbench.smoothing.bspline import arclength_parameter, basis_matrix, clamped_knots
-from workbench.smoothing.scp import _ExplicitProblem, singularity_and_gradient
+from workbench.smoothing.problems import ExplicitProblem, singularity_and_gradient
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +113,7 @@ def test_singularity_and_metric_gradients(ws):
     fd = [(singularity_and_gradient((q[7:] + eps * e)[None])[0][0]
            - singularity_and_gradient((q[7:] - eps * e)[None])[0][0]) / (2 * eps) for e in np.eye(7)]
     np.testing.assert_allclose(grad[0], fd, atol=1e-7)
-    problem = _ExplicitProblem(ws, "kinetic", SCPSettings())
+    problem = ExplicitProblem(ws, "kinetic", SCPSettings())
     v = rng.normal(size=14)
     fd = [(v @ ws.robot.mass_matrix(q + eps * e) @ v - v @ ws.robot.mass_matrix(q - eps * e) @ v) / (2 * eps)
           for e in np.eye(14)]

@@ -1,4 +1,4 @@
-"""Clamped cubic B-splines on [0, 1] with uniform interior knots: basis matrices and a least-squares seed fit.
+"""Clamped cubic B-splines on [0, 1] with uniform interior knots: basis matrices and the arclength parameter.
 
 A spline with n control points P (n, d) is x(s) = sum_i B_i(s) P_i, s in [0, 1]; it starts at P_0, ends at
 P_{n-1} and lies in the convex hull of any 4 consecutive control points, so a box on the control points bounds the
@@ -53,18 +53,3 @@ def arclength_parameter(path: np.ndarray) -> np.ndarray:
         return np.linspace(0.0, 1.0, len(path))
     return c / c[-1]
 
-
-def fit_control_points(path: np.ndarray, n_ctrl: int, n_fit: int = 400) -> np.ndarray:
-    """Control points (n_ctrl, d) of the clamped cubic spline that fits the polyline `path` (N, d), parameterized by
-    its arclength, in the least-squares sense at `n_fit` uniformly spaced parameters, with the first and last
-    control points fixed to the path's endpoints."""
-    path = np.asarray(path, dtype=float)
-    s_path = arclength_parameter(path)
-    s = np.linspace(0.0, 1.0, n_fit)
-    target = np.stack([np.interp(s, s_path, path[:, k]) for k in range(path.shape[1])], axis=1)
-    B = basis_matrix(s, n_ctrl).toarray()
-    P = np.empty((n_ctrl, path.shape[1]))
-    P[0], P[-1] = path[0], path[-1]
-    rhs = target - np.outer(B[:, 0], P[0]) - np.outer(B[:, -1], P[-1])
-    P[1:-1] = np.linalg.lstsq(B[:, 1:-1], rhs, rcond=None)[0]
-    return P
