@@ -436,6 +436,16 @@ def test_websocket_may_not_set_other_properties(app_server):
     assert app.panel.start.options == ("B", "M", "T") and app.panel.cancel_button.disabled
 
 
+def test_disabled_control_takes_no_input(app_server):
+    server, app = app_server
+    assert app.panel.cancel_button.disabled  # nothing runs
+    refusals = len(app.refusals)
+    _send(server.get_port(), [{"type": "GuiUpdateMessage", "uuid": app.panel.cancel_button._impl.uuid,
+                               "updates": {"value": True}}])
+    assert len(app.refusals) == refusals + 1 and "disabled" in app.refusals[-1]
+    assert not any(n[1] == "nothing is running" for n in app.notifications[-3:])  # the click never ran
+
+
 def test_good_websocket_value_still_applies(app_server):
     server, app = app_server
     target = "M" if app.panel.goal.value != "M" else "B"

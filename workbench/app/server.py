@@ -151,6 +151,7 @@ def new_server(host: str = "127.0.0.1", port: int = 0, allow_origin: Iterable[st
 # ------------------------------------------------------------------------------------------- message guards
 
 MAX_TEXT_CHARS = 256
+MAX_TRANSFERS = 4  # uploads in flight at once, over all browsers (one per browser)
 
 
 def refusal(handle, updates: dict) -> str | None:
@@ -164,6 +165,8 @@ def refusal(handle, updates: dict) -> str | None:
     if set(updates) != {"value"}:
         return f"{label}: a browser may set only an input's value, not {', '.join(sorted(map(str, updates)))}"
     value = updates["value"]
+    if getattr(handle, "disabled", False):
+        return f"{label} is disabled and takes no input now"
     if isinstance(handle, viser.GuiButtonHandle):
         return None
     if isinstance(handle, (viser.GuiDropdownHandle, viser.GuiButtonGroupHandle)):
@@ -227,10 +230,14 @@ def install_message_guards(server, max_upload_bytes: int, on_refused=None) -> No
 
     def transfer_start(client_id, message) -> None:
         size, parts = message.size_bytes, message.part_count
+        name = str(message.filename)[:80]
         if not (isinstance(size, int) and isinstance(parts, int) and 0 <= size <= max_upload_bytes
                 and 0 <= parts <= max(1, size)):
-            refuse(client_id, f"upload {str(message.filename)[:80]!r} refused: {size} bytes declared; the limit is "
-                              f"{max_upload_bytes}")
+            refuse(client_id, f"upload {name!r} refused: {size} bytes declared; the limit is {max_upload_bytes}")
+            return
+        states = list(gui._current_file_upload_states.values())
+        if any(st["client_id"] == client_id for st in states) or len(states) >= MAX_TRANSFERS:
+            refuse(client_id, f"upload {name!r} refused: another upload is still in progress; wait for it")
             return
         original_start(client_id, message)
 
