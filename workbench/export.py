@@ -216,7 +216,7 @@ def validate(path: str | os.PathLike[str], grasp_mm: float = GRASP_MM, grasp_deg
     if scene is None:
         session, ref, result, retimed = _load_motion(path)
     else:
-        session, _, result, retimed = _load_motion(path, check_scene=False)
+        session, _, result, retimed = _load_motion(path, with_scene=False)
         ref = load_scene(scene)
         if (actual := ref.content_hash()) != session.scene_hash:
             problems.append(f"the session was planned on another scene: {session.scene_path} (sha256 "
@@ -442,14 +442,14 @@ def _tracked_points(robot: BimanualPanda, q: np.ndarray, corners: np.ndarray) ->
 # --------------------------------------------------------------------------------------------------- sources
 
 
-def _load_motion(session_json: Path, check_scene: bool = True) -> tuple[Session, Scene | None, MotionResult, bool]:
-    """The session, its scene (checked against the session's scene hash; None without `check_scene`), the motion to
+def _load_motion(session_json: Path, with_scene: bool = True) -> tuple[Session, Scene | None, MotionResult, bool]:
+    """The session, its scene (checked against the session's scene hash; None without `with_scene`), the motion to
     export, and whether that motion still has to be retimed (no result has a trajectory)."""
     session = load_session(session_json)
     if not session.results:
         raise ExportError(f"{session_json}: the session has no motion to export")
     timed = [r for r in session.results if r.has_trajectory]
-    if not check_scene:
+    if not with_scene:
         return session, None, (timed or session.results)[-1], not timed
     scene = load_scene(_scene_path(session, session_json))
     if scene.content_hash() != session.scene_hash:
