@@ -332,15 +332,18 @@ def _no_partial(sessions: Path) -> None:
     assert not uploads.exists() or not list(uploads.iterdir()), list(uploads.iterdir())
 
 
-@pytest.mark.parametrize("case", ["zip bomb", "member count", "encrypted", "deflate64", "lying size",
-                                  "over the upload cap", "foreign member", "traversal"])
+@pytest.mark.parametrize("case", ["zip bomb", "total unpacked cap", "member count", "encrypted", "deflate64",
+                                  "lying size", "over the upload cap", "foreign member", "traversal"])
 def test_hostile_upload_is_refused_and_leaves_nothing(members, tmp_path, monkeypatch, case):
     sessions = tmp_path / "sessions"
     name = next(n for n in members if n.endswith(".json"))[:-5]
     if case == "zip bomb":
-        data = _zip({**members, f"{name}.html": b"\0" * (300 * 1024 * 1024)})  # ~300 KB unpacking to 300 MB
-        assert len(data) < 1024 * 1024
+        data = _zip({**members, f"{name}.html": b"\0" * (40 * 1024 * 1024)})  # ~40 KB unpacking to 40 MB
+        assert len(data) < 1024 * 1024 and len(data) * app_export.MAX_UNPACK_RATIO + app_export.UNPACK_SLACK < 40e6
         phrase = "unpacks to"
+    elif case == "total unpacked cap":
+        monkeypatch.setattr(app_export, "MAX_UNPACKED_BYTES", 1000)
+        data, phrase = _zip(members), "unpacks to"
     elif case == "member count":
         data = _zip({**members, **{f"{name}.r{i}.trajectory.csv": b"" for i in range(1000)}})
         phrase = "members"
