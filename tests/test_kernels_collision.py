@@ -247,6 +247,12 @@ def test_fast_paths_answer_exactly_like_coal(ws):
     for k in range(0, 3000, 100):  # edges of 20 consecutive states: some valid, some not
         E = Q[k:k + 20] if k % 200 else np.linspace(Q[k], Q[k] + 0.01, 20)
         assert cc.edge_valid(E) == plain.edge_valid(E)
+    beyond = rng.uniform(lim.q_lo - 0.1, lim.q_hi + 0.1, size=(300, 14))
+    beyond[0, 3] = np.nan
+    assert [cc.valid(q) for q in beyond] == [plain.valid(q) for q in beyond]
+    for margin in (0.0, 0.02):  # coal on the undecided pairs only, under other margins
+        fast, exact = CollisionChecker(ws.robot, margin=margin), CollisionChecker(ws.robot, margin=margin, fast=False)
+        np.testing.assert_array_equal(fast.free_batch(Q), [exact.coal_free(q) for q in Q])
     qa, qb = ws.scene.compartments["B"].q, ws.scene.compartments["T"].q
     edge = np.linspace(qa, qb, 64)
     assert cc.edge_valid(edge) == plain.edge_valid(edge) is False

@@ -9,8 +9,9 @@ witness points and normals (world frame) for the smoother.
 Fast path: `collision_free`, `valid`, `valid_batch`, `edge_valid` and `free_batch` first ask the compiled sphere
 checker (`workbench.spheres`, `workbench.kernels.spheres`: spheres and boxes that cover every hull, spheres inside
 them, the same pairs and margins). A state it calls certainly free is free under coal too, one it calls certainly
-colliding collides under coal too (inner primitives closer than the margin); every other state goes to coal, so each
-answer is exactly coal's and only its cost changes. `fast_stats` counts the states asked, how many the fast checker
+colliding collides under coal too (inner primitives closer than the margin); every other state goes to coal, on
+the pairs the sphere checker could not clear (every other pair is certainly clear), so each answer is exactly coal's
+and only its cost changes. `fast_stats` counts the states asked, how many the fast checker
 found colliding and how many needed coal.
 """
 
@@ -111,6 +112,7 @@ class CollisionChecker:
             self._fast_scratch = (np.empty((len(g.parents), 4, 4)), np.empty((len(g.sph_parent), 4)),
                                   np.empty((len(g.box_parent), 3, 4)), np.empty((3, 3)), np.empty(3),
                                   np.empty(len(g.bodies), dtype=np.bool_))
+            self._uncertain = np.empty(len(model.pair_ab), dtype=np.int64)
             self._fast_model = model
         return self._fast_model
 
@@ -124,6 +126,20 @@ class CollisionChecker:
     def coal_free(self, q: np.ndarray) -> bool:
         """coal's answer alone: True when no checked pair is closer than its margin at q (14,)."""
         return not pin.computeCollisions(self.model, self.data, self._broadphase, q, True)
+
+    def _coal_free_undecided(self, q: np.ndarray) -> bool:
+        """coal's answer at q (14,, float64 contiguous) on the pairs the sphere checker could not clear: every other
+        pair is certainly separated by more than its margin, so this equals `coal_free(q)`."""
+        model = self._fast_model
+        n = fast_kernels.uncertain_pairs(q, *self._fast_args, *self._fast_scratch, self._uncertain)
+        if n == 0:
+            return True
+        pin.updateGeometryPlacements(self.model, self.data, self.geom_model, self.geom_data, q)
+        for p in self._uncertain[:n]:
+            for k in model.pair_members[p]:
+                if pin.computeCollision(self.geom_model, self.geom_data, k):
+                    return False
+        return True
 
     def reset_fast_stats(self) -> None:
         self.fast_stats = dict.fromkeys(self.fast_stats, 0)
@@ -184,6 +200,8 @@ class CollisionChecker:
             if c:
                 stats["colliding"] += c < 0
                 return c > 0
+            stats["coal"] += 1
+            return self._coal_free_undecided(np.ascontiguousarray(q, dtype=float))
         stats["coal"] += 1
         return self.coal_free(q)
 
@@ -205,7 +223,7 @@ class CollisionChecker:
         self.fast_stats["colliding"] += int(np.count_nonzero(c < 0))
         self.fast_stats["coal"] += len(rest)
         for i in rest:
-            free[i] = self.coal_free(Q[i])
+            free[i] = self._coal_free_undecided(Q[i]) if self.fast else self.coal_free(Q[i])
         return free
 
     def valid(self, q: np.ndarray) -> bool:
@@ -250,7 +268,7 @@ class CollisionChecker:
                 self.fast_stats["colliding"] += 1
                 return False
             self.fast_stats["coal"] += 1
-            if not self.coal_free(Q[j]):
+            if not self._coal_free_undecided(Q[j]):
                 return False
             i = j + 1
 

@@ -76,12 +76,14 @@ class SphereGeometry:
 class SphereModel:
     """A SphereGeometry with one checker's body pairs and margins: `pair_ab` (P, 2) body indices, `pair_margin` (P,)
     m (coal's margin + MARGIN_TOLERANCE), `slack` (m): a pair certainly collides when its inner primitives are
-    closer than pair_margin - slack = coal's margin - MARGIN_TOLERANCE. `args` is the argument tuple of the
-    certainly-free kernels after Q, `classify_args` that of the classify kernels."""
+    closer than pair_margin - slack = coal's margin - MARGIN_TOLERANCE. `pair_members[p]`: the checker's pair
+    indices (into `checker.pairs`, i.e. coal's collision pairs) that body pair p stands for. `args` is the argument
+    tuple of the certainly-free kernels after Q, `classify_args` that of the classify kernels."""
 
     geometry: SphereGeometry
     pair_ab: np.ndarray
     pair_margin: np.ndarray
+    pair_members: tuple[tuple[int, ...], ...] = ()
     slack: float = 2 * MARGIN_TOLERANCE
 
     @property
@@ -478,5 +480,11 @@ def sphere_model(checker, geometry: SphereGeometry | None = None) -> SphereModel
             key = (key[1], key[0])  # the lone box second: the kernel tests the other body's bound against it
         margins[key] = max(margins.get(key, -np.inf), float(req.security_margin))
     keys = sorted(margins, key=lambda k: (pair_order_key(geo, *k), k))
+    index = {k: p for p, k in enumerate(keys)}
+    members: list[list[int]] = [[] for _ in keys]
+    for k, (ga, gb) in enumerate(checker.pairs):
+        a, b = int(geo.geom_body[ga]), int(geo.geom_body[gb])
+        members[index[(a, b)] if (a, b) in index else index[(b, a)]].append(k)
     return SphereModel(geo, np.array(keys, dtype=np.int64).reshape(-1, 2),
-                       np.array([margins[k] + MARGIN_TOLERANCE for k in keys], dtype=float))
+                       np.array([margins[k] + MARGIN_TOLERANCE for k in keys], dtype=float),
+                       pair_members=tuple(tuple(m) for m in members))

@@ -484,6 +484,34 @@ def first_undecided(Q, start, placements, parents, sph_parent, sph_local, body_i
     return N, 1
 
 
+@nb.njit(cache=True, _nrt=False)
+def uncertain_pairs(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
+                    pair_ab, pair_margin, T, W, WB, C, D, placed, out):
+    """The pairs (indices into pair_ab, written to out (P,) int) that the certainly-free test cannot clear at q (J,)
+    rad; returns their number (0: certainly free). Every other pair is separated by more than its margin, so an exact
+    checker needs to look only at these. Scratch as certainly_free_one."""
+    _fk_into(q, placements, parents, T)
+    B = body_info.shape[0]
+    for b in range(B):
+        _place_sphere(T, sph_parent, sph_local, W, body_info[b, 4])
+        placed[b] = False
+    n = 0
+    for p in range(pair_ab.shape[0]):
+        a = pair_ab[p, 0]
+        b = pair_ab[p, 1]
+        m = pair_margin[p]
+        if _spheres_apart(W, body_info[a, 4], body_info[b, 4], m):
+            continue
+        for c in (a, b):
+            if not placed[c]:
+                _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, c)
+                placed[c] = True
+        if not _pair_apart(a, b, m, body_info, W, WB, box_half, C, D):
+            out[n] = p
+            n += 1
+    return n
+
+
 @nb.njit(cache=True)
 def certainly_free_batch(Q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
                          pair_ab, pair_margin):
