@@ -4,12 +4,16 @@ Inputs are seeded chart points near the compartments' configurations; pairs for 
 (a typical planner edge). Each call is timed on its own with perf_counter_ns; the median over `repeats` calls is
 reported in microseconds.
 
-Collision rows: `collision_free` is the checker's answer (sphere checker first, coal when it cannot tell),
-`collision_free_coal` coal alone (the figure before the sphere checker); `fast_check_one` and
-`fast_check_batch32_per_state` the sphere kernel alone. Rates along planner edges (`edge_rates`): the planning
-spaces' own edge checks (`space.edge_valid`: curve points, limits, collision) on edges from valid states towards
-random samples at the space's range, states validated per second (wall time, one process), with the fast checker
-and with coal alone, and the fraction of those states the fast checker decided without coal.
+Collision rows: `collision_free` is the checker's answer (sphere checker first, coal when it cannot tell) on the
+states of the collision-free ones among the 32-state edges, `collision_free_coal` coal alone on the same states (the
+figure before the sphere checker), `collision_free_mixed` the checker on the chart samples themselves (most of them
+in collision); `fast_check_one` and `fast_check_batch32_per_state` the sphere kernel alone. Each collision_free row
+also records `coal_fraction` (states that needed coal) and `free_fraction`.
+
+Rates along planner edges (`edge_rates`): the planning spaces' own edge checks (`space.edge_valid`: curve points,
+limits, collision) on edges from valid states towards random samples at the space's range, states validated per
+second of this process's CPU time (one core; robust to other load on the machine), with the fast checker and with
+coal alone, and the fraction of those states that still needed coal.
 """
 
 from __future__ import annotations
@@ -141,10 +145,10 @@ def edge_rates(ws: Workspace, edges: int = 300, seed: int = 0) -> dict[str, floa
         for label, checker in (("", ws.collision), ("_coal", CollisionChecker(ws.robot, fast=False))):
             checker.edge_valid(states[0])
             checker.reset_fast_stats()
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             for Q in states:
                 checker.edge_valid(Q)
-            elapsed = time.perf_counter() - t0
+            elapsed = time.process_time() - t0
             out[f"edge_collision_states_per_second_{representation}{label}"] = checker.fast_stats["states"] / elapsed
         for label, checker in (("", ws.collision), ("_coal", CollisionChecker(ws.robot, fast=False))):
             space.checker = checker
@@ -152,9 +156,9 @@ def edge_rates(ws: Workspace, edges: int = 300, seed: int = 0) -> dict[str, floa
                 space.edge_valid(x, z)
             space.reset()
             checker.reset_fast_stats()
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             valid = sum(space.edge_valid(x, z) for x, z in pairs)
-            elapsed = time.perf_counter() - t0
+            elapsed = time.process_time() - t0
             states = checker.fast_stats["states"]
             out[f"edge_states_per_second_{representation}{label}"] = states / elapsed
             if not label:
