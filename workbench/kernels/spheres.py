@@ -29,6 +29,13 @@ and sphere-box distances are exact, two boxes count only when they overlap along
 overlap is their penetration depth). The primitives lie inside the bodies, so an exact checker finds that pair in
 collision. `classify_*` return 1 (certainly free), -1 (certainly colliding) or 0 (ask the exact checker).
 
+Entry points (all take the model arrays above after the configurations; `classify_*` and `first_undecided` also take
+`slack`, the `*_one` kernels and `uncertain_pairs` caller-owned scratch):
+    certainly_free_batch(Q, ...) -> (N,) bool       first_uncertain(Q, start, ...) -> first index not certainly free
+    classify_batch(Q, ..., slack) -> (N,) int8      first_undecided(Q, start, ..., slack) -> (index, class)
+    certainly_free_one / classify_one (one state)   uncertain_pairs(q, ..., out) -> pairs an exact check must see
+    within_box(q, lo, hi), world_spheres(q, ...), boxes_apart(...) (tests, drawing)
+
 Every kernel is pure: it reads arrays and writes only its scratch and output. The forward kinematics is repeated here
 (rather than imported from `kinematics`) because numba's on-disk cache does not notice edits to functions in other
 files that a cached function calls.
