@@ -14,9 +14,11 @@ joint 0) has J_p = 0.
   support row is >= its pair's witness row. A fixed box needs none: its corner rows would share the witness row's
   gradient with a larger value, so the witness row already implies them.
 
-Only pairs closer than `check_distance` get rows: a broad phase with that security margin (coal's dynamic AABB tree
-through pinocchio) flags them, then coal's exact distance query (GJK/EPA to `gjk_tolerance`) gives the witness
-points. This owns its own pinocchio Data and GeometryData, so it never disturbs the workspace's collision checker.
+Only pairs closer than `check_distance` get rows: the conservative sphere checker (a `CollisionChecker` whose every
+pair has that margin) first rules out the configurations where no pair is that close, then a broad phase with that
+security margin (coal's dynamic AABB tree through pinocchio) flags the near pairs, and coal's exact distance query
+(GJK/EPA to `gjk_tolerance`) gives the witness points. This owns its own pinocchio Data and GeometryData, so it never
+disturbs the workspace's collision checker.
 """
 
 from __future__ import annotations
@@ -29,6 +31,18 @@ import pinocchio as pin
 from workbench.collision import CollisionChecker
 
 WITNESS, SUPPORT = 0, 1
+_GATES: dict[tuple[int, float], tuple[object, CollisionChecker]] = {}
+
+
+def clearance_gate(robot, check_distance: float) -> CollisionChecker:
+    """A collision checker of `robot` with margin `check_distance` on every pair (the ClearanceModel's pairs and
+    margins), built once per robot and distance: its sphere checker proves that no pair is within that distance."""
+    key = (id(robot), float(check_distance))
+    held = _GATES.get(key)
+    if held is None or held[0] is not robot:
+        held = (robot, CollisionChecker(robot, margin=float(check_distance)))
+        _GATES[key] = held
+    return held[1]
 
 
 @dataclass(frozen=True)
@@ -75,6 +89,7 @@ class ClearanceModel:
             req.epa_tolerance = gjk_tolerance
         self._broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, self.geom_model,
                                                                                  self.geom_data)
+        self._gate = clearance_gate(collision.robot, self.check_distance) if collision.fast else None
         self._results = list(self.geom_data.collisionResults)
         self._is_collision = [r.isCollision for r in self._results]
         self._flagged: list[int] = []
@@ -98,7 +113,9 @@ class ClearanceModel:
         query are cleared first; every other stored result is already negative."""
         for k in self._flagged:
             self._results[k].clear()
-        if pin.computeCollisions(self.model, self.data, self._broadphase, q, False):
+        if self._gate is not None and self._gate.certainly_free(q)[0]:
+            self._flagged = []
+        elif pin.computeCollisions(self.model, self.data, self._broadphase, q, False):
             self._flagged = [k for k, flag in enumerate(self._is_collision) if flag()]
         else:  # nothing within the check distance: skip the scan over every pair's result
             self._flagged = []
