@@ -198,7 +198,7 @@ def test_conservative_with_a_self_collision_margin(ws):
     assert fr3.scene.self_collision_margin > cc.margin
     model = cc.fast_model
     names = [b.name for b in model.geometry.bodies]
-    same_arm = [names[a].split("_")[0] == names[b].split("_")[0] for a, b in model.pair_ab]
+    same_arm = [names[a].split("_")[0] == names[b].split("_")[0] for a, b in model.pair_ab[:, :2]]
     assert np.allclose(model.pair_margin[same_arm], fr3.scene.self_collision_margin + MARGIN_TOLERANCE)
     rng = np.random.default_rng(23)
     lim = fr3.robot.limits
@@ -273,6 +273,21 @@ def test_first_uncertain_resumes(ws):
     assert found == expected and expected
 
 
+def test_run_skipping_changes_no_decision(ws):
+    """Skipping a run of pairs when a body clears the other group's box decides exactly as testing every pair."""
+    cc = ws.collision
+    model = cc.fast_model
+    assert np.any(model.pair_ab[:, 2] > np.arange(1, len(model.pair_ab) + 1))  # there are runs to skip
+    flat = model.pair_ab.copy()
+    flat[:, 2] = np.arange(1, len(flat) + 1)
+    plain = dataclasses.replace(model, pair_ab=flat)
+    rng = np.random.default_rng(43)
+    lim = ws.robot.limits
+    Q = np.concatenate([rng.uniform(lim.q_lo, lim.q_hi, size=(5000, 14)), _near_states(ws, rng, 5000, 0.1)])
+    np.testing.assert_array_equal(kern.classify_batch(Q, *model.classify_args),
+                                  kern.classify_batch(Q, *plain.classify_args))
+
+
 # ------------------------------------------------------------------------------------------------ primitives
 def test_world_spheres_follow_pinocchio(ws):
     """Sphere centres placed by the kernel's own forward kinematics sit where pinocchio puts their joint frames."""
@@ -343,7 +358,7 @@ def test_model_pairs_are_the_checkers_pairs(ws):
     cc = ws.collision
     model = sphere_model(cc)
     geo = model.geometry
-    body_pairs = {frozenset(p) for p in model.pair_ab.tolist()}
+    body_pairs = {frozenset(p) for p in model.pair_ab[:, :2].tolist()}
     from_coal = {frozenset((int(geo.geom_body[a]), int(geo.geom_body[b]))) for a, b in cc.pairs}
     assert body_pairs == from_coal
     names = [b.name for b in geo.bodies]

@@ -74,7 +74,8 @@ class SphereGeometry:
 
 @dataclass(frozen=True)
 class SphereModel:
-    """A SphereGeometry with one checker's body pairs and margins: `pair_ab` (P, 2) body indices, `pair_margin` (P,)
+    """A SphereGeometry with one checker's body pairs and margins: `pair_ab` (P, 3) body indices and run ends (see
+    `workbench.kernels.spheres`), `pair_margin` (P,)
     m (coal's margin + MARGIN_TOLERANCE), `slack` (m): a pair certainly collides when its inner primitives are
     closer than pair_margin - slack = coal's margin - MARGIN_TOLERANCE. `pair_members[p]`: the checker's pair
     indices (into `checker.pairs`, i.e. coal's collision pairs) that body pair p stands for. `args` is the argument
@@ -256,6 +257,13 @@ def _link_of(name: str) -> str:
     return name.rsplit("_", 1)[0]
 
 
+def _group_of(body: str) -> str:
+    """The group a body belongs to for the kernels' run skipping: its arm, the shelf, or itself."""
+    if body.startswith(("left_", "right_")):
+        return body.split("_", 1)[0]
+    return "shelf" if body.startswith("shelf_") else body
+
+
 def build_sphere_geometry(checker, boxes: bool = True) -> SphereGeometry:
     """The sphere geometry of a CollisionChecker's geometry model (see the module docstring); with `boxes` False the
     links are covered by spheres only (the fingers stay boxes)."""
@@ -335,6 +343,15 @@ def build_sphere_geometry(checker, boxes: bool = True) -> SphereGeometry:
         sph_parent.append(parent)
         sph_local.append((*c, r))
         sphere_body.append(b)
+    groups = {name: i for i, name in enumerate(dict.fromkeys(_group_of(n) for n in body_names))}
+    rows = len(sph_parent)
+    for _ in range(2 * len(groups)):  # placeholders: the kernels keep each group's box in these rows
+        sph_parent.append(-1)
+        sph_local.append((0.0, 0.0, 0.0, 0.0))
+        sphere_body.append(-1)
+    for b, name in enumerate(body_names):
+        g = groups[_group_of(name)]
+        info[b] += [g, rows + 2 * g]
     return SphereGeometry(
         placements=placements, parents=parents, sph_parent=np.array(sph_parent, dtype=np.int64),
         sph_local=np.ascontiguousarray(sph_local, dtype=float), sphere_body=np.array(sphere_body, dtype=np.int64),
@@ -379,7 +396,7 @@ def cover_excess(geo: SphereGeometry, body: int, P: np.ndarray) -> np.ndarray:
 _CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _ARRAYS = ("placements", "parents", "sph_parent", "sph_local", "sphere_body", "body_info", "box_parent", "box_local",
            "box_half", "box_body", "geom_body")
-CACHE_VERSION = "spheres-2"
+CACHE_VERSION = "spheres-3"
 
 
 def _cache_key(checker) -> str:
@@ -479,12 +496,21 @@ def sphere_model(checker, geometry: SphereGeometry | None = None) -> SphereModel
         if _is_solid(geo, key[0]) and not _is_solid(geo, key[1]):
             key = (key[1], key[0])  # the lone box second: the kernel tests the other body's bound against it
         margins[key] = max(margins.get(key, -np.inf), float(req.security_margin))
-    keys = sorted(margins, key=lambda k: (pair_order_key(geo, *k), k))
+    group = geo.body_info[:, 8]
+    keys = sorted(margins, key=lambda k: (pair_order_key(geo, *k), k[0], group[k[1]], k[1]))
+    runs = np.arange(1, len(keys) + 1)  # pair p's run end: pairs p..end-1 share a, b's group and the margin
+    start = 0
+    for p in range(1, len(keys) + 1):
+        if p == len(keys) or keys[p][0] != keys[start][0] or group[keys[p][1]] != group[keys[start][1]] \
+                or margins[keys[p]] != margins[keys[start]] \
+                or pair_order_key(geo, *keys[p]) != pair_order_key(geo, *keys[start]):
+            runs[start] = p
+            start = p
     index = {k: p for p, k in enumerate(keys)}
     members: list[list[int]] = [[] for _ in keys]
     for k, (ga, gb) in enumerate(checker.pairs):
         a, b = int(geo.geom_body[ga]), int(geo.geom_body[gb])
         members[index[(a, b)] if (a, b) in index else index[(b, a)]].append(k)
-    return SphereModel(geo, np.array(keys, dtype=np.int64).reshape(-1, 2),
+    return SphereModel(geo, np.column_stack([np.array(keys, dtype=np.int64).reshape(-1, 2), runs]),
                        np.array([margins[k] + MARGIN_TOLERANCE for k in keys], dtype=float),
                        pair_members=tuple(tuple(m) for m in members))

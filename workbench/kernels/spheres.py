@@ -7,14 +7,19 @@ oriented boxes, and a list of body *pairs*, each with its margin (m). Arrays:
                                          z axis by q[j] rad; its world pose is T[parents[j]] @ placements[j] @ Rz(q[j])
     sph_parent (S,) int                  joint index each sphere moves with, -1 for the world
     sph_local  (S, 4)                    (x, y, z, r): centre in that joint's frame (world frame for -1), radius, m
-    body_info  (B, 8) int                (s_lo, s_hi, k_lo, k_hi, bound, i_lo, i_hi, exact): the body is covered by
-                                         the union of spheres s_lo..s_hi-1 and boxes k_lo..k_hi-1; bound = index of a
-                                         sphere (in sph_*) that contains the whole body; spheres i_lo..i_hi-1 lie
-                                         inside the body, and so do its boxes when exact = 1 (they are its geometry)
+    body_info  (B, 10) int               (s_lo, s_hi, k_lo, k_hi, bound, i_lo, i_hi, exact, group, row): the body is
+                                         covered by the union of spheres s_lo..s_hi-1 and boxes k_lo..k_hi-1;
+                                         bound = index of a sphere (in sph_*) that contains the whole body; spheres
+                                         i_lo..i_hi-1 lie inside the body, and so do its boxes when exact = 1 (they
+                                         are its geometry); group = the body's group (an arm, the shelf, ...), whose
+                                         axis-aligned box is kept per state in rows row, row + 1 of the sphere scratch
+                                         (min, max corner; those two rows of sph_* are placeholders)
     box_parent (K,) int                  joint index each box moves with, -1 for the world
     box_local  (K, 3, 4)                 box pose (rotation | centre) in that joint's frame (world for -1)
     box_half   (K, 3)                    half side lengths along the box's own axes, m
-    pair_ab    (P, 2) int                the two bodies of each checked pair
+    pair_ab    (P, 3) int                the two bodies of each checked pair, and the end of its run: pairs p..end-1
+                                         share body a, b's group and the margin; when a's bounding sphere clears that
+                                         group's box by the margin, the whole run is skipped (end = p + 1: no run)
     pair_margin (P,)                     the pair is "separated" when its distance exceeds this, m
 
 A state is *certainly free* when every pair is separated by more than its margin, judged by lower bounds on the
@@ -282,6 +287,47 @@ def _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, W
         _place_box(T, box_parent, box_local, WB, k)
 
 
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _group_boxes(body_info, box_half, W, WB):
+    """Axis-aligned world boxes of every body group into W rows (row, row + 1) = (min, max corner): over the group's
+    bounding spheres, and over the boxes themselves for bodies that are one box (already placed in WB)."""
+    B = body_info.shape[0]
+    for b in range(B):
+        r = body_info[b, 9]
+        for c in range(3):
+            W[r, c] = np.inf
+            W[r + 1, c] = -np.inf
+    for b in range(B):
+        r = body_info[b, 9]
+        k = _solid_box(body_info, b)
+        for c in range(3):
+            if k >= 0:
+                centre = WB[k, c, 3]
+                reach = (abs(WB[k, c, 0]) * box_half[k, 0] + abs(WB[k, c, 1]) * box_half[k, 1]
+                         + abs(WB[k, c, 2]) * box_half[k, 2])
+            else:
+                centre = W[body_info[b, 4], c]
+                reach = W[body_info[b, 4], 3]
+            W[r, c] = min(W[r, c], centre - reach)
+            W[r + 1, c] = max(W[r + 1, c], centre + reach)
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _run_apart(W, body_info, a, b, margin):
+    """True when body a's bounding sphere is farther than margin from the axis-aligned box of body b's group."""
+    i = body_info[a, 4]
+    r = body_info[b, 9]
+    d2 = 0.0
+    for c in range(3):
+        x = W[i, c]
+        if x < W[r, c]:
+            d2 += (W[r, c] - x) * (W[r, c] - x)
+        elif x > W[r + 1, c]:
+            d2 += (x - W[r + 1, c]) * (x - W[r + 1, c])
+    reach = W[i, 3] + margin
+    return d2 > reach * reach
+
+
 @nb.njit(cache=True, _nrt=False)
 def _state_free(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
                 pair_margin, T, W, WB, C, D, placed):
@@ -295,10 +341,17 @@ def _state_free(q, placements, parents, sph_parent, sph_local, body_info, box_pa
         if _solid_box(body_info, b) >= 0:  # shelf boards, the book: placed now, they take part in the first tests
             _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, b)
             placed[b] = True
-    for p in range(pair_ab.shape[0]):
+    _group_boxes(body_info, box_half, W, WB)
+    P = pair_ab.shape[0]
+    p = 0
+    while p < P:
         a = pair_ab[p, 0]
         b = pair_ab[p, 1]
         m = pair_margin[p]
+        if pair_ab[p, 2] > p + 1 and _run_apart(W, body_info, a, b, m):
+            p = pair_ab[p, 2]
+            continue
+        p += 1
         if _spheres_apart(W, body_info[a, 4], body_info[b, 4], m):
             continue
         kb = _solid_box(body_info, b)
@@ -407,16 +460,23 @@ def _pair_colliding(a, b, limit, body_info, W, WB, box_half, C, D):
 @nb.njit(cache=True, _nrt=False)
 def _state_colliding(body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack, sph_parent, sph_local,
                      T, W, WB, C, D, placed):
-    """Whether the state whose joint poses are in T (and whose bounding spheres are in W) is certainly colliding:
+    """Whether the state whose joint poses are in T (and whose bounding spheres and group boxes are in W) is
+    certainly colliding:
     some pair's inner primitives closer than its margin minus slack. Places inner spheres and boxes as needed
     (placed (B,) bool scratch, reset here)."""
     B = body_info.shape[0]
     for b in range(B):
         placed[b] = False
-    for p in range(pair_ab.shape[0]):
+    P = pair_ab.shape[0]
+    p = 0
+    while p < P:
         a = pair_ab[p, 0]
         b = pair_ab[p, 1]
         limit = pair_margin[p] - slack
+        if pair_ab[p, 2] > p + 1 and _run_apart(W, body_info, a, b, limit):
+            p = pair_ab[p, 2]
+            continue
+        p += 1
         if _spheres_apart(W, body_info[a, 4], body_info[b, 4], limit):
             continue
         for c in (a, b):
@@ -502,11 +562,21 @@ def uncertain_pairs(q, placements, parents, sph_parent, sph_local, body_info, bo
     for b in range(B):
         _place_sphere(T, sph_parent, sph_local, W, body_info[b, 4])
         placed[b] = False
+        if _solid_box(body_info, b) >= 0:
+            _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, b)
+            placed[b] = True
+    _group_boxes(body_info, box_half, W, WB)
     n = 0
-    for p in range(pair_ab.shape[0]):
+    P = pair_ab.shape[0]
+    p = 0
+    while p < P:
         a = pair_ab[p, 0]
         b = pair_ab[p, 1]
         m = pair_margin[p]
+        if pair_ab[p, 2] > p + 1 and _run_apart(W, body_info, a, b, m):
+            p = pair_ab[p, 2]
+            continue
+        p += 1
         if _spheres_apart(W, body_info[a, 4], body_info[b, 4], m):
             continue
         for c in (a, b):
@@ -514,7 +584,7 @@ def uncertain_pairs(q, placements, parents, sph_parent, sph_local, body_info, bo
                 _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, c)
                 placed[c] = True
         if not _pair_apart(a, b, m, body_info, W, WB, box_half, C, D):
-            out[n] = p
+            out[n] = p - 1
             n += 1
     return n
 
