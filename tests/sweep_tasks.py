@@ -1,10 +1,17 @@
 """Tiny picklable tasks for the sweep tests (spawned workers import this module by name)."""
 
+import os
 import time
+from pathlib import Path
+
+GATE_FIRST = 6  # tasks from this one on wait for the gate file $SWEEP_GATE (when set) before they finish
 
 
 def slow_square(x: int) -> dict:
     time.sleep(0.3)
+    gate = os.environ.get("SWEEP_GATE")
+    while gate and x >= GATE_FIRST and not Path(gate).exists():
+        time.sleep(0.05)
     return {"x": x, "y": x * x}
 
 

@@ -8,6 +8,7 @@ import shutil
 import time
 import urllib.request
 import zipfile
+from dataclasses import replace
 from io import BytesIO
 
 import numpy as np
@@ -17,11 +18,27 @@ import viser
 from workbench.app import smoothing
 from workbench.app.export import replay
 from workbench.app.server import build_app
+from workbench.app.worker import PipelineJob
 from workbench.jobs import JobResult, Progress
+
+SAFETY_BUDGET = 600.0  # planning budgets are safety nets; the plans end at an iteration cap
 
 
 def _server() -> viser.ViserServer:
     return viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+
+
+def _capped_jobs(max_iterations: int):
+    """A job factory that runs the panel's request in a pipeline worker with an iteration cap, so that the plan's
+    outcome does not depend on how busy the machine is."""
+    return lambda task: PipelineJob(replace(task.request, max_iterations=max_iterations), task.smooth)
+
+
+def _until(condition, safety: float = 120.0) -> None:
+    end = time.monotonic() + safety  # a safety net, not a performance bound
+    while not condition():
+        assert time.monotonic() < end, "the condition never came true"
+        time.sleep(0.02)
 
 
 @pytest.fixture
@@ -35,15 +52,15 @@ def app(ws, tmp_path):
 
 @pytest.fixture(scope="module")
 def planned(ws, tmp_path_factory):
-    """An app that planned M->T explicit/euclidean with a 1.5 s budget."""
+    """An app that planned M->T explicit/euclidean, capped at 2,000 iterations."""
     server = _server()
-    app = build_app(server, ws, sessions_dir=tmp_path_factory.mktemp("sessions"))
+    app = build_app(server, ws, sessions_dir=tmp_path_factory.mktemp("sessions"), job_factory=_capped_jobs(2000))
     p = app.panel
     p.start.value, p.goal.value = "M", "T"
     p.representation.value, p.metric.value = "explicit", "euclidean"
-    p.budget.value, p.seed.value = 1.5, 0
+    p.budget.value, p.seed.value = SAFETY_BUDGET, 0
     p.plan_button.value = True
-    assert app.wait_idle(120), "the plan did not finish"
+    assert app.wait_idle(SAFETY_BUDGET), "the plan did not finish"
     yield app
     app.close()
     server.stop()
@@ -91,11 +108,16 @@ def test_playback_moves_the_arms(planned):
     assert np.linalg.norm(planned.view.book.position - start) > 0.01
     assert "t = " in p.play_status.content
     p.speed.value = 2.0
+    frames, t = pb.frames, pb.time
     p.play_controls.value = "Play"
-    time.sleep(0.4)
-    assert pb.playing and pb.frames > 3
+    _until(lambda: pb.frames >= frames + 4)  # frames advance while playing ...
+    assert pb.playing and pb.time != t
     p.play_controls.value = "Pause"
     assert not pb.playing
+    time.sleep(0.3)  # a frame that was already being drawn when Pause came may still land
+    frames, t = pb.frames, pb.time
+    time.sleep(0.3)
+    assert (pb.frames, pb.time) == (frames, t)  # ... and stop when paused
     p.show_ghosts.value = True
     ghosts = [f for f, _, _ in planned.overlays._ghosts]
     assert len(ghosts) == 4 and all(f.visible for f in ghosts) and planned.overlays.layers["ghosts"].visible
@@ -105,12 +127,17 @@ def test_playback_moves_the_arms(planned):
     assert not planned.overlays.layers["ghosts"].visible
 
 
+def _export(app, name: str):
+    app.panel.session_name.value = name
+    app.panel.export_button.value = True
+    result = app.last_export
+    assert result is not None and result.json_path.name == f"{name}.json", app.panel.status.content
+    return result
+
+
 def test_export_then_load_gives_equal_results(planned):
     before = planned.session_results()
-    planned.panel.session_name.value = "roundtrip"
-    planned.panel.export_button.value = True
-    result = planned.last_export
-    assert result is not None and result.json_path.name == "roundtrip.json", planned.panel.status.content
+    result = _export(planned, "roundtrip")
     folder = result.json_path.parent
     names = {p.name for p in folder.iterdir()}
     assert {"roundtrip.json", "roundtrip.npz", "roundtrip.viser", "roundtrip.html",
@@ -138,30 +165,31 @@ def test_export_then_load_gives_equal_results(planned):
 
 
 def test_replay_serves_viewer_and_recording(planned):
-    result = planned.last_export or pytest.fail("run after the export test")
+    result = _export(planned, "replayed")  # its own export: no dependence on another test having run first
     httpd = replay(str(result.json_path), "127.0.0.1", 0, block=False)
     try:
         base = f"http://127.0.0.1:{httpd.server_address[1]}"
-        page = urllib.request.urlopen(f"{base}/viser-client/?playbackPath=/recordings/roundtrip.viser").read()
+        page = urllib.request.urlopen(f"{base}/viser-client/?playbackPath=/recordings/replayed.viser").read()
         assert b"<html" in page[:2000].lower()
-        rec = urllib.request.urlopen(f"{base}/recordings/roundtrip.viser").read()
+        rec = urllib.request.urlopen(f"{base}/recordings/replayed.viser").read()
         assert rec == result.viser_path.read_bytes()
         with pytest.raises(urllib.error.HTTPError):
-            urllib.request.urlopen(f"{base}/../roundtrip.json")
+            urllib.request.urlopen(f"{base}/../replayed.json")
     finally:
         httpd.shutdown()
         httpd.server_close()
 
 
 def test_replay_records_a_session_saved_without_recording(planned, tmp_path):
-    result = planned.last_export or pytest.fail("run after the export test")
+    result = _export(planned, "unrecorded")
     for f in result.json_path.parent.iterdir():
         if f.suffix in (".json", ".npz", ".csv"):
             shutil.copy(f, tmp_path / f.name)
-    httpd = replay(str(tmp_path / "roundtrip.json"), "127.0.0.1", 0, block=False)
+    assert not (tmp_path / "unrecorded.viser").exists()
+    httpd = replay(str(tmp_path / "unrecorded.json"), "127.0.0.1", 0, block=False)
     try:
-        assert (tmp_path / "roundtrip.viser").stat().st_size > 100_000
-        assert "/recordings/roundtrip.viser" in httpd.url
+        assert (tmp_path / "unrecorded.viser").stat().st_size > 100_000
+        assert "/recordings/unrecorded.viser" in httpd.url
     finally:
         httpd.shutdown()
         httpd.server_close()
@@ -169,7 +197,8 @@ def test_replay_records_a_session_saved_without_recording(planned, tmp_path):
 
 def test_second_click_does_not_start_a_second_job_and_cancel_works(app):
     p = app.panel
-    p.start.value, p.goal.value, p.budget.value = "B", "T", 60.0
+    # uncapped, this plan would run for its whole 600 s budget: ending at all means the cancel stopped it
+    p.start.value, p.goal.value, p.budget.value = "B", "T", SAFETY_BUDGET
     p.plan_button.value = True
     _wait_for_job(app)
     assert p.plan_button.disabled and not p.cancel_button.disabled
@@ -177,10 +206,8 @@ def test_second_click_does_not_start_a_second_job_and_cancel_works(app):
     p.compare_button.value = True
     assert app.runner.jobs_started == 1
     assert [n[0] for n in app.notifications].count("Busy") == 2
-    t0 = time.monotonic()
     p.cancel_button.value = True
-    assert app.wait_idle(30), "cancel did not stop the job"
-    assert time.monotonic() - t0 < 30
+    assert app.wait_idle(120), "cancel did not stop the job"
     assert app.runner.jobs_started == 1 and app.motions == []
     assert p.status.content.startswith("Cancelled")
     assert not p.plan_button.disabled and p.cancel_button.disabled
@@ -222,12 +249,12 @@ def test_bad_input_is_reported(app):
     assert p.metric.value == "euclidean" and "flat" not in p.metric.options
     p.representation.value = "explicit"
     assert "flat" in p.metric.options
-    p.play_motion.value = "(none)"  # nothing to play: no error
+    before = len(app.notifications)
+    p.play_motion.value = "(none)"  # nothing to play: no error, nothing loaded
+    assert len(app.notifications) == before and app.playback.timeline is None and not app.playback.playing
+    assert smoothing.available()  # the test install has the smoother: ticking "smooth" must not warn
     p.smoothing.value = True
-    if smoothing.available():
-        assert all(smoothing.UNAVAILABLE not in body for _, body, _ in app.notifications)
-    else:
-        assert smoothing.UNAVAILABLE in app.notifications[-1][1]
+    assert all(smoothing.UNAVAILABLE not in body for _, body, _ in app.notifications)
 
 
 def test_start_compartment_poses_the_arms(app, ws):

@@ -1,29 +1,40 @@
 import json
 
-from workbench.cli import main
+from workbench.bench import paper
+
+# Iteration caps make the sweep's outcome independent of the machine's speed; the budget is a safety net only.
+# Trial 0 of M->T and T->M: every variant's first solution comes within 2,319 iterations (implicit kinetic, M->T).
+MAX_ITERATIONS, SAFETY_BUDGET = 2500, 600.0
 
 
-def test_quick_paper_sweep_writes_all_tables_and_plots(tmp_path, capsys):
+def test_capped_paper_sweep_writes_all_tables_and_plots(tmp_path):
     out = tmp_path / "paper"
-    assert main(["bench", "paper", "--quick", "--workers", "2", "--out", str(out)]) == 0
+    out.mkdir()
+    todo = paper.trials_for(1, SAFETY_BUDGET, problems=("M->T", "T->M"), max_iterations=MAX_ITERATIONS)
+    records = paper.run(todo, out, workers=2)
+    assert len(records) == 2
+    for r in records:  # every variant solves these problems within the cap
+        assert all(p["success"] for p in r["planners"].values()), {k: p["message"] for k, p in r["planners"].items()}
+    text = paper.report(out, records)
     tables = (out / "tables.md").read_text()
+    assert text.strip() and "Table IV" in text
     for title in ("Table I.", "Table II.", "Table III.", "Table IV."):
         assert title in tables
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["trials"] == 4
+    assert summary["trials"] == 2
     row = summary["table_ii"]["planner:explicit-euclidean"]["M->T"]
     assert row["euclidean"] is not None and row["euclidean"] > 0
     assert summary["table_iii"]["euclidean"]["kinetic"] is not None
     assert summary["table_iv"]["kinetic"]["T->M"]["duration_s"] > 0
     prop = summary["table_ii_property"]
     assert set(prop) == {"planner:implicit", "planner:explicit", "smoothed:explicit", "smoothed:implicit"}
-    assert prop["planner:explicit"]["B->T"] is None  # a problem the quick run skips is undecided
+    assert prop["planner:explicit"]["B->T"] is None  # a problem the run skips is undecided
+    assert prop["planner:explicit"]["M->T"] is not None
     assert "Table II property" in tables
     for name in ("anytime.png", "anytime.svg", "lengths.png", "lengths.svg"):
         assert (out / name).stat().st_size > 1000
     lines = (out / "results.jsonl").read_text().splitlines()
-    assert len(lines) == 4
+    assert len(lines) == 2
     # a rerun skips every finished trial
-    assert main(["bench", "paper", "--quick", "--workers", "2", "--out", str(out)]) == 0
+    assert paper.run(todo, out, workers=2) == records
     assert (out / "results.jsonl").read_text().splitlines() == lines
-    assert "Table IV" in capsys.readouterr().out

@@ -5,7 +5,11 @@ chromium with apt)."""
 from __future__ import annotations
 
 import io
+import os
 import re
+import subprocess
+import sys
+import time
 import zipfile
 from pathlib import Path
 
@@ -14,6 +18,38 @@ import pytest
 
 from workbench.app import headless
 from workbench.app.export import replay
+from workbench.app.motions import METRIC_COLORS
+
+MAX_ITERATIONS = 3000  # B->T explicit/kinetic, seed 1: solved (first solution after about 1 s of 8 s planning)
+SAFETY_BUDGET = 600  # the panel's budget: a safety net, the plan ends at MAX_ITERATIONS
+# `python -m workbench.app.server` with every plan request capped at MAX_ITERATIONS (the panel has no such field),
+# so that the plan's outcome does not depend on how busy the machine is
+CAPPED_SERVER = f"""
+import functools, sys
+import workbench.app.controller as controller
+controller.PlanRequest = functools.partial(controller.PlanRequest, max_iterations={MAX_ITERATIONS})
+from workbench.app.server import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _start_capped_server(port: int, sessions: Path) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(headless.REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", WORKBENCH_TEST_LIGHTING="1")
+    log = open(sessions / "server.log", "w+b")  # noqa: SIM115 - lives as long as the server
+    proc = subprocess.Popen([sys.executable, "-c", CAPPED_SERVER, "--port", str(port), "--sessions", str(sessions)],
+                            cwd=headless.REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
+    proc.log = log
+    end = time.monotonic() + 300  # a safety net for a hung start-up
+    while time.monotonic() < end and proc.poll() is None:
+        log.seek(0)
+        if b"workbench ready" in log.read():
+            return proc
+        time.sleep(0.2)
+    log.seek(0)
+    text = log.read().decode(errors="replace")
+    headless.stop_server(proc)
+    raise RuntimeError(f"the workbench did not start (exit code {proc.returncode}):\n{text}")
 
 
 def test_plan_in_the_browser(tmp_path):
@@ -29,7 +65,7 @@ def test_plan_in_the_browser(tmp_path):
     port = headless.free_port()
     sessions = tmp_path / "sessions"
     sessions.mkdir()
-    server = headless.start_server(port, sessions)
+    server = _start_capped_server(port, sessions)
     try:
         with sync_playwright() as p:
             browser = headless.launch(p)
@@ -39,21 +75,21 @@ def test_plan_in_the_browser(tmp_path):
                 headless.choose(page, "Goal", "T")
                 headless.choose(page, "Representation", "explicit")
                 headless.choose(page, "Metric", "kinetic")
-                headless.set_number(page, "Budget (s)", 8)
+                headless.set_number(page, "Budget (s)", SAFETY_BUDGET)
                 headless.set_number(page, "Seed", 1)
                 page.wait_for_timeout(300)
+                before = _canvas_pixels(page, Image)
                 page.get_by_role("button", name="Plan", exact=True).click()
                 finished = page.get_by_text(re.compile(r"^(Done B→T explicit/kinetic|Error:)"))
-                finished.wait_for(timeout=240_000)
+                finished.wait_for(timeout=SAFETY_BUDGET * 1000)
                 assert finished.inner_text().startswith("Done"), f"planning failed: {finished.inner_text()}"
                 row = page.locator("table tbody tr").first
                 row.get_by_text("B→T exp").wait_for(timeout=10_000)
                 text = row.inner_text()
                 assert "kinetic" in text and "B→T exp" in text
-                page.wait_for_timeout(1000)
+                canvas = _wait_for_path(page, Image, DRAWN)  # the kinetic (green) path is drawn
                 shot = tmp_path / "workbench.png"
                 page.screenshot(path=str(shot))
-                canvas = _canvas_pixels(page, Image)
 
                 # export: the session is saved under sessions/ and offered as a download
                 page.get_by_role("tab", name="Session").click()
@@ -78,8 +114,7 @@ def test_plan_in_the_browser(tmp_path):
                     viewer = browser.new_page(viewport={"width": 960, "height": 640})
                     viewer.goto(httpd.url)
                     viewer.locator("canvas").first.wait_for(timeout=60_000)
-                    viewer.wait_for_timeout(4000)
-                    replayed = _canvas_pixels(viewer, Image)
+                    replayed = _wait_for_path(viewer, Image, DRAWN_REPLAY)
                 finally:
                     httpd.shutdown()
                     httpd.server_close()
@@ -88,15 +123,49 @@ def test_plan_in_the_browser(tmp_path):
     finally:
         headless.stop_server(server)
     assert shot.stat().st_size > 10_000
-    for what, pixels in (("workbench", canvas), ("replay", replayed)):
-        assert pixels.std() > 10.0, f"the {what} canvas looks blank (pixel std {pixels.std():.1f})"
-        assert len(np.unique(pixels.round())) > 50, f"the {what} canvas has almost no distinct grey levels"
+    r, g, b = METRIC_COLORS["kinetic"]
+    assert g - max(r, b) > 60  # the path is green: what _path_pixels counts
+    assert _path_pixels(before) == 0, "green is on the scene before any plan: the path check below cannot work"
+    for what, pixels, drawn in (("workbench", canvas, DRAWN), ("replay", replayed, DRAWN_REPLAY)):
+        grey = pixels.mean(axis=2)
+        assert grey.std() > 10.0, f"the {what} canvas looks blank (pixel std {grey.std():.1f})"
+        assert len(np.unique(grey.round())) > 50, f"the {what} canvas has almost no distinct grey levels"
+        assert _path_pixels(pixels) >= drawn, f"no kinetic-energy path drawn on the {what} canvas"
+
+
+# The kinetic-energy motion's line and velocity ellipsoids are green (METRIC_COLORS["kinetic"]); nothing else in the
+# 3D scene is (white arms, grey grid, brown shelf, red book), except the axes gizmo in the bottom-left corner and
+# the panel's icons, both cut away. Measured on B->T explicit/kinetic seed 1: 0 such pixels before Plan, 995 after,
+# 157 in the replay viewer (where the moving arms hide part of the path).
+DRAWN, DRAWN_REPLAY = 400, 60
+
+
+def _path_pixels(rgb: np.ndarray) -> int:
+    """Green-dominant pixels (G above both R and B by 20) of a screenshot, outside the workbench panel (the right
+    420 px of a 1280 px page) and the axes gizmo (bottom-left 100 px square)."""
+    h, w, _ = rgb.shape
+    green = rgb[..., 1] - np.maximum(rgb[..., 0], rgb[..., 2]) > 20.0
+    green[h - 100:, :100] = False
+    if w >= 1280:
+        green[:, w - 420:] = False
+    return int(green.sum())
+
+
+def _wait_for_path(page, Image, drawn: int, safety: float = 120.0) -> np.ndarray:
+    """The canvas once the path covers `drawn` pixels (or the last try after `safety` s, a safety net: the test's
+    assertions then say what is missing); a replay's recording plays, so a later frame may show more of it."""
+    end = time.monotonic() + safety
+    while True:
+        rgb = _canvas_pixels(page, Image)
+        if _path_pixels(rgb) >= drawn or time.monotonic() > end:
+            return rgb
+        page.wait_for_timeout(500)
 
 
 def _canvas_pixels(page, Image) -> np.ndarray:
-    """Grey levels of the 3D canvas, cut from a page screenshot (an element screenshot waits for the canvas to stop
+    """RGB (H, W, 3) of the 3D canvas, cut from a page screenshot (an element screenshot waits for the canvas to stop
     changing, which a playing recording never does)."""
     box = page.locator("canvas").first.bounding_box()
     clip = box if box and box["width"] > 10 and box["height"] > 10 else None
     png = page.screenshot(clip=clip, timeout=120_000)
-    return np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=float)
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=float)

@@ -64,10 +64,10 @@ def test_outside_the_chart_is_an_error(ws):
     with pytest.raises(ChartError, match="outside its joint limits"):
         ex.phi(bad)
     far = u.copy()
-    far[1] = -1.7  # the grasp pose moves out of the follower's reach or branch
-    if ex.try_phi(far) is None:
-        with pytest.raises(ChartError):
-            ex.phi(far)
+    far[1] = -1.7  # within the leader's limits, but the grasp pose moves out of the follower's reach
+    assert ex.try_phi(far) is None
+    with pytest.raises(ChartError, match="right arm has no IK solution"):
+        ex.phi(far)
 
 
 def test_ik_results_are_checked_by_forward_kinematics(ws, chart_points):

@@ -86,16 +86,19 @@ def test_implicit_midpoint_distance_is_third_order(ws, chart_points, metric, rng
 @pytest.mark.parametrize("metric", METRICS)
 def test_representations_agree_on_distance_and_ellipsoid(ws, chart_points, metric, rng):
     ex_geo, im_geo = ws.geometry("explicit", metric), ws.geometry("implicit", metric)
-    for u in chart_points[:5]:
+    compared = 0
+    for u in chart_points[:8]:
         _, v = _explicit_pair(ws, rng, u, 0.01)
         if not ws.explicit.is_valid(v):
             continue
+        compared += 1
         de = ex_geo.distance(u, v)
         di = im_geo.distance(ws.explicit.phi(u), ws.explicit.phi(v))
         assert di == pytest.approx(de, rel=1e-3)  # both approximate the same induced distance to O(h^3)
         Ee, Ei = ex_geo.book_velocity_ellipsoid(u), im_geo.book_velocity_ellipsoid(ws.explicit.phi(u))
         np.testing.assert_allclose(Ee, Ei, rtol=1e-7, atol=1e-12)
         assert np.all(np.linalg.eigvalsh(Ee) > 0)
+    assert compared >= 5  # most 1 cm steps from a chart point stay on the chart
 
 
 def test_flat_metric_needs_explicit(ws):
@@ -117,6 +120,7 @@ def test_length_energy_and_reparameterization(ws, chart_points):
         if ws.explicit.is_valid(path[-1] + step):
             path.append(path[-1] + step)
     path = np.array(path)
+    assert len(path) == 7  # every step stayed on the chart: a real six-step path
     c = geo.step_lengths(path)
     assert geo.length(path) == pytest.approx(c.sum())
     assert geo.energy(path) == pytest.approx(0.5 * len(c) * np.sum(c**2))

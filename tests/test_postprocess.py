@@ -15,7 +15,7 @@ def raw_paths(ws):
     """Raw planner paths (no post-processing) of M -> T in both representations."""
     out = {}
     for rep in ("explicit", "implicit"):
-        o = plan(PlanRequest("M", "T", rep, "euclidean", budget=2.0, seed=5, postprocess=False,
+        o = plan(PlanRequest("M", "T", rep, "euclidean", budget=600, seed=5, postprocess=False,
                              max_iterations=3000), ws)
         assert o.success
         out[rep] = o.path
@@ -46,10 +46,19 @@ def test_path_objective_gradient_matches_finite_differences(ws, raw_paths, rep, 
         assert fd == pytest.approx(float(np.sum(g * d)), rel=1e-5, abs=1e-8)
 
 
-def test_path_objective_is_normalized_energy_at_the_anchor(ws, raw_paths):
-    _, obj = _objective(ws, raw_paths, "explicit", "flat")
-    f, _ = obj.value_and_gradient(np.zeros(obj.shape))
-    assert f >= 1.0 - 1e-12  # energy 1 at the anchor, penalties >= 0
+@pytest.mark.parametrize("rep, metric", [("explicit", "flat"), ("explicit", "kinetic"), ("implicit", "euclidean")])
+def test_path_objective_is_normalized_energy_at_the_anchor(ws, raw_paths, monkeypatch, rep, metric):
+    _, obj = _objective(ws, raw_paths, rep, metric)
+    z = np.zeros(obj.shape)
+    f_all, _ = obj.value_and_gradient(z)
+    monkeypatch.setattr(obj, "_clearance_penalty", lambda q: (0.0, np.zeros(14)))
+    f, _ = obj.value_and_gradient(z)
+    Q = np.array([obj.space.configuration(x) for x in obj.anchor[1:-1]])
+    buffer = path_objective.JOINT_BUFFER  # the module's rule: PENALTY * (deficit / JOINT_BUFFER)^2 per joint
+    deficit = np.maximum(obj.lo + buffer - Q, 0.0) + np.maximum(Q - obj.hi + buffer, 0.0)
+    joints = path_objective.PENALTY * float(np.sum((deficit / buffer) ** 2))
+    assert f == pytest.approx(1.0 + joints, abs=1e-12)  # the energy is normalized to exactly 1 at the anchor
+    assert f_all >= f  # clearance penalties are >= 0
 
 
 def test_whitening_is_linear_with_the_adjoint_gradient():
@@ -100,7 +109,7 @@ def test_route_selection_keeps_the_candidate_that_smooths_shortest(ws, raw_paths
 
     space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
     candidates = [raw_paths["explicit"], postprocess.densify(space, raw_paths["explicit"], 0.05)]  # same route
-    other = plan(PlanRequest("M", "T", "explicit", "euclidean", budget=2.0, seed=11, postprocess=False,
+    other = plan(PlanRequest("M", "T", "explicit", "euclidean", budget=600, seed=11, postprocess=False,
                              max_iterations=3000), ws)
     candidates.append(other.path)
     rounds: list[tuple[np.ndarray, float]] = []

@@ -74,8 +74,8 @@ def test_default_scene_is_complete_and_real(ws):
     for c in "BMT":
         q = scene.compartments[c].q
         assert q is not None and q.shape == (14,)
-        assert opening_clearance(ws, q) <= 0.08
-    assert sum(chord_collides(ws, a, b) for a, b in PROBLEMS) >= 4
+        assert opening_clearance(ws, q) == pytest.approx(0.046, abs=5e-4)  # README: 4.6 cm to spare
+    assert [a + b for a, b in PROBLEMS if not chord_collides(ws, a, b)] == []  # README: every chord collides, 6 of 6
 
 
 def test_write_resolved_round_trip(tmp_path):

@@ -53,6 +53,12 @@ def _seed_spline(seed: np.ndarray, n: int) -> np.ndarray:
     return np.stack([np.interp(t, s, seed[:, k]) for k in range(seed.shape[1])], axis=1)
 
 
+def _coarse_spline(seed: np.ndarray, n: int, samples: int = 200) -> np.ndarray:
+    """The B-spline of the seed's n initial control points, sampled densely: what a smoother without its validity
+    check would start from."""
+    return basis_matrix(np.linspace(0.0, 1.0, samples), n) @ _seed_spline(seed, n)
+
+
 # ------------------------------------------------------------------------------------------------ Jacobians
 def _moved(model, q0: np.ndarray, q1: np.ndarray, joints: np.ndarray, points: np.ndarray) -> np.ndarray:
     """World points fixed to `joints` at q0, carried to configuration q1."""
@@ -171,12 +177,11 @@ def test_dense_rounds_repair_sparse_sampling(ws, seeds):
 def test_never_returns_an_invalid_path(ws, seeds):
     """Six control points cannot follow the B->T seed and no QP is allowed: the seed comes back untouched."""
     U = _seed(seeds, "BT")
+    assert not verify_path(ws, "explicit", _coarse_spline(U, 6)).valid  # what it would return without the check
     result = smooth_explicit(ws, U, "euclidean", SCPSettings(n_ctrl=6, max_qps=0))
-    if result.status == "seed":
-        np.testing.assert_array_equal(result.path, U)
-        assert result.control_points is None
-    else:  # the coarse spline happened to be valid
-        assert verify_path(ws, "explicit", result.path).valid
+    assert result.status == "seed", result.message
+    np.testing.assert_array_equal(result.path, U)
+    assert result.control_points is None
 
 
 # ------------------------------------------------------------------------------------------------ implicit

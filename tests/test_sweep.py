@@ -7,6 +7,8 @@ import textwrap
 import time
 from pathlib import Path
 
+from sweep_tasks import GATE_FIRST  # tests/ is on sys.path (pytest's rootdir-relative import of test modules)
+
 from workbench.bench import paper
 from workbench.bench.sweep import append_record, read_done, run_sweep
 
@@ -36,17 +38,21 @@ def test_killed_sweep_resumes_without_redoing_finished_trials(tmp_path):
     """)
     runner = tmp_path / "run.py"
     runner.write_text(script)
-    env = {**os.environ, "PYTHONPATH": str(HERE) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    gate = tmp_path / "gate"  # tasks GATE_FIRST.. cannot finish before it exists: the first run is killed mid-sweep
+    env = {**os.environ, "PYTHONPATH": str(HERE) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+           "SWEEP_GATE": str(gate)}
     proc = subprocess.Popen([sys.executable, str(runner)], env=env, start_new_session=True)
-    deadline = time.monotonic() + 120
-    while len(read_done(results)) < 3 and time.monotonic() < deadline:
+    deadline = time.monotonic() + 300  # a safety net against a hung sweep
+    while len(read_done(results)) < 3:
+        assert time.monotonic() < deadline and proc.poll() is None, "the sweep never finished three tasks"
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     first = read_done(results)
-    assert 3 <= len(first) < 12
+    assert 3 <= len(first) <= GATE_FIRST and set(first) <= {f"task-{i}" for i in range(GATE_FIRST)}
     lines_before = results.read_text().count("\n")
-    subprocess.run([sys.executable, str(runner)], env=env, check=True, timeout=300)
+    gate.touch()
+    subprocess.run([sys.executable, str(runner)], env=env, check=True, timeout=600)
     done = read_done(results)
     assert set(done) == {f"task-{i}" for i in range(12)}
     keys = [json.loads(line)["key"] for line in results.read_text().splitlines() if line.strip().endswith("}")]
@@ -57,7 +63,7 @@ def test_killed_sweep_resumes_without_redoing_finished_trials(tmp_path):
 def test_ray_executor_matches_local(tmp_path):
     import ray
 
-    trials = [paper.PaperTrial(p, 0, budget=120.0, max_iterations=1500, planners=("explicit-euclidean",),
+    trials = [paper.PaperTrial(p, 0, budget=600.0, max_iterations=1500, planners=("explicit-euclidean",),
                                smooth=False) for p in ("M->T", "T->M")]
     local = paper.run(trials, tmp_path / "local", workers=2)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
