@@ -183,3 +183,69 @@ def test_unreadable_inputs_are_clear_errors(saved, tmp_path, capsys):
     (tmp_path / "metadata.json").write_text('{"kind": "something else"}')
     with pytest.raises(ExportError, match="not a workbench export"):
         export.validate(tmp_path)
+
+
+def _window(n: int, centre: int, half: int) -> np.ndarray:
+    """A smooth bump (n,): sin^4 over [centre - half, centre + half], zero elsewhere (and zero at rest ends)."""
+    k = np.arange(n)
+    s = np.clip((k - (centre - half)) / (2 * half), 0.0, 1.0)
+    return np.sin(np.pi * s) ** 4
+
+
+def test_a_motion_through_the_shelf_is_rejected(ws, tampered):
+    """One joint swings out and back, smoothly, mid-motion, just far enough for contact: a collision, reported as
+    one (the joint found by the reference checker at the bump's peak: the smallest swing of any joint into contact)."""
+    before = export.validate(tampered)
+    assert before.ok and before.clearance > 0.0
+    q = np.hstack([arm_q(tampered, "left"), arm_q(tampered, "right")])
+    k = min(max(round(before.clearance_at * 1000), 300), len(q) - 300)  # near where the motion passes closest
+    swings = [(a, j) for j in range(14) for a in (*np.arange(0.02, 0.8, 0.02), *-np.arange(0.02, 0.8, 0.02))]
+    swings.sort(key=lambda s: abs(s[0]))
+    amplitude, joint = next((a, j) for a, j in swings if ws.collision.min_distance(q[k] + a * np.eye(14)[j]) < 0.0)
+    q[:, joint] += amplitude * _window(len(q), k, 250)
+    rewrite_arm(tampered, "left", q=q[:, :7])
+    rewrite_arm(tampered, "right", q=q[:, 7:])
+    report = export.validate(tampered)
+    assert not report.ok and report.clearance < 0.0
+    assert any(v.startswith("collision: signed clearance") and "(contact)" in v for v in report.violations), \
+        report.violations
+
+
+def test_a_jerk_beyond_the_limit_is_rejected(ws, tampered):
+    """An acceleration pulse train on the left arm's joint 7: +A, -A, -A, +A for 10 ms each (A = 10 rad/s^2), so the
+    joint leaves its path and comes back to it at rest. Where the pulse switches from +A to -A within one 1 ms cycle
+    the jerk is 2A / 1 ms = 2 x 10^4 rad/s^3, beyond the joint's 10^4, while its velocity (at most 0.1 rad/s extra)
+    and acceleration (10 rad/s^2 extra) stay inside their limits."""
+    q = arm_q(tampered, "left")
+    lim = ws.robot.limits
+    A, tau, start = 10.0, 10, len(q) // 2
+    acc = np.zeros(len(q))
+    acc[start:start + tau] = A
+    acc[start + tau:start + 3 * tau] = -A
+    acc[start + 3 * tau:start + 4 * tau] = A
+    dt = 1e-3
+    v = np.cumsum(acc) * dt
+    offset = np.concatenate([[0.0], np.cumsum(v[:-1]) * dt])  # exact double integral of the pulse train
+    assert abs(offset[-1]) < 1e-9 and np.max(np.abs(v)) <= A * tau * dt + 1e-12  # back on the path, slowly
+    q[:, 6] += offset
+    rewrite_arm(tampered, "left", q=q)
+    report = export.validate(tampered)
+    timing = report.arms["left"].timing
+    assert timing.jerk_ratio > 1.0 and timing.jerk_at[0] == 6
+    assert any(v.startswith("left arm joint 7: jerk reaches") for v in report.violations), report.violations
+    assert not any("velocity reaches" in v or "acceleration reaches" in v for v in report.violations)
+    assert 2 * A / dt > lim.dddq_max[6]
+
+
+def test_a_motion_that_does_not_end_at_rest_is_rejected(tampered):
+    """The right arm's joint 4 creeps on at 2e-3 rad/s over the last 50 samples: it does not end at rest (the
+    ramp's kink is far inside the acceleration and jerk limits)."""
+    q = arm_q(tampered, "right")
+    ramp = np.zeros(len(q))
+    ramp[-50:] = 2e-6 * np.arange(1, 51)  # rad per 1 ms sample
+    q[:, 3] += ramp
+    rewrite_arm(tampered, "right", q=q)
+    report = export.validate(tampered)
+    assert report.arms["right"].timing.starts_at_rest and not report.arms["right"].timing.ends_at_rest
+    assert "right arm does not end at rest" in " ".join(report.violations), report.violations
+    assert not any("jerk reaches" in v or "acceleration reaches" in v for v in report.violations)
