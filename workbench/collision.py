@@ -98,6 +98,7 @@ class CollisionChecker:
         self._fast_args: tuple = ()
         self._classify_args: tuple = ()
         self._fast_scratch: tuple = ()
+        self._uncertain = np.empty(0, dtype=np.int64)
         self.fast_stats = {"states": 0, "colliding": 0, "coal": 0}
 
     # ------------------------------------------------------------------------------------------ fast checker
@@ -128,7 +129,7 @@ class CollisionChecker:
         return not pin.computeCollisions(self.model, self.data, self._broadphase, q, True)
 
     def _coal_free_undecided(self, q: np.ndarray) -> bool:
-        """coal's answer at q (14,, float64 contiguous) on the pairs the sphere checker could not clear: every other
+        """coal's answer at q ((14,) float64, contiguous) on the pairs the sphere checker could not clear: every other
         pair is certainly separated by more than its margin, so this equals `coal_free(q)`."""
         model = self._fast_model
         n = fast_kernels.uncertain_pairs(q, *self._fast_args, *self._fast_scratch, self._uncertain)
@@ -195,13 +196,13 @@ class CollisionChecker:
         stats["states"] += 1
         if self.fast:
             _ = self.fast_model
-            c = fast_kernels.classify_one(np.ascontiguousarray(q, dtype=float), *self._classify_args,
-                                          *self._fast_scratch)
+            q = np.ascontiguousarray(q, dtype=float)
+            c = fast_kernels.classify_one(q, *self._classify_args, *self._fast_scratch)
             if c:
                 stats["colliding"] += c < 0
                 return c > 0
             stats["coal"] += 1
-            return self._coal_free_undecided(np.ascontiguousarray(q, dtype=float))
+            return self._coal_free_undecided(q)
         stats["coal"] += 1
         return self.coal_free(q)
 
