@@ -365,3 +365,23 @@ def test_model_pairs_are_the_checkers_pairs(ws):
     assert frozenset((names.index("book"), names.index("left_panda_hand"))) not in body_pairs
     assert frozenset((names.index("book"), names.index("shelf_board_1"))) in body_pairs
     assert np.allclose(model.pair_margin, cc.margin + MARGIN_TOLERANCE)
+
+
+def test_disk_cache_is_verified_before_use(ws, tmp_path, monkeypatch):
+    """A damaged cache file is rebuilt; one whose spheres no longer cover the hulls is rejected and rebuilt."""
+    from workbench import spheres
+
+    monkeypatch.setenv("WORKBENCH_CACHE", str(tmp_path))
+    cc = CollisionChecker(ws.robot)
+    reference = cc.fast_model.geometry
+    path = tmp_path / f"{spheres._cache_key(cc)}.npz"
+    path.write_bytes(b"not a zip file")
+    monkeypatch.setattr(spheres, "_CACHE", spheres.weakref.WeakKeyDictionary())
+    rebuilt = spheres.sphere_geometry(cc)
+    np.testing.assert_array_equal(rebuilt.sph_local, reference.sph_local)
+    assert path.exists()
+    small = {k: getattr(rebuilt, k) for k in spheres._ARRAYS}
+    small["sph_local"] = small["sph_local"] * 0.5
+    np.savez(path, body_names=np.array([b.name for b in rebuilt.bodies]), **small)
+    monkeypatch.setattr(spheres, "_CACHE", spheres.weakref.WeakKeyDictionary())
+    np.testing.assert_array_equal(spheres.sphere_geometry(cc).sph_local, reference.sph_local)

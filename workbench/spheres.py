@@ -426,7 +426,7 @@ def _load(path: Path, checker) -> SphereGeometry | None:
         with np.load(path, allow_pickle=False) as f:
             arrays = {k: np.ascontiguousarray(f[k]) for k in _ARRAYS}
             names = [str(n) for n in f["body_names"]]
-    except (OSError, KeyError, ValueError):
+    except Exception:  # a damaged or foreign file (bad zip, missing key, ...) is rebuilt, never trusted
         return None
     bodies = tuple(Body(n, tuple(int(g) for g in np.flatnonzero(arrays["geom_body"] == b)))
                    for b, n in enumerate(names))
@@ -456,17 +456,21 @@ def sphere_geometry(checker) -> SphereGeometry:
     geo = _CACHE.get(robot)
     if geo is not None and len(geo.geom_body) == len(checker.geom_model.geometryObjects):
         return geo
-    path = cache_dir() / f"{_cache_key(checker)}.npz"
-    geo = _load(path, checker) if path.exists() else None
+    try:
+        path: Path | None = cache_dir() / f"{_cache_key(checker)}.npz"
+    except RuntimeError:  # no home directory: build without the disk cache
+        path = None
+    geo = _load(path, checker) if path is not None and path.exists() else None
     if geo is not None:
         try:
             verify_cover(geo, checker)
-        except RuntimeError:
+        except Exception:  # a loaded geometry that does not cover (or does not fit) is rebuilt
             geo = None
     if geo is None:
         geo = build_sphere_geometry(checker)
         verify_cover(geo, checker)
-        _save(path, geo)
+        if path is not None:
+            _save(path, geo)
     _CACHE[robot] = geo
     return geo
 
