@@ -1,11 +1,13 @@
 """Worker processes: one body for every job, and workers that die with their parent."""
 
+import itertools
 import os
 import signal
 import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from workbench.jobs import Job
@@ -68,3 +70,25 @@ def test_the_planning_worker_dies_with_the_cli(sig, tmp_path):
     finally:
         if cli.poll() is None:
             cli.kill()
+
+
+def test_progress_carries_the_anytime_path_whenever_it_improves(ws):
+    """Every `best_q` a plan reports is a path from the start to the goal whose cost is below the previous one's."""
+    from workbench.planning.pipeline import PlanRequest, plan
+
+    seen: list[tuple[float, list]] = []
+
+    def progress(info: dict) -> None:
+        if "best_q" in info:
+            seen.append((info["best_cost"], info["best_q"]))
+
+    plan(PlanRequest("M", "T", "explicit", "euclidean", budget=600, seed=0, max_iterations=1500, postprocess=False),
+         ws=ws, progress=progress)
+    assert seen
+    costs = [c for c, _ in seen]
+    assert all(b < a for a, b in itertools.pairwise(costs))
+    for _, path in seen:
+        Q = np.array(path)
+        assert Q.shape[1] == 14
+        np.testing.assert_allclose(Q[0], ws.scene.compartments["M"].q, atol=1e-12)
+        np.testing.assert_allclose(Q[-1], ws.scene.compartments["T"].q, atol=1e-12)

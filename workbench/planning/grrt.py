@@ -58,7 +58,9 @@ class PlannerSettings:
 class PlanResult:
     """A planner's answer. `path` (N, dim) in planning coordinates, `configurations` (N, 14); `cost` is its induced
     length under the planning metric (sum of midpoint distances); `history` lists (seconds, cost) improvements.
-    `candidates`: every independent run's best path (`solve_with_restarts`; the one path for a single run)."""
+    `candidates`: every independent run's best path (`solve_with_restarts`; the one path for a single run).
+    Progress messages carry iterations, elapsed (s), best_cost and nodes, and `best_q` (the current best path's
+    configurations, (N, 14) as lists) whenever the best cost improved since the previous message."""
 
     success: bool
     path: np.ndarray
@@ -244,6 +246,7 @@ class GRRTStar:
         history: list[tuple[float, float]] = []
         it = 0
         last_report = 0.0
+        reported_cost = math.inf
         greedy = True  # until the first solution: RRT-Connect growth, edge costs deferred
         if space.edge_valid(start, goal):
             bridges.append((0, 0, space.cost(start, goal)))
@@ -270,8 +273,11 @@ class GRRTStar:
                     informed_c = self._informed_threshold(trees, best_bridge, start, goal)
             if progress and elapsed - last_report >= s.progress_interval:
                 last_report = elapsed
-                progress({"iterations": it, "elapsed": elapsed, "best_cost": best_cost,
-                          "nodes": trees[0].n + trees[1].n})
+                info = {"iterations": it, "elapsed": elapsed, "best_cost": best_cost, "nodes": trees[0].n + trees[1].n}
+                if best_cost < reported_cost:  # the anytime path, sent whenever it improved since the last report
+                    reported_cost = best_cost
+                    info["best_q"] = [space.configuration(x).tolist() for x in self._path(trees, best_bridge)]
+                progress(info)
             it += 1
             a = 0 if trees[0].n <= trees[1].n else 1  # balanced growth: extend the smaller tree
             ta, tb = trees[a], trees[1 - a]
@@ -356,6 +362,8 @@ def solve_with_restarts(planner: GRRTStar, start: np.ndarray, goal: np.ndarray, 
 
         def report(d: dict, offset=spent, done=iterations, best_before=best, run=k) -> None:
             if progress:
+                if d["best_cost"] >= best_before:  # an earlier run's path is still the best: keep showing it
+                    d = {key: value for key, value in d.items() if key != "best_q"}
                 progress({**d, "elapsed": offset + d["elapsed"], "iterations": done + d["iterations"],
                           "best_cost": min(best_before, d["best_cost"]), "run": run})
 
