@@ -55,8 +55,10 @@ class Body:
 @dataclass(frozen=True)
 class SphereGeometry:
     """The margin-free part of the model: spheres, boxes and bodies (see `workbench.kernels.spheres` for shapes).
-    `sphere_body` (S,) and `box_body` (K,) give each primitive's body; the bounding spheres are the last B rows of
-    the sphere arrays; `geom_body` maps the checker's geometry indices to bodies."""
+    Sphere rows: each body's covering spheres then its inner spheres, body after body; then one bounding sphere per
+    body; then two placeholder rows per body group (the kernels' per-state group boxes). `sphere_body` (S,) and
+    `box_body` (K,) give each primitive's body (-1 for placeholders); `geom_body` maps the checker's geometry indices
+    to bodies."""
 
     placements: np.ndarray
     parents: np.ndarray
@@ -75,9 +77,9 @@ class SphereGeometry:
 @dataclass(frozen=True)
 class SphereModel:
     """A SphereGeometry with one checker's body pairs and margins: `pair_ab` (P, 3) body indices and run ends (see
-    `workbench.kernels.spheres`), `pair_margin` (P,)
-    m (coal's margin + MARGIN_TOLERANCE), `slack` (m): a pair certainly collides when its inner primitives are
-    closer than pair_margin - slack = coal's margin - MARGIN_TOLERANCE. `pair_members[p]`: the checker's pair
+    `workbench.kernels.spheres`), `pair_margin` (P,) m (coal's margin + MARGIN_TOLERANCE), `slack` (m): a pair
+    certainly collides when its inner primitives are closer than pair_margin - slack = coal's margin -
+    MARGIN_TOLERANCE. `pair_members[p]`: the checker's pair
     indices (into `checker.pairs`, i.e. coal's collision pairs) that body pair p stands for. `args` is the argument
     tuple of the certainly-free kernels after Q, `classify_args` that of the classify kernels."""
 
