@@ -60,7 +60,7 @@ def test_fr3_scene_compartments_hold_within_fr3_limits(fr3_ws):
         np.testing.assert_array_equal(q, panda.compartments[name].q)  # the Panda scene's, unchanged
         assert np.min(np.minimum(q - lim.q_lo, lim.q_hi - q)) > 0.2
         assert fr3_ws.collision.valid(q)
-        np.testing.assert_array_equal(fr3_ws.explicit.phi(fr3_ws.explicit.chart(q)), q)
+        np.testing.assert_allclose(fr3_ws.explicit.phi(fr3_ws.explicit.chart(q)), q, rtol=0, atol=1e-10)  # IK precision
         assert np.max(np.abs(fr3_ws.implicit.constraint(q))) < 1e-10
 
 
