@@ -219,15 +219,13 @@ class ExplicitSpace(PlanningSpace):
         return self.manifold.chart(q)
 
     def sample_uniform(self, rng: np.random.Generator) -> np.ndarray | None:
-        """A uniform chart point: box samples drawn 256 at a time, prefiltered by the vectorized reach test."""
+        """A uniform chart point: box samples drawn 256 at a time, the chart's members kept by one compiled phi
+        batch, handed out last first."""
         for _ in range(64):
-            if not self._pending:
-                U = rng.uniform(self.manifold.lower, self.manifold.upper, size=(256, 8))
-                self._pending = list(U[self.manifold.reachable(U)])
-                continue
-            u = self._pending.pop()
-            if self.manifold.try_phi(u) is not None:
-                return u
+            if self._pending:
+                return self._pending.pop()
+            U = rng.uniform(self.manifold.lower, self.manifold.upper, size=(256, 8))
+            self._pending = list(U[self.manifold.phi_batch(U)[1]])
         return None
 
     def admit(self, x: np.ndarray) -> np.ndarray | None:
