@@ -111,7 +111,7 @@ class PathObjective:
         if got is None:
             return None
         X, Q, JQ = got
-        if not self.space.states_valid(Q).all():
+        if not self.space.states_valid(Q):
             return None
         inner, J = (X, np.broadcast_to(np.eye(8), (self.n, 8, 8))) if self.flat else (Q, JQ)
         P = np.concatenate([self.lifted[:1], inner, self.lifted[-1:]])

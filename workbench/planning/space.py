@@ -109,7 +109,7 @@ class PlanningSpace:
             if not ok.all():
                 return None
             self.stats["states_checked"] += len(tm)
-            if check and not self.states_valid(Qm).all():
+            if check and not self.states_valid(Qm):
                 return None
             mid = np.arange(len(T), len(T) + len(tm))
             T = np.concatenate([T, tm])
@@ -126,9 +126,9 @@ class PlanningSpace:
         """Collision-free and within the joint limits."""
         return self.checker.valid(q)
 
-    def states_valid(self, Q: np.ndarray) -> np.ndarray:
-        """(K,) bool: `state_valid` of each row of Q (K, 14), in one batch."""
-        return self.checker.valid_batch(Q)
+    def states_valid(self, Q: np.ndarray) -> bool:
+        """True when every row of Q (K, 14) is `state_valid`, in one batch that stops at the first invalid state."""
+        return self.checker.edge_valid(Q)
 
     # ---------------------------------------------------------------------------------------------- sampling
     def sample_informed(self, rng: np.random.Generator, a: np.ndarray, b: np.ndarray, c: float) -> np.ndarray:
