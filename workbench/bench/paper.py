@@ -1,7 +1,8 @@
 """`workbench bench paper`: the paper's Tables I-IV on our scene, as one resumable, parallel sweep.
 
 A trial is one (problem, seed). It plans the five variants (implicit Euclidean and kinetic-energy; explicit flat,
-Euclidean and kinetic-energy), measures every explicit motion in both representations (Table I), smooths the
+Euclidean and kinetic-energy), measures every explicit motion in both representations (Table I: the chart measure
+with Dphi, the implicit eq. 12 length of the lifted configurations and their joint-space length), smooths the
 explicit motions under every objective and the implicit motions (carried into the chart) under the two ambient
 objectives (Tables II and III), and retimes the motions smoothed from the Euclidean seed under each objective
 with TOPP-RA to get executed duration, joint-space path length and integrated kinetic energy (Table IV). Seeds:
@@ -58,7 +59,7 @@ def _num(x) -> float | None:
 def run_trial(t: PaperTrial) -> dict:
     """Everything for one (problem, seed); JSON-able. Failures are recorded, never raised."""
     os.environ.update(SINGLE_THREAD_BLAS)
-    from workbench.bench.equivalence import measure
+    from workbench.bench.equivalence import measure_levels
     from workbench.context import Workspace
     from workbench.errors import WorkbenchError
     from workbench.planning.pipeline import PlanRequest, plan
@@ -83,10 +84,9 @@ def run_trial(t: PaperTrial) -> dict:
             if o.success:
                 if rep == "explicit":
                     seeds_u[name] = o.path
-                    try:  # 50x finer than the edge checks, so it may meet a point inside the chart's margin
-                        lengths, _ = measure(ws, o.path, step=1e-3)
-                        out["equivalence"][metric] = {m: {"explicit": v[0], "implicit": v[1]}
-                                                      for m, v in lengths.items()}
+                    try:  # joint steps <= 1e-3 rad, so it may meet a point inside the chart's margin
+                        levels, _ = measure_levels(ws, o.path, step=1e-3)
+                        out["equivalence"][metric] = levels[-1]["lengths"]  # {measure: {explicit, joint, implicit}}
                     except WorkbenchError as exc:
                         rec["equivalence_error"] = str(exc)
                 else:
@@ -169,11 +169,11 @@ def aggregate(records: list[dict]) -> dict:
     for metric in OBJECTIVES:
         table_i[metric] = {}
         for measure in ("euclidean", "kinetic"):
-            for rep in ("explicit", "implicit"):
-                total = 0.0
-                for rs in by_problem.values():
-                    med = _median(r["equivalence"].get(metric, {}).get(measure, {}).get(rep) for r in rs)
-                    total += med or 0.0
+            for rep in TABLE_I_MEASURES:
+                meds = [_median(r["equivalence"].get(metric, {}).get(measure, {}).get(rep) for r in rs)
+                        for rs in by_problem.values()]
+                # None when no record has it (records older than the joint measure)
+                total = None if all(m is None for m in meds) else sum(m or 0.0 for m in meds)
                 table_i[metric][f"{measure}_{rep}"] = total
     rows = {}
     for name in PLANNERS:
@@ -196,9 +196,23 @@ def aggregate(records: list[dict]) -> dict:
                            "median_first_solution_s": _median(r["planners"].get(name, {}).get("first_solution_s")
                                                               for r in rs)}
                        for p, rs in by_problem.items()} for name in PLANNERS}
-    return {"table_i": table_i, "table_ii": rows, "table_ii_property": table_ii_property(rows),
-            "table_ii_checks": table_ii_checks(rows),
+    return {"table_i": table_i, "table_i_agreement": table_i_agreement(table_i), "table_ii": rows,
+            "table_ii_property": table_ii_property(rows), "table_ii_checks": table_ii_checks(rows),
             "table_iii": table_iii, "table_iv": table_iv, "planning": planning, "trials": len(records)}
+
+
+TABLE_I_MEASURES = ("explicit", "joint", "implicit")
+
+
+def table_i_agreement(table_i: dict) -> dict[str, float | None]:
+    """Max over Table I's cells of |L_k - L_explicit| / L_explicit for the Dphi-free measures k = joint (the lifted
+    path's joint-space length) and implicit (eq. 12); None when no cell has both."""
+    out: dict[str, float | None] = {}
+    for k in ("joint", "implicit"):
+        rel = [abs(r[f"{m}_{k}"] - r[f"{m}_explicit"]) / r[f"{m}_explicit"] for r in table_i.values()
+               for m in ("euclidean", "kinetic") if r.get(f"{m}_{k}") is not None and r.get(f"{m}_explicit")]
+        out[k] = max(rel) if rel else None
+    return out
 
 
 def ordering_checks(rows: dict[str, dict[str, float | None] | None]) -> dict[str, bool | None]:
@@ -250,12 +264,17 @@ def format_markdown(s: dict) -> str:
     P = PROBLEM_NAMES
     lines = [f"Trials: {s['trials']}", "", "**Table I.** Induced length of the explicit planners' solution paths, "
              "measured in each representation, summed over the problems (medians per problem).", "",
-             "| Planned under | Euclidean explicit | Euclidean implicit | kinetic explicit | kinetic implicit |",
-             "|---|---:|---:|---:|---:|"]
+             "| Planned under | Euclidean explicit | Euclidean joint | Euclidean implicit | kinetic explicit "
+             "| kinetic joint | kinetic implicit |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
     for m in OBJECTIVES:
         r = s["table_i"][m]
-        lines.append(f"| {m} | " + " | ".join(f"{r[k]:.4f}" for k in ("euclidean_explicit", "euclidean_implicit",
-                                                                     "kinetic_explicit", "kinetic_implicit")) + " |")
+        lines.append(f"| {m} | " + " | ".join(_fmt(r[f"{x}_{k}"], "{:.4f}") for x in ("euclidean", "kinetic")
+                                             for k in TABLE_I_MEASURES) + " |")
+    agree = s.get("table_i_agreement", {})
+    lines += ["", "explicit = chart measure (Dphi); joint = the lifted path's joint-space length; implicit = eq. 12 "
+              "on the lifted configurations. Max relative difference from explicit: joint "
+              f"{_fmt(agree.get('joint'), '{:.2e}')}, implicit {_fmt(agree.get('implicit'), '{:.2e}')}."]
     lines += ["", "**Table II.** Median induced lengths (Euclidean | kinetic-energy) per problem.", "",
               "| Metric | " + " | ".join(P) + " | " + " | ".join(P) + " |", "|---|" + "---:|" * (2 * len(P))]
     for name, row in s["table_ii"].items():
