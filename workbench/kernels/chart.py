@@ -1,10 +1,7 @@
 """The explicit chart q = phi(u) of the bimanual grasp manifold and its differential, compiled with numba.
 
-Pure functions over arrays; nothing here imports from `workbench`. The joint frames of the bimanual model are
-computed here (`joint_frames_into`) rather than imported from `kinematics`: numba's on-disk cache only notices edits
-to the file that defines a cached function, not to the files of the functions it calls. For the same reason,
-after editing this file delete `workbench/kernels/__pycache__` if `projection.py` (which calls into it) was
-already cached.
+Pure functions over arrays; nothing here imports from `workbench` but its sibling kernels (the joint frames of the
+bimanual model come from `kinematics.joint_transforms_into`; the package keys numba's cache on every kernel file).
 
 Panda kinematics (modified DH, T_{i-1,i} = RotX(alpha) TransX(a) RotZ(q) TransZ(d), rows of `DH`), flange
 = frame 7 TransZ(0.107), panda_hand_tcp = flange RotZ(-pi/4) TransZ(0.1034). Poses are 4x4 homogeneous matrices in
@@ -38,6 +35,8 @@ import math
 
 import numba as nb
 import numpy as np
+
+from workbench.kernels.kinematics import joint_transforms_into
 
 D1, D3, D5, A4, A7, D_FLANGE, D_TCP = 0.333, 0.316, 0.384, 0.0825, 0.088, 0.107, 0.1034
 L24 = math.hypot(D3, A4)
@@ -292,33 +291,6 @@ def phi_batch(U: np.ndarray, frames: np.ndarray, limits: np.ndarray, shoulder: i
 
 # ------------------------------------------------------------------------------------------ Jacobians and Dphi
 @nb.njit(cache=True)
-def joint_frames_into(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, T: np.ndarray) -> None:
-    """World poses T (J, 4, 4) of every joint frame of a tree of revolute-z joints for q (J,) rad: joint j's frame is
-    T[parent] @ placements[j] @ RotZ(q[j]) (T[-1] = world); placements (J, 4, 4), parents (J,) with parents[j] < j
-    (`BimanualPanda.kinematic_arrays()`)."""
-    for j in range(placements.shape[0]):
-        c, s = math.cos(q[j]), math.sin(q[j])
-        p = parents[j]
-        for r in range(3):
-            if p < 0:
-                m0, m1, m2, m3 = placements[j, r, 0], placements[j, r, 1], placements[j, r, 2], placements[j, r, 3]
-            else:
-                a0, a1, a2 = T[p, r, 0], T[p, r, 1], T[p, r, 2]
-                m0 = a0 * placements[j, 0, 0] + a1 * placements[j, 1, 0] + a2 * placements[j, 2, 0]
-                m1 = a0 * placements[j, 0, 1] + a1 * placements[j, 1, 1] + a2 * placements[j, 2, 1]
-                m2 = a0 * placements[j, 0, 2] + a1 * placements[j, 1, 2] + a2 * placements[j, 2, 2]
-                m3 = a0 * placements[j, 0, 3] + a1 * placements[j, 1, 3] + a2 * placements[j, 2, 3] + T[p, r, 3]
-            T[j, r, 0] = c * m0 + s * m1
-            T[j, r, 1] = c * m1 - s * m0
-            T[j, r, 2] = m2
-            T[j, r, 3] = m3
-        T[j, 3, 0] = 0.0
-        T[j, 3, 1] = 0.0
-        T[j, 3, 2] = 0.0
-        T[j, 3, 3] = 1.0
-
-
-@nb.njit(cache=True)
 def tcp_poses_into(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray, T: np.ndarray,
                    X: np.ndarray) -> None:
     """World poses of both TCPs for one configuration q (14,) rad of the bimanual model.
@@ -327,7 +299,7 @@ def tcp_poses_into(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, t
     right. tcp (2, 4, 4): each TCP frame in its arm's joint-7 frame (pinocchio's frame placement). Writes T
     (14, 4, 4), the joint frames (world), and X (2, 4, 4), the TCP poses (world; left, right).
     """
-    joint_frames_into(q, placements, parents, T)
+    joint_transforms_into(q, placements, parents, T)
     mul_homogeneous(T[6], tcp[0], X[0])
     mul_homogeneous(T[13], tcp[1], X[1])
 

@@ -41,9 +41,8 @@ Entry points (all take the model arrays above after the configurations; `classif
     certainly_free_one / classify_one (one state)   uncertain_pairs(q, ..., out) -> pairs an exact check must see
     within_box(q, lo, hi), world_spheres(q, ...), boxes_apart(...) (tests, drawing)
 
-Every kernel is pure: it reads arrays and writes only its scratch and output. The forward kinematics is repeated here
-(rather than imported from `kinematics`) because numba's on-disk cache does not notice edits to functions in other
-files that a cached function calls.
+Every kernel is pure: it reads arrays and writes only its scratch and output. The joint frames come from
+`kinematics.joint_transforms_into` (the package keys numba's cache on every kernel file, see `workbench.kernels`).
 """
 
 from __future__ import annotations
@@ -51,35 +50,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from workbench.kernels.kinematics import joint_transforms_into
+
 PARALLEL_EPS = 1e-9  # |e_i x f_j| below this: the cross axis is degenerate (parallel faces are tested already)
-
-
-@nb.njit(cache=True, _nrt=False)
-def _fk_into(q, placements, parents, T):
-    """World poses T (J, 4, 4) of every joint frame for q (J,) rad (rows 0..2 written; row 3 left untouched)."""
-    J = placements.shape[0]
-    for j in range(J):
-        c = np.cos(q[j])
-        s = np.sin(q[j])
-        p = parents[j]
-        for r in range(3):
-            if p < 0:
-                m0 = placements[j, r, 0]
-                m1 = placements[j, r, 1]
-                m2 = placements[j, r, 2]
-                m3 = placements[j, r, 3]
-            else:
-                a0 = T[p, r, 0]
-                a1 = T[p, r, 1]
-                a2 = T[p, r, 2]
-                m0 = a0 * placements[j, 0, 0] + a1 * placements[j, 1, 0] + a2 * placements[j, 2, 0]
-                m1 = a0 * placements[j, 0, 1] + a1 * placements[j, 1, 1] + a2 * placements[j, 2, 1]
-                m2 = a0 * placements[j, 0, 2] + a1 * placements[j, 1, 2] + a2 * placements[j, 2, 2]
-                m3 = a0 * placements[j, 0, 3] + a1 * placements[j, 1, 3] + a2 * placements[j, 2, 3] + T[p, r, 3]
-            T[j, r, 0] = c * m0 + s * m1
-            T[j, r, 1] = -s * m0 + c * m1
-            T[j, r, 2] = m2
-            T[j, r, 3] = m3
 
 
 @nb.njit(cache=True, _nrt=False, inline="always")
@@ -122,7 +95,7 @@ def _place_box(T, box_parent, box_local, WB, k):
 @nb.njit(cache=True, _nrt=False)
 def _place(q, placements, parents, sph_parent, sph_local, box_parent, box_local, T, W, WB):
     """Forward kinematics, then every world sphere W (S, 4) = (centre, r) and box WB (K, 3, 4) = (R | centre)."""
-    _fk_into(q, placements, parents, T)
+    joint_transforms_into(q, placements, parents, T)
     for s in range(sph_parent.shape[0]):
         _place_sphere(T, sph_parent, sph_local, W, s)
     for k in range(box_parent.shape[0]):
@@ -333,7 +306,7 @@ def _state_free(q, placements, parents, sph_parent, sph_local, body_info, box_pa
                 pair_margin, T, W, WB, C, D, placed):
     """Whether q is certainly free. Bounding spheres first; a body's own primitives are placed only when one of its
     pairs needs them (placed (B,) bool scratch)."""
-    _fk_into(q, placements, parents, T)
+    joint_transforms_into(q, placements, parents, T)
     B = body_info.shape[0]
     for b in range(B):
         _place_sphere(T, sph_parent, sph_local, W, body_info[b, 4])
@@ -557,7 +530,7 @@ def uncertain_pairs(q, placements, parents, sph_parent, sph_local, body_info, bo
     """The pairs (indices into pair_ab, written to out (P,) int) that the certainly-free test cannot clear at q (J,)
     rad; returns their number (0: certainly free). Every other pair is separated by more than its margin, so an exact
     checker needs to look only at these. Scratch as certainly_free_one."""
-    _fk_into(q, placements, parents, T)
+    joint_transforms_into(q, placements, parents, T)
     B = body_info.shape[0]
     for b in range(B):
         _place_sphere(T, sph_parent, sph_local, W, body_info[b, 4])
