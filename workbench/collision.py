@@ -124,6 +124,18 @@ class CollisionChecker:
         return fast_kernels.certainly_free_batch(np.ascontiguousarray(Q, dtype=float).reshape(-1, 14),
                                                  *self._fast_args)
 
+    @property
+    def classify_args(self) -> tuple:
+        """The sphere checker's arguments for the compiled classify kernels after the configurations."""
+        _ = self.fast_model
+        return self._classify_args
+
+    def exact_free(self, q: np.ndarray) -> bool:
+        """coal's answer for a configuration q (14,) the sphere checker left undecided (coal on the pairs it could
+        not clear), counted in `fast_stats`."""
+        self.fast_stats["coal"] += 1
+        return self._coal_free_undecided(np.ascontiguousarray(q, dtype=float))
+
     def coal_free(self, q: np.ndarray) -> bool:
         """coal's answer alone: True when no checked pair is closer than its margin at q (14,)."""
         return not pin.computeCollisions(self.model, self.data, self._broadphase, q, True)

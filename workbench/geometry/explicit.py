@@ -198,6 +198,11 @@ class ExplicitManifold:
         inside = np.all((U >= self.lower) & (U <= self.upper), axis=1)
         return inside & (r <= _REACH_MAX + 1e-9) & (r >= _REACH_MIN - 1e-9)
 
+    @property
+    def kernel_args(self) -> tuple:
+        """The chart's arguments for the compiled kernels after u: (frames, limits, shoulder, wrist, margin)."""
+        return self._frames, self._limits, self._shoulder_int, self._wrist_int, float(self.singularity_margin)
+
     def phi_batch(self, U: np.ndarray, margin: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """phi of each row of U (N, 8): configurations (N, 14) (NaN rows outside the chart) and a (N,) bool mask
         (`margin` as in `try_phi`). One call of the compiled chart for the whole batch."""

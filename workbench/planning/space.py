@@ -17,6 +17,7 @@ from workbench.collision import CollisionChecker
 from workbench.geometry.explicit import ExplicitManifold
 from workbench.geometry.induced import InducedGeometry
 from workbench.geometry.metrics import Flat
+from workbench.kernels import edges as edge_kernels
 
 CONSTRAINT_TOLERANCE = 1e-8  # |h| accepted on edge states (max-abs)
 
@@ -205,6 +206,31 @@ class ExplicitSpace(PlanningSpace):
     def reset(self) -> None:
         super().reset()
         self._pending = []
+
+    def _bisect(self, x: np.ndarray, y: np.ndarray, check: bool, max_depth: int = 14) -> list | None:
+        """The base class's bisection as one compiled call (`kernels.edges.explicit_edge`: chart states and the
+        sphere checker's classes), then coal for the states it left undecided, coarse to fine: the same states and
+        decisions. With `check` a valid edge returns [] (`edge_valid` needs no states)."""
+        if not self.checker.fast:
+            return super()._bisect(x, y, check, max_depth)
+        qa, qb = self.configuration(x), self.configuration(y)
+        if qa is None or qb is None:
+            return None
+        lim = self.robot.limits
+        status, T, Q, cls, n = edge_kernels.explicit_edge(
+            np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(y, dtype=float), qa, qb, self.resolution,
+            max_depth, check, *self.manifold.kernel_args, lim.q_lo, lim.q_hi, *self.checker.classify_args)
+        self.stats["states_checked"] += max(n - 2, 0)
+        if status != edge_kernels.COMPUTED:
+            return None
+        if check:
+            self.checker.fast_stats["states"] += n - 1
+            for i in np.flatnonzero(cls[1:n] == 0) + 1:
+                if not self.checker.exact_free(Q[i]):
+                    return None
+            return []  # valid: a check needs no states
+        order = np.argsort(T[:n], kind="stable")
+        return list(zip(T[order].tolist(), Q[order], strict=True))
 
     def _metric_bounds(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
         if isinstance(self.geometry.metric, Flat):
