@@ -1,7 +1,8 @@
-"""The compiled explicit edge (one call for the whole bisection) against the planning space's Python bisection:
-the same states and the same validity on random chart edges, free and colliding."""
+"""The compiled edges (one call for the whole bisection) against the planning spaces' Python bisection: the same
+states and the same validity on random edges of both representations, free and colliding."""
 
 import numpy as np
+import pytest
 
 from workbench.collision import CollisionChecker
 from workbench.planning import space as spaces
@@ -20,12 +21,14 @@ def _edges(space, rng, n):
     return out
 
 
-def test_compiled_edges_equal_the_python_bisection(ws):
-    space = spaces.make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
-    assert isinstance(space, spaces.ExplicitSpace) and space.checker.fast
+@pytest.mark.parametrize("representation", ["explicit", "implicit"])
+def test_compiled_edges_equal_the_python_bisection(ws, representation):
+    space = spaces.make_space(ws.geometry(representation, "euclidean"), ws.collision, seed=0)
+    assert space.checker.fast
     rng = np.random.default_rng(21)
     valid = 0
-    for a, b in _edges(space, rng, 300):
+    n = 300 if representation == "explicit" else 100
+    for a, b in _edges(space, rng, n):
         reference = spaces.PlanningSpace._bisect(space, a, b, check=True) is not None
         assert space.edge_valid(a, b) == reference
         valid += reference
@@ -36,11 +39,13 @@ def test_compiled_edges_equal_the_python_bisection(ws):
             np.testing.assert_array_equal([t for t, _ in got], [t for t, _ in expected])
             np.testing.assert_allclose(np.array([q for _, q in got]), np.array([q for _, q in expected]),
                                        rtol=0, atol=1e-12)
-    assert 0 < valid < 300 * 3  # both outcomes occur
+    assert 0 < valid < n  # both outcomes occur
 
 
-def test_without_the_sphere_checker_the_python_bisection_runs(ws):
-    space = spaces.make_space(ws.geometry("explicit", "euclidean"), CollisionChecker(ws.robot, fast=False), seed=0)
+@pytest.mark.parametrize("representation", ["explicit", "implicit"])
+def test_without_the_sphere_checker_the_python_bisection_runs(ws, representation):
+    space = spaces.make_space(ws.geometry(representation, "euclidean"), CollisionChecker(ws.robot, fast=False),
+                              seed=0)
     rng = np.random.default_rng(5)
     for a, b in _edges(space, rng, 20):
         assert space.edge_valid(a, b) == (spaces.PlanningSpace._bisect(space, a, b, check=True) is not None)

@@ -113,6 +113,14 @@ class ImplicitManifold:
             float(self.max_step), float(self.max_displacement), out)
         return ProjectionResult(out, bool(converged), int(k), float(residual))
 
+    @property
+    def projection_kernel_args(self) -> tuple:
+        """The projection's arguments for the compiled edge kernel: (tcp (2, 4, 4), grasp_inv (4, 4), settings
+        (tolerance, max_iterations, damping, max_step, max_displacement)); the model arrays come separately."""
+        settings = np.array([self.tolerance, self.max_iterations, self.damping, self.max_step, self.max_displacement],
+                            dtype=float)
+        return self._kin[2], self._kin[3], settings
+
     def project_batch(self, X: np.ndarray, tolerance: float | None = None,
                       max_iterations: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`project` (no metric) of each row of X (N, 14): projected configurations (N, 14), converged (N,) bool and

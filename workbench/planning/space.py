@@ -119,6 +119,23 @@ class PlanningSpace:
         order = np.argsort(T, kind="stable")
         return list(zip(T[order].tolist(), Q[order], strict=True))
 
+    def _compiled_edge(self, check: bool, status: int, T: np.ndarray, Q: np.ndarray, cls: np.ndarray,
+                       n: int) -> list | None:
+        """`_bisect`'s answer from a compiled edge (`kernels.edges`: the same states, with the sphere checker's
+        classes): coal decides the states the sphere checker left undecided, coarse to fine. With `check` a valid
+        edge returns [] (`edge_valid` needs no states)."""
+        self.stats["states_checked"] += max(n - 2, 0)
+        if status != edge_kernels.COMPUTED:
+            return None
+        if check:
+            self.checker.fast_stats["states"] += n - 1
+            for i in np.flatnonzero(cls[1:n] == 0) + 1:
+                if not self.checker.exact_free(Q[i]):
+                    return None
+            return []
+        order = np.argsort(T[:n], kind="stable")
+        return list(zip(T[order].tolist(), Q[order], strict=True))
+
     def point_valid(self, x: np.ndarray) -> bool:
         q = self.configuration(x)
         return q is not None and self.state_valid(q)
@@ -208,29 +225,16 @@ class ExplicitSpace(PlanningSpace):
         self._pending = []
 
     def _bisect(self, x: np.ndarray, y: np.ndarray, check: bool, max_depth: int = 14) -> list | None:
-        """The base class's bisection as one compiled call (`kernels.edges.explicit_edge`: chart states and the
-        sphere checker's classes), then coal for the states it left undecided, coarse to fine: the same states and
-        decisions. With `check` a valid edge returns [] (`edge_valid` needs no states)."""
+        """The base class's bisection as one compiled call (`kernels.edges.explicit_edge`), see `_compiled_edge`."""
         if not self.checker.fast:
             return super()._bisect(x, y, check, max_depth)
         qa, qb = self.configuration(x), self.configuration(y)
         if qa is None or qb is None:
             return None
         lim = self.robot.limits
-        status, T, Q, cls, n = edge_kernels.explicit_edge(
+        return self._compiled_edge(check, *edge_kernels.explicit_edge(
             np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(y, dtype=float), qa, qb, self.resolution,
-            max_depth, check, *self.manifold.kernel_args, lim.q_lo, lim.q_hi, *self.checker.classify_args)
-        self.stats["states_checked"] += max(n - 2, 0)
-        if status != edge_kernels.COMPUTED:
-            return None
-        if check:
-            self.checker.fast_stats["states"] += n - 1
-            for i in np.flatnonzero(cls[1:n] == 0) + 1:
-                if not self.checker.exact_free(Q[i]):
-                    return None
-            return []  # valid: a check needs no states
-        order = np.argsort(T[:n], kind="stable")
-        return list(zip(T[order].tolist(), Q[order], strict=True))
+            max_depth, check, *self.manifold.kernel_args, lim.q_lo, lim.q_hi, *self.checker.classify_args))
 
     def _metric_bounds(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
         if isinstance(self.geometry.metric, Flat):
@@ -296,6 +300,15 @@ class ImplicitSpace(PlanningSpace):
         self.sample_displacement = sample_displacement
         super().__init__(geometry, checker, **kw)
         self.lo, self.hi = self.robot.limits.q_lo, self.robot.limits.q_hi
+
+    def _bisect(self, x: np.ndarray, y: np.ndarray, check: bool, max_depth: int = 14) -> list | None:
+        """The base class's bisection as one compiled call (`kernels.edges.implicit_edge`), see `_compiled_edge`."""
+        if not self.checker.fast:
+            return super()._bisect(x, y, check, max_depth)
+        lim = self.robot.limits
+        return self._compiled_edge(check, *edge_kernels.implicit_edge(
+            np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(y, dtype=float), self.resolution, max_depth,
+            check, *self.manifold.projection_kernel_args, lim.q_lo, lim.q_hi, *self.checker.classify_args))
 
     def _metric_bounds(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
         # The induced length of a curve on Q is its ambient G-length, and a chord is never longer than the curve, so
