@@ -19,13 +19,14 @@ from workbench.errors import SessionError, WorkbenchError
 from workbench.planning.pipeline import PlanRequest
 from workbench.session import MAX_RESULTS, check_name
 
-from . import export, smoothing
-from .motions import METRIC_COLORS, Motion, book_points, motion_from_output, table_html
+from . import export, plots, smoothing
+from .live import AnytimeTracker, sparkline
+from .motions import METRIC_COLORS, Motion, book_points, free_shade, motion_from_output, table_html
 from .overlays import Drawing, Overlays, prepare_drawing
-from .panel import EXPLICIT_METRICS, IMPLICIT_METRICS, NO_MOTION, Panel
+from .panel import EXPLICIT_METRICS, IMPLICIT_METRICS, NO_MOTION, Panel, legend_html
 from .playback import Playback
 from .runner import JobRunner, Task
-from .scene_view import SceneView, UrdfModel
+from .scene_view import CAMERA_PRESETS, SceneView, UrdfModel
 
 STAGE_PROGRESS = {"postprocess": 0.88, "smoothing": 0.92, "retiming": 0.97}
 
@@ -58,7 +59,12 @@ class App:
         self._next_index = 1
         self._clicked_at = 0.0
         self._first_drawn = self._final_drawn = False
-        self._previewed = None
+        self.tracker = AnytimeTracker()
+        self._tracked: Task | None = None
+        self._plot_sent = 0.0
+        self._failed = False
+        self.last_download: tuple[str, bytes] | None = None
+        self.camera: str | None = None
         self.last_export: export.ExportResult | None = None
         self.runner = JobRunner(self._on_progress, self._on_finish, lambda msg: self.error(msg),
                                 self._on_idle, job_factory=job_factory, warm_scene=str(scene.path))
@@ -133,6 +139,8 @@ class App:
             self.notify("Smoothing", f"{smoothing.UNAVAILABLE}: planning without it", "yellow", client)
         self._clicked_at = time.monotonic()
         self._first_drawn = self._final_drawn = False
+        self._failed = False
+        self._tracked = None
         if not self.runner.submit(tasks):
             self.notify("Busy", "a plan is already running: wait for it or press Cancel", "yellow", client)
             return False
@@ -156,13 +164,23 @@ class App:
     def _on_progress(self, task: Task, progress) -> None:
         r = task.request
         stage = progress.stage
-        raw_q = progress.extra.get("raw_q")
-        if raw_q is not None and self._previewed is not task:
-            self._previewed = task
+        with self._lock:
+            if task is not self._tracked:  # a new job (Compare metrics runs several): a new anytime curve
+                self._tracked = task
+                self.tracker.reset()
+                self._start_curve(task)
+            live = self.tracker.feed(stage, progress.best_cost, progress.elapsed, progress.extra)
+        if live is not None:
             with self.robot_lock:
-                points = book_points(self.ws.robot, np.asarray(raw_q, dtype=float))
-            self.overlays.show_preview(points, METRIC_COLORS[r.metric])
+                points = book_points(self.ws.robot, live.q)
+            what = "best so far" if live.kind == "anytime" else "raw path, post-processing"
+            self.overlays.show_preview(points, METRIC_COLORS[r.metric], f"{r.metric}: {what} {live.cost:.3f}")
             self._mark_drawn()
+            self.measurements.setdefault("click_to_first_anytime_path_s", time.monotonic() - self._clicked_at)
+        now = time.monotonic()
+        if live is not None or now - self._plot_sent >= 0.25:
+            self._plot_sent = now
+            self._update_curve(task, stage)
         if stage in STAGE_PROGRESS:
             frac = STAGE_PROGRESS[stage]
         else:
@@ -175,6 +193,32 @@ class App:
         self.set_status(f"**{what}**{batch} {r.start}→{r.goal} {r.representation}/{r.metric}: "
                         f"{progress.elapsed:.1f}/{r.budget:.1f} s, {best}, {progress.iterations} iterations")
 
+    def _start_curve(self, task: Task) -> None:
+        r = task.request
+        red, green, blue = METRIC_COLORS[r.metric]
+        plot = self.panel.anytime
+        with self.server.atomic():
+            plot.series = ({"label": "time (s)"}, {"label": f"best cost ({r.metric})",
+                                                   "stroke": f"rgb({red},{green},{blue})", "width": 2,
+                                                   "spanGaps": True})
+            plot.data = self.tracker.curve()
+        self.panel.anytime_note.content = f"{r.start}→{r.goal} {r.representation}/{r.metric}: no solution yet."
+
+    def _update_curve(self, task: Task, stage: str) -> None:
+        with self._lock:
+            t, c = self.tracker.curve()
+            first, n, shown = self.tracker.first_solution, len(self.tracker.costs), self.tracker.shown_cost
+            spark = sparkline(self.tracker.costs)
+        self.panel.anytime.data = (t, c)
+        r = task.request
+        if n == 0:
+            text = f"{r.start}→{r.goal} {r.representation}/{r.metric}: no solution yet."
+        else:
+            text = (f"{r.start}→{r.goal} {r.representation}/{r.metric}: first solution at {first:.2f} s; best "
+                    f"{float(c[-1]):.3f} at {float(t[-1]):.2f} s; path on screen {shown:.3f} `{spark}`")
+        if self.panel.anytime_note.content != text:
+            self.panel.anytime_note.content = text
+
     def _on_finish(self, task: Task, result) -> None:
         r = task.request
         name = f"{r.start}→{r.goal} {r.representation}/{r.metric}"
@@ -182,10 +226,12 @@ class App:
             self.set_status(f"Cancelled {name}.")
             return
         if not result.ok:
+            self._failed = True
             self.error(f"{name}: {result.error}")
             return
         out = result.outcome
         if not out.outcome.success:
+            self._failed = True
             self.error(f"{name}: {out.outcome.message}")
             return
         with self._lock:
@@ -217,7 +263,8 @@ class App:
     def _on_idle(self, cancelled: bool) -> None:
         self.overlays.clear_preview()
         self.panel.set_busy(False)
-        self.panel.progress.value = 0.0 if cancelled else 100.0
+        # full only when every job of the batch gave a motion; a failed or cancelled plan resets the bar
+        self.panel.progress.value = 0.0 if cancelled or self._failed else 100.0
 
     # -------------------------------------------------------------------------------------------- motions
     def add_motion(self, motion: Motion, select: bool = True) -> None:
@@ -229,11 +276,13 @@ class App:
                 old = self.motions[0]
                 self.notify("Results", f"keeping at most {MAX_RESULTS} motions: dropped {old.label}", "yellow")
                 self._remove(old.label)
+            motion.shade = free_shade(self.motions, motion.metric)
             self.motions.append(motion)
             self.drawings[motion.label] = drawing
             self.overlays.add(motion, drawing)
             self.panel.add_motion(motion)
             self.panel.table.content = table_html(self.motions)
+            self._update_legend()
             labels = [m.label for m in self.motions]
         if select:
             self.panel.set_motion_options(labels, motion.label)
@@ -246,6 +295,12 @@ class App:
         self.drawings.pop(label, None)
         self.overlays.remove(label)
         self.panel.remove_motion(label)
+        self._update_legend()
+
+    def _update_legend(self) -> None:
+        with self._lock:
+            entries = [(m.label, m.title + (" +s" if m.smoothed else ""), m.color, m.visible) for m in self.motions]
+        self.panel.legend.content = legend_html(entries)
 
     def clear(self, client: viser.ClientHandle | None = None) -> None:
         with self._lock:
@@ -255,6 +310,7 @@ class App:
         self.selected = None
         self.playback.load(None)
         self.panel.set_motion_options([], None)
+        self.update_plots()
         self.overlays.show_ghosts(None, 0)
         self.show_start()
 
@@ -265,6 +321,7 @@ class App:
                     m.visible = visible
             self.overlays.set_visible(label, visible)
             self.panel.table.content = table_html(self.motions)
+            self._update_legend()
 
     def motion(self, label: str | None) -> Motion | None:
         with self._lock:
@@ -287,6 +344,56 @@ class App:
             self.panel.play_motion.value = label
         self.update_ghosts()
         self.update_play_status()
+        self.update_plots()
+
+    # ---------------------------------------------------------------------------------------------- plots
+    def update_plots(self) -> None:
+        """The Plots tab for the selected motion: joint velocities against their limits per arm."""
+        motion = self.motion(self.selected)
+        panel = self.panel
+        if motion is None or motion.trajectory is None:
+            panel.plot_note.content = ("Select a motion (Playback tab) to plot its retimed trajectory." if motion is None
+                                       else f"{motion.label} has no retimed trajectory (retiming failed): "
+                                            "nothing to plot.")
+            for plot in panel.velocity_plots.values():
+                plot.data = (np.array([0.0, 1.0]), *(np.array([np.nan, np.nan]) for _ in range(8)))
+            return
+        figures = plots.velocity_figures(motion, self.ws.robot.limits)
+        with self.server.atomic():
+            for fig, plot in zip(figures, panel.velocity_plots.values(), strict=True):
+                plot.series = fig.series
+                plot.data = fig.data
+                plot.title = fig.title
+        panel.plot_note.content = f"**{motion.label}** ({motion.title}): " + "; ".join(f.summary for f in figures)
+
+    def download_csv(self, client: viser.ClientHandle | None = None) -> tuple[str, bytes] | None:
+        """Offer the selected motion's retimed trajectory as CSV (to `client`; kept in `last_download`)."""
+        motion = self.motion(self.selected)
+        if motion is None:
+            raise WorkbenchError("no motion selected: plan one, or pick one in the Playback tab")
+        if motion.trajectory is None:
+            raise WorkbenchError(f"{motion.label} has no retimed trajectory (retiming failed): no CSV to download")
+        name, data = plots.trajectory_csv(motion)
+        self.last_download = (name, data)
+        if client is not None:
+            client.send_file_download(name, data)
+        self.notify("CSV", f"{name}: {len(data) / 1e6:.1f} MB, {len(motion.trajectory[0])} samples", "green",
+                    client)
+        return name, data
+
+    # --------------------------------------------------------------------------------------------- camera
+    def camera_preset(self, name: str, client: viser.ClientHandle | None = None) -> None:
+        """Move the camera of `client` (every browser when the event came from Python) to a preset view."""
+        if name not in CAMERA_PRESETS:
+            raise WorkbenchError(f"no camera preset {str(name)[:20]!r}: pick one of {', '.join(CAMERA_PRESETS)}")
+        position, look_at = CAMERA_PRESETS[name]
+        clients = [client] if client is not None else list(self.server.get_clients().values())
+        for c in clients:
+            with contextlib.suppress(Exception), c.atomic():  # a browser that just left
+                c.camera.up_direction = (0.0, 0.0, 1.0)
+                c.camera.position = position
+                c.camera.look_at = look_at
+        self.camera = name
 
     def update_ghosts(self) -> None:
         motion = self.motion(self.selected)
@@ -312,6 +419,7 @@ class App:
     def problem_changed(self, client: viser.ClientHandle | None = None) -> None:
         start, goal = self.panel.start.value, self.panel.goal.value
         self.view.mark_problem(start, goal)
+        self.panel.show_refusals()
         if start == goal:
             self.set_status("Start and goal are the same compartment: pick two different ones.")
         self.playback.pause()

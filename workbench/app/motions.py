@@ -46,10 +46,11 @@ class Motion:
     seed: int = 0
     notes: list[str] = field(default_factory=list)
     visible: bool = True
+    shade: int = 0  # 0: the metric's colour; 1, 2, ...: darker and lighter shades of it (set by the app)
 
     @property
     def color(self) -> tuple[int, int, int]:
-        return METRIC_COLORS[self.metric]
+        return shade_color(METRIC_COLORS[self.metric], self.shade)
 
     @property
     def duration(self) -> float | None:
@@ -70,6 +71,22 @@ class Motion:
             **({} if t is None else {"trajectory_t": t[0], "trajectory_q": t[1], "trajectory_dq": t[2],
                                      "trajectory_ddq": t[3]}),
         )
+
+
+SHADE_FACTORS = (0.0, -0.45, 0.45, -0.7, 0.7, -0.25, 0.25, -0.85, 0.85, -0.6)  # <0 towards black, >0 white
+
+
+def shade_color(base: tuple[int, int, int], shade: int) -> tuple[int, int, int]:
+    """Shade `shade` of a metric colour: 0 is the colour itself, then alternately darker and lighter."""
+    f = SHADE_FACTORS[shade % len(SHADE_FACTORS)]
+    target = 0.0 if f < 0 else 255.0
+    return tuple(int(round(c + abs(f) * (target - c))) for c in base)
+
+
+def free_shade(motions: list[Motion], metric: str) -> int:
+    """The smallest shade no kept motion of `metric` uses."""
+    taken = {m.shade for m in motions if m.metric == metric}
+    return next(k for k in range(len(taken) + 1) if k not in taken)
 
 
 def make_label(index: int, start: str, goal: str, representation: str, metric: str) -> str:
@@ -147,22 +164,49 @@ def table_rows(motions: list[Motion]) -> list[tuple[str, ...]]:
     return rows
 
 
+BEST_COLUMNS = {3: "euclidean", 4: "kinetic", 5: "T", 6: "plan", 7: "smooth"}  # lower is better
+BEST_MARK = "★"
+
+
+def best_cells(motions: list[Motion], rows: list[tuple[str, ...]]) -> set[tuple[int, int]]:
+    """(row, column) of the best value of each column among the motions of the same problem (start, goal), when
+    that problem has at least two motions with a value there; ties are all marked."""
+    out: set[tuple[int, int]] = set()
+    groups: dict[tuple[str, str], list[int]] = {}
+    for i, m in enumerate(motions):
+        groups.setdefault((m.start, m.goal), []).append(i)
+    for members in groups.values():
+        for col in BEST_COLUMNS:
+            values = [(float(rows[i][col]), i) for i in members if rows[i][col] != "—"]
+            if len(values) < 2:
+                continue
+            best = min(v for v, _ in values)
+            out |= {(i, col) for v, i in values if v == best}
+    return out
+
+
 def table_html(motions: list[Motion]) -> str:
-    """The results table as HTML (metric colour swatches; lengths are induced lengths of the final path)."""
+    """The results table as HTML (motion colour swatches; lengths are induced lengths of the final path; the best
+    value per column and problem is marked)."""
     head = "".join(f"<th style='padding:2px 4px;text-align:left'>{c}</th>" for c in TABLE_COLUMNS)
+    rows = table_rows(motions)
+    best = best_cells(motions, rows)
     body = []
-    for m, row in zip(motions, table_rows(motions), strict=True):
+    for i, (m, row) in enumerate(zip(motions, rows, strict=True)):
         r, g, b = m.color
         swatch = f"<span style='display:inline-block;width:9px;height:9px;background:rgb({r},{g},{b})'></span> "
         cells = [row[0], row[1], swatch + row[2], *row[3:]]
+        cells = [f"<b>{c} {BEST_MARK}</b>" if (i, col) in best else c for col, c in enumerate(cells)]
         style = "" if m.visible else " style='opacity:0.45'"
-        body.append(f"<tr{style}>" + "".join(f"<td style='padding:2px 4px'>{c}</td>" for c in cells) + "</tr>")
+        body.append(f"<tr{style} title='{m.label}'>"
+                    + "".join(f"<td style='padding:2px 4px'>{c}</td>" for c in cells) + "</tr>")
     if not body:
         body.append(f"<tr><td colspan='{len(TABLE_COLUMNS)}' style='padding:2px 4px'>no results yet</td></tr>")
     return ("<div style='font-size:0.7em;overflow-x:auto'><table style='border-collapse:collapse'>"
             f"<thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
             "<div style='opacity:0.7;margin-top:3px'>L_E, L_KE: induced Euclidean and kinetic-energy length of the "
-            "final path; T: retimed duration; plan: planning + post-processing; +s: smoothed</div></div>")
+            "final path; T: retimed duration; plan: planning + post-processing; +s: smoothed; "
+            f"{BEST_MARK}: lowest in its column among the motions of the same problem</div></div>")
 
 
 # ---------------------------------------------------------------------------------------------- sessions

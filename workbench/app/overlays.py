@@ -56,6 +56,13 @@ def ellipsoid_instances(E: np.ndarray, max_axis: float = ELLIPSOID_MAX) -> tuple
     return wxyz, np.maximum(axes * k, ELLIPSOID_MIN)
 
 
+def label_position(points: np.ndarray, k: int) -> np.ndarray:
+    """Where a motion's 3D label goes: on its book path, at a point that moves along the path with the label's
+    index `k`, so that labels of motions with similar paths do not sit on top of each other."""
+    fractions = (0.5, 0.35, 0.65, 0.25, 0.75, 0.45, 0.55, 0.3, 0.7, 0.4)
+    return np.asarray(points[int(round(fractions[k % len(fractions)] * (len(points) - 1)))], dtype=float)
+
+
 @dataclass
 class Drawing:
     """What the scene needs to show a motion: book path points (K, 3), ellipsoid centres (M, 3) and matrices
@@ -85,10 +92,12 @@ class Overlays:
         self._ghost_model = ghost_model
         self._ghosts: list[tuple[viser.FrameHandle, ViserUrdf, ViserUrdf]] = []
         self._handles: dict[str, list] = {}
+        self.labels: dict[str, viser.LabelHandle] = {}
         sphere = trimesh.creation.icosphere(subdivisions=2)
         self._sphere = (np.asarray(sphere.vertices, dtype=np.float32), np.asarray(sphere.faces, dtype=np.uint32))
         self._base = None
         self.preview = None
+        self.preview_label = None
 
     def set_bases(self, base_left: np.ndarray, base_right: np.ndarray) -> None:
         self._base = (base_left, base_right)
@@ -111,28 +120,46 @@ class Overlays:
                 batched_scales=scales, batched_colors=np.tile(color, (n, 1)),
                 batched_opacities=np.full(n, ELLIPSOID_OPACITY), opacity=ELLIPSOID_OPACITY, cast_shadow=False,
                 receive_shadow=False, visible=motion.visible)
+            tag = api.add_label(f"/overlays/paths/{motion.label}_label", motion.label,
+                                position=tuple(label_position(pts, len(self.labels))), anchor="bottom-left",
+                                font_screen_scale=0.9, visible=motion.visible)
         self._handles[motion.label] = [line, ell]
+        self.labels[motion.label] = tag
 
-    def show_preview(self, points: np.ndarray, color: tuple[int, int, int]) -> None:
-        """The planner's raw path (book-centre points (K, 3)) while post-processing runs: a thin line in the
-        motion's colour, replaced by the finished motion (`clear_preview`)."""
+    def show_preview(self, points: np.ndarray, color: tuple[int, int, int], text: str | None = None) -> None:
+        """A path while the plan runs (book-centre points (K, 3)): the planner's best so far, then the raw path
+        post-processing starts from; a thin line in the motion's colour with a label, replaced by the next one
+        and by the finished motion (`clear_preview`)."""
         segs = np.stack([points[:-1], points[1:]], axis=1)
-        self.clear_preview()
-        self.preview = self.server.scene.add_line_segments(
-            "/overlays/paths/_preview", segs, np.array(color, dtype=np.uint8), thickness=0.5 * PATH_THICKNESS)
+        api = self.server.scene
+        with self.server.atomic():
+            self.clear_preview()
+            self.preview = api.add_line_segments(
+                "/overlays/paths/_preview", segs, np.array(color, dtype=np.uint8), thickness=0.5 * PATH_THICKNESS)
+            if text:
+                self.preview_label = api.add_label("/overlays/paths/_preview_label", text,
+                                                   position=tuple(points[len(points) // 2]), anchor="bottom-left",
+                                                   font_screen_scale=0.9)
 
     def clear_preview(self) -> None:
-        if self.preview is not None:
-            self.preview.remove()
-            self.preview = None
+        for name in ("preview", "preview_label"):
+            h = getattr(self, name)
+            if h is not None:
+                h.remove()
+                setattr(self, name, None)
 
     def set_visible(self, label: str, visible: bool) -> None:
         for h in self._handles.get(label, ()):
             h.visible = visible
+        if label in self.labels:
+            self.labels[label].visible = visible
 
     def remove(self, label: str) -> None:
         for h in self._handles.pop(label, ()):
             h.remove()
+        tag = self.labels.pop(label, None)
+        if tag is not None:
+            tag.remove()
 
     def clear(self) -> None:
         for label in list(self._handles):

@@ -7,16 +7,19 @@ with `event.client` None), so they only read the controls and call one App metho
 
 from __future__ import annotations
 
+import html
 import time
 import traceback
 from collections.abc import Callable
+
+import numpy as np
 
 import viser
 
 from workbench.errors import WorkbenchError
 from workbench.scene import COMPARTMENTS
 
-from . import smoothing
+from . import inputs, smoothing
 from .motions import METRIC_COLORS
 
 EXPLICIT_METRICS = ("euclidean", "kinetic", "flat")
@@ -32,22 +35,36 @@ class Panel:
         gui.set_panel_label("Induced-metric workbench")
         self.progress = gui.add_progress_bar(0.0, animated=False, color="blue")
         self.status = gui.add_markdown("Ready. Pick a problem and press **Plan**.")
+        self.legend = gui.add_html(legend_html([]))
         tabs = gui.add_tab_group()
         self.tabs = tabs
         with tabs.add_tab("Plan", icon=viser.Icon.ROUTE):
             self.start = gui.add_dropdown("Start", COMPARTMENTS, initial_value="B")
             self.goal = gui.add_dropdown("Goal", COMPARTMENTS, initial_value="T")
+            self.goal_refusal = _refusal_box(gui)
             self.representation = gui.add_dropdown("Representation", ("explicit", "implicit"),
                                                    initial_value="explicit")
             self.metric = gui.add_dropdown("Metric", EXPLICIT_METRICS, initial_value="euclidean",
-                                           hint="flat is the identity in the explicit chart's parameters u")
-            self.budget = gui.add_number("Budget (s)", 5.0, min=0.1, max=3600.0, step=0.1)
-            self.seed = gui.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
+                                           hint="flat is the identity in the explicit chart's parameters u "
+                                                "(explicit representation only)")
+            self.metric_refusal = _refusal_box(gui)
+            self.budget = gui.add_text("Budget (s)", "5", hint=f"planning time in seconds, "
+                                       f"{inputs.BUDGET_MIN:g} to {inputs.BUDGET_MAX:g} (a point for decimals)")
+            self.budget_refusal = _refusal_box(gui)
+            self.seed = gui.add_text("Seed", "0", hint="a whole number in [0, 2^31 - 1]")
+            self.seed_refusal = _refusal_box(gui)
             self.smoothing = gui.add_checkbox("Smoothing", False, hint="convex-relaxation smoother after planning")
             self.plan_button = gui.add_button("Plan", color="blue", icon=viser.Icon.PLAYER_PLAY)
             self.compare_button = gui.add_button("Compare metrics", icon=viser.Icon.CHART_LINE,
                                                  hint="plan every metric for this problem and overlay them")
             self.cancel_button = gui.add_button("Cancel", color="red", icon=viser.Icon.PLAYER_STOP, disabled=True)
+            self.anytime = gui.add_uplot(
+                (np.array([0.0, 0.0]), np.array([np.nan, np.nan])),
+                ({"label": "time (s)"}, {"label": "best cost", "stroke": "rgb(35,105,225)", "width": 2,
+                                         "spanGaps": True}),
+                title="Anytime: best cost against planning time", aspect=2.0,
+                scales={"x": {"time": False}}, legend={"show": False})
+            self.anytime_note = gui.add_markdown("No plan yet.")
             self.table = gui.add_html(app.table_html())
         with tabs.add_tab("Show", icon=viser.Icon.EYE):
             self.show_paths = gui.add_checkbox("Book paths", True)
@@ -57,7 +74,13 @@ class Panel:
                                                                           "the motion selected for playback")
             self.ghost_count = gui.add_slider("Ghosts", 1, 8, 1, 4)
             legend = " ".join(f"<span style='color:rgb{c}'>■</span> {m}" for m, c in METRIC_COLORS.items())
-            gui.add_html(f"<div style='font-size:0.8em'>{legend}</div>")
+            gui.add_html(f"<div style='font-size:0.8em'>{legend} (each further motion of a metric: a new "
+                         "shade)</div>")
+            self.camera = gui.add_button_group("Camera", CAMERA_PRESETS)
+            self.low_graphics = gui.add_checkbox(
+                "Low graphics", bool(getattr(app, "test_lighting", False)),
+                hint="no shadows, no environment map, an ambient light: for software WebGL (no GPU); "
+                     "serve --low-graphics starts with it")
             self.motions_folder = gui.add_folder("Motions")
             self.clear_button = gui.add_button("Clear results", icon=viser.Icon.TRASH)
         with tabs.add_tab("Playback", icon=viser.Icon.PLAYER_TRACK_NEXT):
@@ -67,6 +90,15 @@ class Panel:
             self.speed = gui.add_slider("Speed", 0.1, 4.0, 0.1, 1.0)
             self.loop = gui.add_checkbox("Loop", True)
             self.play_status = gui.add_markdown("No motion selected.")
+        with tabs.add_tab("Plots", icon=viser.Icon.CHART_LINE):
+            self.plot_note = gui.add_markdown("Select a motion (Playback tab) to plot its retimed trajectory.")
+            self.velocity_plots = {side: gui.add_uplot(
+                (np.array([0.0, 1.0]), *(np.array([np.nan, np.nan]) for _ in range(8))),
+                ({"label": "t (s)"}, *({"label": f"J{j + 1}"} for j in range(7)), {"label": "limit"}),
+                title=f"{side} arm: |dq| / velocity limit", aspect=1.6, scales={"x": {"time": False}})
+                for side in ("Left", "Right")}
+            self.csv_button = gui.add_button("Download trajectory CSV", icon=viser.Icon.DOWNLOAD,
+                                             hint="the selected motion's retimed 1 kHz trajectory: t, q, dq, ddq")
         with tabs.add_tab("Session", icon=viser.Icon.DEVICE_FLOPPY):
             self.session_name = gui.add_text("Session name", time.strftime("session-%Y%m%d-%H%M%S"))
             self.export_button = gui.add_button("Export", icon=viser.Icon.DOWNLOAD,
@@ -96,8 +128,14 @@ class Panel:
         self.compare_button.on_click(g(lambda e: app.compare(e.client)))
         self.cancel_button.on_click(g(lambda e: app.cancel(e.client)))
         self.representation.on_update(g(self._on_representation))
+        self.metric.on_update(g(lambda e: self.show_refusals()))
+        self.budget.on_update(g(lambda e: self.show_refusals()))
+        self.seed.on_update(g(lambda e: self.show_refusals()))
         self.start.on_update(g(lambda e: app.problem_changed(e.client)))
         self.goal.on_update(g(lambda e: app.problem_changed(e.client)))
+        self.camera.on_click(g(lambda e: app.camera_preset(self.camera.value, e.client)))
+        self.low_graphics.on_update(g(lambda e: app.view.set_low_graphics(bool(self.low_graphics.value))))
+        self.csv_button.on_click(g(lambda e: app.download_csv(e.client)))
         self.smoothing.on_update(g(self._on_smoothing))
         self.show_paths.on_update(g(lambda e: app.overlays.set_layer("paths", self.show_paths.value)))
         self.show_ellipsoids.on_update(g(lambda e: app.overlays.set_layer("ellipsoids",
@@ -116,14 +154,7 @@ class Panel:
         self.upload.on_upload(g(lambda e: app.load_upload(e.target.value.name, e.target.value.content, e.client)))
 
     def _on_representation(self, event: viser.GuiEvent) -> None:
-        if self.representation.value == "implicit":
-            if self.metric.value == "flat":
-                self.metric.value = "euclidean"
-                self.app.notify("Metric changed", "flat lives in the explicit chart's parameters; using Euclidean "
-                                "for the implicit representation", "yellow", event.client)
-            self.metric.options = IMPLICIT_METRICS
-        else:
-            self.metric.options = EXPLICIT_METRICS
+        self.show_refusals()  # flat with implicit is refused next to the metric, never rewritten
 
     def _on_smoothing(self, event: viser.GuiEvent) -> None:
         if self.smoothing.value and not smoothing.available():
@@ -150,28 +181,35 @@ class Panel:
         self.app.update_play_status()
 
     # ------------------------------------------------------------------------------------------- read/update
+    def fields(self) -> dict:
+        return {"start": self.start.value, "goal": self.goal.value, "representation": self.representation.value,
+                "metric": self.metric.value, "budget": self.budget.value, "seed": self.seed.value}
+
+    def show_refusals(self) -> dict[str, str]:
+        """Show each field's refusal next to its control (hidden when the field is fine); return them."""
+        refusals = inputs.field_refusals(self.fields())
+        for key, box in (("goal", self.goal_refusal), ("metric", self.metric_refusal),
+                         ("budget", self.budget_refusal), ("seed", self.seed_refusal)):
+            _show_refusal(box, refusals.get(key) or (refusals.get("start") if key == "goal" else None))
+        return refusals
+
     def problem(self) -> dict:
         """The chosen problem, checked (the server refuses bad browser values before they land; this also covers
-        values set from Python): WorkbenchError naming the control otherwise."""
-        p = {"start": self.start.value, "goal": self.goal.value, "representation": self.representation.value,
-             "metric": self.metric.value, "budget": self.budget.value, "seed": self.seed.value,
-             "smooth": self.smoothing.value}
-        for key, choices in (("start", COMPARTMENTS), ("goal", COMPARTMENTS),
-                             ("representation", ("explicit", "implicit")), ("metric", EXPLICIT_METRICS)):
-            if p[key] not in choices:
-                raise WorkbenchError(f"{key} {str(p[key])[:20]!r} is not one of {', '.join(choices)}")
-        budget, seed = p["budget"], p["seed"]
-        if isinstance(budget, bool) or not isinstance(budget, (int, float)) or not 0.1 <= budget <= 3600.0:
-            raise WorkbenchError(f"budget must be a number of seconds in [0.1, 3600], got {str(budget)[:20]!r}")
-        if isinstance(seed, bool) or not isinstance(seed, (int, float)) or not float(seed).is_integer() \
-                or not 0 <= seed <= 2**31 - 1:
-            raise WorkbenchError(f"seed must be a whole number in [0, 2^31 - 1], got {str(seed)[:20]!r}")
-        return {**p, "budget": float(budget), "seed": int(seed), "smooth": bool(p["smooth"])}
+        values set from Python): WorkbenchError with the first refusal otherwise, also shown next to its control.
+        Nothing is rewritten: the fields keep what was typed."""
+        refusals = self.show_refusals()
+        for key in ("start", "goal", "representation", "metric", "budget", "seed"):
+            if key in refusals:
+                raise WorkbenchError(refusals[key])
+        p = self.fields()
+        return {**p, "budget": inputs.parse_budget(p["budget"]), "seed": inputs.parse_seed(p["seed"]),
+                "smooth": bool(self.smoothing.value)}
 
     def set_problem(self, start: str, goal: str, representation: str, metric: str) -> None:
         self.start.value, self.goal.value = start, goal
-        self.representation.value = representation
         self.metric.value = metric
+        self.representation.value = representation
+        self.show_refusals()
 
     def set_busy(self, busy: bool) -> None:
         self.plan_button.disabled = busy
@@ -209,3 +247,36 @@ class Panel:
         self.saved.options = options
         self.saved.value = select if select in options else options[0]
         return names
+
+
+CAMERA_PRESETS = ("Front", "Side", "Top")
+
+
+def _refusal_box(gui):
+    return gui.add_html("", visible=False)
+
+
+def _show_refusal(box, reason: str | None) -> None:
+    if reason is None:
+        if box.visible:
+            box.visible = False
+        return
+    content = ("<div role='alert' style='color:#e03131;font-size:0.8em;margin:-4px 0 4px 0'>⚠ "
+               f"{html.escape(reason)}</div>")
+    if box.content != content:
+        box.content = content
+    if not box.visible:
+        box.visible = True
+
+
+def legend_html(entries: list[tuple[str, str, tuple[int, int, int], bool]]) -> str:
+    """The on-screen legend: one line per motion (label, title, colour, visible)."""
+    if not entries:
+        return "<div style='font-size:0.75em;opacity:0.7'>Legend: no motions yet.</div>"
+    rows = []
+    for label, title, (r, g, b), visible in entries:
+        swatch = (f"<span style='display:inline-block;width:18px;height:4px;margin-right:4px;vertical-align:middle;"
+                  f"background:rgb({r},{g},{b})'></span>")
+        rows.append(f"<div style='opacity:{1.0 if visible else 0.4}'>{swatch}<b>{html.escape(label)}</b> "
+                    f"{html.escape(title)}</div>")
+    return "<div style='font-size:0.75em'>" + "".join(rows) + "</div>"

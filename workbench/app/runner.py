@@ -112,11 +112,12 @@ class JobRunner:
             cancelled = self._cancel.is_set()
             with self._lock:
                 self.job = None
-                self._thread = None
-            try:
+            try:  # before the runner counts as idle, so that `wait_idle` returns with the panel already reset
                 self._on_idle(cancelled)
             except Exception as exc:
                 self._report(f"{type(exc).__name__}: {exc}")
+            with self._lock:
+                self._thread = None
 
     def _run_one(self, task: Task) -> None:
         job = self._factory(task)

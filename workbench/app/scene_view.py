@@ -57,12 +57,25 @@ class UrdfModel:
         return np.array(out)
 
 
-def configure_lighting(server: viser.ViserServer, test_lighting: bool) -> None:
-    """Default lights; for headless software rendering: no shadows, no environment map, an ambient light."""
-    if test_lighting:
-        server.scene.configure_default_lights(enabled=True, cast_shadow=False)
-        server.scene.configure_environment_map(None)
-        server.scene.add_light_ambient("/ambient", intensity=1.5)
+CAMERA_PRESETS = {  # name -> (position, look_at): the arms stand at x = 0 facing +x, the shelf beyond them
+    "Front": ((-1.25, 0.0, 0.95), (0.45, 0.0, 0.5)),
+    "Side": ((0.35, -1.9, 0.75), (0.35, 0.0, 0.5)),
+    "Top": ((0.32, 0.0, 2.4), (0.36, 0.0, 0.35)),
+}
+
+
+def configure_lighting(server: viser.ViserServer, low_graphics: bool):
+    """Default lights, shadows and environment map; low graphics (headless software rendering, no GPU): no
+    shadows, no environment map, an ambient light, whose handle is returned (None otherwise). Call again to
+    switch (remove the returned ambient light when leaving low graphics)."""
+    api = server.scene
+    if low_graphics:
+        api.configure_default_lights(enabled=True, cast_shadow=False)
+        api.configure_environment_map(None)
+        return api.add_light_ambient("/ambient", intensity=1.5)
+    api.configure_default_lights(enabled=True, cast_shadow=True)
+    api.configure_environment_map()
+    return None
 
 
 class SceneView:
@@ -72,7 +85,8 @@ class SceneView:
         self.server, self.scene, self.model = server, scene, model
         api = server.scene
         api.set_up_direction("+z")
-        configure_lighting(server, test_lighting)
+        self.low_graphics = bool(test_lighting)
+        self._ambient = configure_lighting(server, True) if test_lighting else None
         server.initial_camera.position = CAMERA_POSITION
         server.initial_camera.look_at = CAMERA_LOOK_AT
         api.add_grid("/ground", width=2.4, height=2.4, cell_size=0.1, section_size=0.5, position=(0.3, 0.0, 0.0))
@@ -90,6 +104,14 @@ class SceneView:
             z = comp.book_pose[2, 3]
             self.labels[name] = api.add_label(f"/labels/{name}", name, position=(x_back + 0.03, y_side, z),
                                               anchor="center-left", font_screen_scale=1.3)
+
+    def set_low_graphics(self, on: bool) -> None:
+        """Switch between the default lighting and low graphics (see `configure_lighting`)."""
+        if on != self.low_graphics:
+            if self._ambient is not None:
+                self._ambient.remove()
+            self._ambient = configure_lighting(self.server, on)
+            self.low_graphics = on
 
     def mark_problem(self, start: str, goal: str) -> None:
         """Compartment labels say which one is the start and which the goal."""

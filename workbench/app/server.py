@@ -4,8 +4,9 @@
 and blocks. `build_app(server, ws)` builds the whole app on any server (tests use `port=0`) and returns the App,
 whose callbacks can be driven from Python by setting handle values. Run as `python -m workbench.app.server`.
 
-WORKBENCH_TEST_LIGHTING=1 selects lighting that software WebGL renders quickly (no shadows, no environment map,
-an ambient light).
+Low graphics (`--low-graphics`, or WORKBENCH_TEST_LIGHTING=1, or the Show tab's "Low graphics" box at any time)
+selects lighting that software WebGL renders quickly (no shadows, no environment map, an ambient light): with the
+default lighting, headless Chromium without a GPU draws about one frame every 3-4 s.
 
 Cross-site websocket hijacking: a web page on any site can open `ws://127.0.0.1:8080` from the user's browser, and
 loopback binding does not stop it. The browser always sends the page's Origin with the handshake, so the server
@@ -270,9 +271,10 @@ def build_app(server, ws, sessions_dir: str | os.PathLike[str] | None = None, te
 
 
 def serve(scene_path: str | None = None, host: str = "127.0.0.1", port: int = 8080, open_browser: bool = False,
-          sessions_dir: str | None = None, allow_origin: Iterable[str] = ()) -> None:
+          sessions_dir: str | None = None, allow_origin: Iterable[str] = (), low_graphics: bool | None = None) -> None:
     """Serve the workbench on host:port until interrupted (Ctrl+C); websockets only from its own origin and
-    `allow_origin`."""
+    `allow_origin`. `low_graphics` (None: the WORKBENCH_TEST_LIGHTING variable decides) starts with the lighting
+    that software WebGL draws quickly; the Show tab's "Low graphics" box switches it at any time."""
     from workbench.context import Workspace
 
     from .export import is_loopback
@@ -287,7 +289,7 @@ def serve(scene_path: str | None = None, host: str = "127.0.0.1", port: int = 80
     ws = Workspace.load(scene_path)
     server = new_server(host, port, extra, label="workbench")
     try:
-        app = build_app(server, ws, sessions_dir=sessions_dir)
+        app = build_app(server, ws, sessions_dir=sessions_dir, test_lighting=low_graphics)
     except BaseException:
         server.stop()
         raise
@@ -318,10 +320,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--open", action="store_true", help="open the browser")
     parser.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
                         help="also accept websockets from pages of this origin (e.g. http://myhost:8080); repeatable")
+    parser.add_argument("--low-graphics", action="store_true", default=None,
+                        help="no shadows, no environment map, an ambient light: for browsers without a GPU "
+                             "(software WebGL); also WORKBENCH_TEST_LIGHTING=1, or the Show tab's Low graphics box")
     args = parser.parse_args(argv)
     try:
         serve(args.scene, args.host, args.port, open_browser=args.open, sessions_dir=args.sessions,
-              allow_origin=args.allow_origin)
+              allow_origin=args.allow_origin, low_graphics=args.low_graphics)
     except WorkbenchError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
