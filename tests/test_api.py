@@ -59,3 +59,13 @@ def test_bad_endpoints_are_refused_with_the_reason(ws):
         wb.PlanRequest(np.zeros(3), "T").validate()
     with pytest.raises(wb.WorkbenchError, match="same configuration"):
         wb.PlanRequest(q_m, q_m.copy()).validate()
+
+
+def test_the_readme_python_example_runs(tmp_path):
+    text = (ROOT / "README.md").read_text()
+    blocks = text.split("```python\n")[1:]
+    assert blocks, "README.md has no Python example"
+    code = blocks[0].split("```")[0]
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert (tmp_path / "sessions" / "m-to-t.json").is_file()
