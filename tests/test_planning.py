@@ -14,7 +14,7 @@ from workbench.scene import PROBLEMS
 # Planning tests run on iteration caps; the time budgets are safety nets only, so that a busy machine changes how
 # long a test takes, never its outcome.
 SAFETY_BUDGET = 600.0
-FIRST_SOLUTION_CAP = 10_000  # seed 3 finds every problem's first solution within 5,079 iterations (implicit T->B)
+FIRST_SOLUTION_CAP = 10_000  # seed 3 finds every problem's first solution within 3,027 iterations (explicit B->M, T->B)
 
 
 def _wait(condition, safety: float = 120.0) -> None:

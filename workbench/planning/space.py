@@ -298,6 +298,7 @@ class ImplicitSpace(PlanningSpace):
         self.manifold = geometry.manifold
         self.dim = 14
         self.sample_displacement = sample_displacement
+        self._pending: list[np.ndarray] = []
         super().__init__(geometry, checker, **kw)
         self.lo, self.hi = self.robot.limits.q_lo, self.robot.limits.q_hi
 
@@ -345,8 +346,17 @@ class ImplicitSpace(PlanningSpace):
             self.manifold.max_displacement = saved
         return Q, converged & self.robot.within_limits_batch(Q)
 
+    def reset(self) -> None:
+        super().reset()
+        self._pending = []
+
     def sample_uniform(self, rng: np.random.Generator) -> np.ndarray | None:
-        return self.admit(rng.uniform(self.lo, self.hi))
+        """A point of Q: joint-box samples drawn 64 at a time and projected in one compiled batch (`admit_batch`),
+        the admitted ones handed out last first; None when a whole batch is refused."""
+        if not self._pending:
+            X, ok = self.admit_batch(rng.uniform(self.lo, self.hi, size=(64, 14)))
+            self._pending = list(X[ok])
+        return self._pending.pop() if self._pending else None
 
     def steer(self, x: np.ndarray, y: np.ndarray, eta: float) -> np.ndarray | None:
         d = y - x
