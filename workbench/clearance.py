@@ -106,14 +106,22 @@ class ClearanceModel:
                             for i, go in enumerate(objs)
                             if type(go.geometry).__name__ == "Box" and go.parentJoint != 0}
 
-    def near_pairs(self, q: np.ndarray) -> list[int]:
-        """Indices of the collision pairs closer than the check distance at q (14,) (broad phase + margin test).
+    def maybe_near(self, Q: np.ndarray) -> np.ndarray:
+        """(N,) bool for configurations Q (N, 14): False where the sphere checker proves that no pair is closer than
+        the check distance (then `query` returns no rows), in one batch."""
+        if self._gate is None:
+            return np.ones(len(Q), dtype=bool)
+        return ~self._gate.certainly_free(Q)
+
+    def near_pairs(self, q: np.ndarray, gate: bool = True) -> list[int]:
+        """Indices of the collision pairs closer than the check distance at q (14,) (sphere gate unless `gate` is
+        False, e.g. after `maybe_near`; broad phase + margin test).
 
         The broad phase only refreshes the results of the pairs it visits, so the pairs flagged by the previous
         query are cleared first; every other stored result is already negative."""
         for k in self._flagged:
             self._results[k].clear()
-        if self._gate is not None and self._gate.certainly_free(q)[0]:
+        if gate and self._gate is not None and self._gate.certainly_free(q)[0]:
             self._flagged = []
         elif pin.computeCollisions(self.model, self.data, self._broadphase, q, False):
             self._flagged = [k for k, flag in enumerate(self._is_collision) if flag()]
@@ -121,10 +129,10 @@ class ClearanceModel:
             self._flagged = []
         return self._flagged
 
-    def query(self, q: np.ndarray, support: bool = True) -> Clearance:
+    def query(self, q: np.ndarray, support: bool = True, gate: bool = True) -> Clearance:
         """Clearance rows (witness rows, plus box support rows when `support`) of the pairs closer than the check
-        distance at q (14,)."""
-        flagged = self.near_pairs(q)
+        distance at q (14,) (`gate` as in `near_pairs`)."""
+        flagged = self.near_pairs(q, gate)
         if not flagged:
             return Clearance.empty()
         pin.computeJointJacobians(self.model, self.data, q)

@@ -123,8 +123,8 @@ class PathObjective:
         above = np.maximum((Q - self.hi + JOINT_BUFFER) / JOINT_BUFFER, 0.0)
         f += PENALTY * float(np.sum(below * below) + np.sum(above * above))
         grad += np.einsum("nij,ni->nj", JQ, (2.0 * PENALTY / JOINT_BUFFER) * (above - below))
-        for i, q in enumerate(Q):
-            f_i, g_q = self._clearance_penalty(q)
+        for i in np.flatnonzero(self.clearance.maybe_near(Q)):
+            f_i, g_q = self._clearance_penalty(Q[i])
             if f_i:
                 f += f_i
                 grad[i] += JQ[i].T @ g_q
@@ -133,7 +133,9 @@ class PathObjective:
         got_m = self._midpoints(ends)
         if got_m is None:
             return None
-        for k, (m, Jm) in enumerate(zip(*got_m, strict=True)):
+        M, JM = got_m
+        for k in np.flatnonzero(self.clearance.maybe_near(M)):
+            m, Jm = M[k], JM[k]
             f_k, g_m = self._clearance_penalty(m)
             if not f_k:
                 continue
@@ -159,7 +161,7 @@ class PathObjective:
 
     def _clearance_penalty(self, q: np.ndarray) -> tuple[float, np.ndarray]:
         """(PENALTY * sum gap^2, its gradient (14,) in q) over the witness rows of q closer than margin + BUFFER."""
-        rows = self.clearance.query(q, support=False)
+        rows = self.clearance.query(q, support=False, gate=False)  # the callers gated q in a batch
         if not len(rows.value):
             return 0.0, np.zeros(14)
         gap = (self.margins[rows.pairs] + BUFFER - rows.value) / BUFFER
