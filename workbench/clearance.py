@@ -15,9 +15,10 @@ joint 0) has J_p = 0.
   gradient with a larger value, so the witness row already implies them.
 
 Only pairs closer than `check_distance` get rows: the conservative sphere checker (a `CollisionChecker` whose every
-pair has that margin) first rules out the configurations where no pair is that close, then a broad phase with that
-security margin (coal's dynamic AABB tree through pinocchio) flags the near pairs, and coal's exact distance query
-(GJK/EPA to `gjk_tolerance`) gives the witness points. This owns its own pinocchio Data and GeometryData, so it never
+pair has that margin) rules out the configurations where no pair is that close and, elsewhere, the pairs it can
+clear; coal's narrow phase with that security margin flags the near pairs among the others (without the sphere
+checker: coal's dynamic AABB tree through pinocchio over all pairs), and coal's exact distance query (GJK/EPA to
+`gjk_tolerance`) gives the witness points. This owns its own pinocchio Data and GeometryData, so it never
 disturbs the workspace's collision checker.
 """
 
@@ -121,8 +122,14 @@ class ClearanceModel:
         query are cleared first; every other stored result is already negative."""
         for k in self._flagged:
             self._results[k].clear()
-        if gate and self._gate is not None and self._gate.certainly_free(q)[0]:
-            self._flagged = []
+        if self._gate is not None:  # coal's narrow phase on the pairs the sphere checker could not clear
+            if gate and self._gate.certainly_free(q)[0]:
+                self._flagged = []
+            else:
+                candidates = self._gate.uncertain_pairs(q)
+                if candidates:
+                    pin.updateGeometryPlacements(self.model, self.data, self.geom_model, self.geom_data, q)
+                self._flagged = [k for k in candidates if pin.computeCollision(self.geom_model, self.geom_data, k)]
         elif pin.computeCollisions(self.model, self.data, self._broadphase, q, False):
             self._flagged = [k for k, flag in enumerate(self._is_collision) if flag()]
         else:  # nothing within the check distance: skip the scan over every pair's result

@@ -154,6 +154,14 @@ class CollisionChecker:
                     return False
         return True
 
+    def uncertain_pairs(self, q: np.ndarray) -> list[int]:
+        """Indices (ascending) of the collision pairs (`geom_model.collisionPairs`) the sphere checker cannot prove
+        farther apart than their margins at q (14,): every other pair certainly is. Needs `fast`."""
+        model = self.fast_model
+        n = fast_kernels.uncertain_pairs(np.ascontiguousarray(q, dtype=float), *self._fast_args, *self._fast_scratch,
+                                         self._uncertain)
+        return sorted(k for p in self._uncertain[:n] for k in model.pair_members[p])
+
     def reset_fast_stats(self) -> None:
         self.fast_stats = dict.fromkeys(self.fast_stats, 0)
 
