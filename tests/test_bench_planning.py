@@ -56,6 +56,45 @@ def test_peer_ratios_use_the_best_peer():
     assert r["length_euclidean"] == pytest.approx(3.91 / 5.01)
 
 
+def test_peer_keys_name_the_space_and_the_planner():
+    assert planning.PEER_NAMES == tuple(f"ompl-{s}-{p}" for s in ("projected", "chart") for p in planning.PEERS)
+    todo = planning.trials(2, 10.0, peers=True, problems=["M->T"])
+    assert {t.problem for t in todo} == {"M->T"} and len(todo) == 2 * (5 + 8)
+    assert {t.variant for t in todo} >= {"ompl-projected-RRTConnect", "ompl-chart-BITstar", "explicit-kinetic"}
+    assert planning.problem_names(["T->M", "B->M"]) == ["B->M", "T->M"]  # canonical order
+
+
+def test_unknown_problem_is_a_clear_error():
+    from workbench.errors import WorkbenchError
+
+    with pytest.raises(WorkbenchError, match=r"unknown problem.*M-T"):
+        planning.trials(1, 10.0, peers=True, problems=["M-T"])
+
+
+def test_failures_count_at_the_budget_and_ratios_use_the_best_peer():
+    """Times are medians over all trials with a failure at the budget; lengths are medians over successes."""
+    def rec(variant, seed, ok, t=None, length=None):
+        return {"variant": variant, "problem": "M->T", "seed": seed, "budget": 10.0, "success": ok,
+                "first_solution_s": t, "length_euclidean": length, "length_kinetic": length}
+
+    records = [rec("explicit-euclidean", s, True, 0.1 * (s + 1), 2.6) for s in range(3)]
+    records += [rec("ompl-projected-RRTConnect", 0, True, 4.0, 3.0), rec("ompl-projected-RRTConnect", 1, False),
+                rec("ompl-projected-RRTConnect", 2, False)]  # 1 of 3: median at the budget
+    records += [rec("ompl-chart-RRTConnect", 0, True, 0.5, 3.4), rec("ompl-chart-RRTConnect", 1, True, 0.9, 3.6),
+                rec("ompl-chart-RRTConnect", 2, False)]  # 2 of 3: median 0.9
+    summary = planning.aggregate(records)
+    cells = summary["results"]
+    assert cells["ompl-projected-RRTConnect"]["M->T"]["median_first_solution_s"] == 10.0
+    assert cells["ompl-projected-RRTConnect"]["M->T"]["median_length_euclidean"] == 3.0
+    assert cells["ompl-chart-RRTConnect"]["M->T"]["median_first_solution_s"] == pytest.approx(0.9)
+    assert cells["ompl-chart-RRTConnect"]["M->T"]["successes"] == 2
+    r = summary["peer_ratios"]["M->T"]["explicit-euclidean"]
+    assert r["first_solution"] == pytest.approx(0.2 / 0.9) and r["best_peer_first_solution"] == "ompl-chart-RRTConnect"
+    assert r["length_euclidean"] == pytest.approx(2.6 / 3.0) and r["best_peer_length"] == "ompl-projected-RRTConnect"
+    table = planning.format_tables(summary)
+    assert "| ompl-projected-RRTConnect | 33% / 10.00 |" in table and "B->M" not in table
+
+
 def test_records_from_a_paper_sweep_keep_the_budget_and_fields():
     rec = {"success": True, "first_solution_s": 0.4, "length_euclidean": 4.0, "length_kinetic": 2.5,
            "message": "solved", "history": [[0.4, 9.0]]}

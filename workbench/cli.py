@@ -196,8 +196,9 @@ def cmd_bench_planning(args: argparse.Namespace) -> int:
         bar.set_postfix_str(f"{record['variant']} {record['problem']} {'ok' if record.get('success') else 'FAIL'}")
 
     results = Path(args.results or f"bench-planning-{args.trials}x{args.budget:g}s.jsonl")
+    problems = None if args.problems is None else [p.strip() for p in args.problems.split(",") if p.strip()]
     records = planning.run(args.trials, args.budget, results, workers=args.workers, peers=not args.no_peers,
-                           progress=progress, planners_from=args.planners_from)
+                           progress=progress, planners_from=args.planners_from, problems=problems)
     bar.close()
     summary = planning.aggregate(records)
     print(planning.format_tables(summary))
@@ -371,6 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--planners-from", metavar="DIR",
                     help="take the five variants' runs from a `bench paper` output directory (same pipeline) and "
                          "run only the OMPL peers here")
+    bp.add_argument("--problems", default=None, metavar="LIST",
+                    help='comma-separated problems to run, e.g. "M->T" or "B->M,M->T" (default: all six)')
     bp.set_defaults(func=cmd_bench_planning)
 
     bpp = bench.add_parser("paper", help="the paper's Tables I-IV as a resumable sweep")

@@ -1,11 +1,17 @@
 """`workbench bench planning`: the paper's planning rows of Table II on our scene, plus OMPL peers.
 
 Five variants (implicit Euclidean and kinetic-energy; explicit flat, Euclidean and kinetic-energy) on the six
-problems, `trials` seeds each, anytime budget `budget`; each trial runs in its own spawned worker process with
-single-threaded BLAS, through the same pipeline as `workbench plan` (post-processing, independent verification,
-lengths under both induced measures). The OMPL peers (RRTConnect, RRT*, InformedRRT*, BIT*) plan on OMPL's
-ProjectedStateSpace with OMPL's Euclidean path-length objective, then get the same post-processing under the
-implicit Euclidean geometry and the same verification and measures.
+problems (or those of `problems`), `trials` seeds each, anytime budget `budget`; each trial runs in a spawned worker
+process with single-threaded BLAS, through the same pipeline as `workbench plan` (post-processing, independent
+verification, lengths under both induced measures). The OMPL peers (RRTConnect, RRT*, InformedRRT*, BIT*) run on two
+spaces (`workbench.planning.ompl_bridge`): `ompl-projected-<Planner>` on OMPL's ProjectedStateSpace over the joints,
+set up as OMPL's constrained demos do, then post-processed under the implicit Euclidean geometry;
+`ompl-chart-<Planner>` on RealVectorStateSpace(8) over the explicit chart's u with the explicit space's validity and
+edge check, then post-processed under the explicit Euclidean geometry; both verified and measured as ours.
+
+Times are medians over all trials of a cell with a failure counted at the budget (so a planner that solves fewer
+than half its trials has the budget as its median); lengths are medians over the successes. The ratios are ours
+over the best peer's (lowest median) per problem.
 """
 
 from __future__ import annotations
@@ -26,11 +32,13 @@ from workbench.scene import PROBLEMS
 
 VARIANTS = ("implicit-euclidean", "implicit-kinetic", "explicit-flat", "explicit-euclidean", "explicit-kinetic")
 PEERS = ("RRTConnect", "RRTstar", "InformedRRTstar", "BITstar")
+PEER_SPACES = ("projected", "chart")
+PEER_NAMES = tuple(f"ompl-{space}-{p}" for space in PEER_SPACES for p in PEERS)
 
 
 @dataclass(frozen=True)
 class Trial:
-    """One run: `variant` is a VARIANTS entry or `ompl-<Planner>`; `problem` like 'B->T'."""
+    """One run: `variant` is a VARIANTS or PEER_NAMES entry (`ompl-<space>-<Planner>`); `problem` like 'B->T'."""
 
     variant: str
     problem: str
@@ -48,7 +56,8 @@ def run_trial(trial: Trial) -> dict:
     record = {"variant": trial.variant, "problem": trial.problem, "seed": trial.seed, "budget": trial.budget}
     try:
         if trial.variant.startswith("ompl-"):
-            record.update(_run_peer(ws, trial.variant[5:], start, goal, trial))
+            _, space, name = trial.variant.split("-", 2)
+            record.update(_run_peer(ws, name, space, start, goal, trial))
         else:
             from workbench.planning.pipeline import PlanRequest, plan
 
@@ -63,20 +72,21 @@ def run_trial(trial: Trial) -> dict:
     return record
 
 
-def _run_peer(ws, name: str, start: str, goal: str, trial: Trial) -> dict:
+def _run_peer(ws, name: str, space_name: str, start: str, goal: str, trial: Trial) -> dict:
     from workbench.planning.ompl_bridge import run_peer
     from workbench.planning.postprocess import measure_lengths, postprocess
     from workbench.planning.space import make_space
     from workbench.planning.verify import verify_path
 
     qa, qb = ws.scene.compartments[start].q, ws.scene.compartments[goal].q
-    peer = run_peer(ws, name, qa, qb, trial.budget, seed=trial.seed)
+    peer = run_peer(ws, name, qa, qb, trial.budget, seed=trial.seed, space=space_name)
     if not peer.success:
-        return {"success": False, "message": f"{name}: no solution in {trial.budget} s"}
-    space = make_space(ws.geometry("implicit", "euclidean"), ws.collision, seed=trial.seed)
+        return {"success": False, "message": f"{name} ({space_name}): no solution in {trial.budget} s"}
+    representation = "implicit" if space_name == "projected" else "explicit"
+    space = make_space(ws.geometry(representation, "euclidean"), ws.collision, seed=trial.seed)
     path = postprocess(space, [peer.path], np.random.default_rng(trial.seed))
-    check = verify_path(ws, "implicit", path)
-    lengths = measure_lengths(ws, "implicit", path)
+    check = verify_path(ws, representation, path)
+    lengths = measure_lengths(ws, representation, path)
     return {"success": bool(check.valid), "first_solution_s": _num(peer.first_solution_time),
             "length_euclidean": lengths["euclidean"], "length_kinetic": lengths["kinetic"],
             "message": "solved" if check.valid else check.failure}
@@ -86,9 +96,22 @@ def _num(x: float) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
 
 
-def trials(n: int, budget: float, peers: bool, variants: bool = True) -> list[Trial]:
-    names = (list(VARIANTS) if variants else []) + ([f"ompl-{p}" for p in PEERS] if peers else [])
-    return [Trial(v, f"{a}->{b}", seed, budget) for v in names for a, b in PROBLEMS for seed in range(n)]
+def problem_names(problems: list[str] | tuple[str, ...] | None = None) -> list[str]:
+    """The problems to run: all six ('B->M', ...) or the given ones, checked."""
+    every = [f"{a}->{b}" for a, b in PROBLEMS]
+    if problems is None:
+        return every
+    unknown = [p for p in problems if p not in every]
+    if unknown or not problems:
+        raise WorkbenchError(f"unknown problem(s) {', '.join(unknown) or '(none given)'}; choose from "
+                             f"{', '.join(every)}")
+    return [p for p in every if p in problems]
+
+
+def trials(n: int, budget: float, peers: bool, variants: bool = True,
+           problems: list[str] | tuple[str, ...] | None = None) -> list[Trial]:
+    names = (list(VARIANTS) if variants else []) + (list(PEER_NAMES) if peers else [])
+    return [Trial(v, p, seed, budget) for v in names for p in problem_names(problems) for seed in range(n)]
 
 
 def records_from_paper(paper_records: list[dict], budget: float) -> list[dict]:
@@ -111,24 +134,27 @@ def trial_key(t: Trial) -> str:
 
 
 def run(n: int, budget: float, results: Path, workers: int = 1, peers: bool = True,
-        progress: Callable[[int, int, dict], None] | None = None, planners_from: Path | None = None) -> list[dict]:
+        progress: Callable[[int, int, dict], None] | None = None, planners_from: Path | None = None,
+        problems: list[str] | tuple[str, ...] | None = None) -> list[dict]:
     """Run every trial not yet in `results` (JSON lines) in spawned workers; returns this sweep's records. With
     `planners_from` (a `bench paper` output directory) the five variants' records come from that sweep and only the
-    OMPL peers run here."""
-    todo = trials(n, budget, peers, variants=planners_from is None)
+    OMPL peers run here. `problems` (e.g. ['M->T']) restricts the run to those problems."""
+    todo = trials(n, budget, peers, variants=planners_from is None, problems=problems)
     done = run_sweep(run_trial, todo, trial_key, results, workers=workers, progress=progress) if todo else {}
     records = [done[trial_key(t)] for t in todo if trial_key(t) in done]
     if planners_from is not None:
         paper = load_records(Path(planners_from))
         if not paper:
             raise WorkbenchError(f"no finished paper trials in {Path(planners_from) / 'results.jsonl'}")
-        records = records_from_paper(paper, budget) + records
+        wanted = set(problem_names(problems))
+        records = [r for r in records_from_paper(paper, budget) if r["problem"] in wanted] + records
     return records
 
 
 def aggregate(records: list[dict]) -> dict:
-    """results[variant][problem] with success_rate, median_first_solution_s and median lengths; peer ratios;
-    and whether the paper's Table II property holds on every problem."""
+    """results[variant][problem] with success_rate, median_first_solution_s (over all trials, a failure counted at
+    its budget) and median lengths (over the successes); ratios ours / best peer per problem; and whether the
+    paper's Table II property holds on every problem (None where a variant or problem was not run)."""
     results: dict[str, dict[str, dict]] = {}
     for r in records:
         results.setdefault(r["variant"], {}).setdefault(r["problem"], []).append(r)
@@ -142,9 +168,11 @@ def aggregate(records: list[dict]) -> dict:
                 vals = [r[key] for r in rows if r.get(key) is not None]
                 return float(np.median(vals)) if vals else None
 
+            times = [r["first_solution_s"] if r.get("success") and r.get("first_solution_s") is not None
+                     else float(r["budget"]) for r in rs]
             table[variant][problem] = {
-                "trials": len(rs), "success_rate": len(ok) / len(rs),
-                "median_first_solution_s": med("first_solution_s"),
+                "trials": len(rs), "successes": len(ok), "success_rate": len(ok) / len(rs),
+                "median_first_solution_s": float(np.median(times)),
                 "median_length_euclidean": med("length_euclidean"), "median_length_kinetic": med("length_kinetic"),
             }
     problems = [f"{a}->{b}" for a, b in PROBLEMS]
@@ -164,7 +192,9 @@ def aggregate(records: list[dict]) -> dict:
         best_l = _best(table, peer_names, problem, "median_length_euclidean")
         ratios[problem] = {
             v: {"first_solution": _ratio(table.get(v, {}).get(problem, {}).get("median_first_solution_s"), best_t),
-                "length_euclidean": _ratio(table.get(v, {}).get(problem, {}).get("median_length_euclidean"), best_l)}
+                "length_euclidean": _ratio(table.get(v, {}).get(problem, {}).get("median_length_euclidean"), best_l),
+                "best_peer_first_solution": _argbest(table, peer_names, problem, "median_first_solution_s"),
+                "best_peer_length": _argbest(table, peer_names, problem, "median_length_euclidean")}
             for v in ("explicit-euclidean", "implicit-euclidean")
         }
     return {"results": table, "table_ii_property": prop, "peer_ratios": ratios}
@@ -175,21 +205,27 @@ def _best(table: dict, names: list[str], problem: str, key: str) -> float | None
     return min(vals) if vals else None
 
 
+def _argbest(table: dict, names: list[str], problem: str, key: str) -> str | None:
+    vals = [(table[n][problem][key], n) for n in names if problem in table[n] and table[n][problem][key] is not None]
+    return min(vals)[1] if vals else None
+
+
 def _ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None or b == 0 else a / b
 
 
 def format_tables(summary: dict) -> str:
     """Markdown: success/first-solution table, Table II (lengths under both measures), peer ratios."""
-    problems = [f"{a}->{b}" for a, b in PROBLEMS]
     res = summary["results"]
-    names = [v for v in (*VARIANTS, *(f"ompl-{p}" for p in PEERS)) if v in res]
+    problems = [f"{a}->{b}" for a, b in PROBLEMS if any(f"{a}->{b}" in per for per in res.values())]
+    names = [v for v in (*VARIANTS, *PEER_NAMES) if v in res] + sorted(
+        v for v in res if v not in VARIANTS and v not in PEER_NAMES)
 
     def cell(v, p, key, fmt):
         x = res[v].get(p, {}).get(key)
         return "-" if x is None else fmt.format(x)
 
-    lines = ["Success rate / median time to first solution (s)", "",
+    lines = ["Success rate / median time to first solution (s; a failure counts at the budget)", "",
              "| variant | " + " | ".join(problems) + " |", "|---|" + "---:|" * len(problems)]
     for v in names:
         lines.append(f"| {v} | " + " | ".join(
@@ -202,7 +238,7 @@ def format_tables(summary: dict) -> str:
             lines.append(f"| {v} | " + " | ".join(cell(v, p, key, "{:.3f}") for p in problems) + " |")
     lines += ["", "Table II property (own measure lowest, flat worst under both): "
               + ", ".join(f"{p}: {summary['table_ii_property'][p]}" for p in problems)]
-    lines += ["", "Ours / best OMPL peer (first solution time, final induced Euclidean length)", "",
+    lines += ["", "Ours / best OMPL peer (median first solution time, median final induced Euclidean length)", "",
               "| variant | " + " | ".join(problems) + " |", "|---|" + "---:|" * len(problems)]
     for v in ("explicit-euclidean", "implicit-euclidean"):
         row = []
