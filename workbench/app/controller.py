@@ -208,6 +208,7 @@ class App:
         with self._lock:
             t, c = self.tracker.curve()
             first, n, shown = self.tracker.first_solution, len(self.tracker.costs), self.tracker.shown_cost
+            drawn = self.tracker.paths_drawn
             spark = sparkline(self.tracker.costs)
         self.panel.anytime.data = (t, c)
         r = task.request
@@ -215,7 +216,8 @@ class App:
             text = f"{r.start}→{r.goal} {r.representation}/{r.metric}: no solution yet."
         else:
             text = (f"{r.start}→{r.goal} {r.representation}/{r.metric}: first solution at {first:.2f} s; best "
-                    f"{float(c[-1]):.3f} at {float(t[-1]):.2f} s; path on screen {shown:.3f} `{spark}`")
+                    f"{float(c[-1]):.3f} at {float(t[-1]):.2f} s"
+                    + (f"; path on screen {shown:.3f}" if drawn else "") + f" `{spark}`")
         if self.panel.anytime_note.content != text:
             self.panel.anytime_note.content = text
 

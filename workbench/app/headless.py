@@ -85,8 +85,20 @@ def choose(page, label: str, option: str) -> None:
     page.get_by_role("option", name=option, exact=True).click()
 
 
-def set_number(page, label: str, value: float) -> None:
-    box = page.get_by_label(label, exact=True)
+def field(page, label: str):
+    """The input of the panel row labelled `label`. viser 1.1.1 points a text field's <label> at no element (the
+    input gets Mantine's own id), so when `get_by_label` finds nothing, the input is taken from the innermost
+    row that holds the label's text."""
+    by_label = page.get_by_label(label, exact=True)
+    if by_label.count() > 0:
+        return by_label
+    row = page.locator("div.mantine-Flex-root").filter(has=page.get_by_text(label, exact=True)).last
+    return row.locator("input").first
+
+
+def set_number(page, label: str, value: float | str) -> None:
+    """Type `value` into the field labelled `label` (a number or a text field) and press Enter."""
+    box = field(page, label)
     box.fill(str(value))
     box.press("Enter")
 

@@ -1,12 +1,20 @@
-"""Measure the workbench's responsiveness: `python -m workbench.app.measure [--json FILE]`.
+"""Measure the workbench in a real browser: `python -m workbench.app.measure --budget 3 [--json FILE]`.
 
-An in-process app on a loopback server and a fake browser (a websocket client speaking viser's wire format,
-version-fragile by nature) measure, from the client's side:
+`workbench serve` runs in a subprocess (low graphics through WORKBENCH_TEST_LIGHTING=1 unless `--full-lighting`);
+Debian's Chromium (/usr/bin/chromium, never `playwright install`), headless through Playwright, opens it and
+plans M->T explicit/Euclidean at the given budget. Reported, from the browser's side:
 
-- GUI round trip: time slider change -> playback status text, idle and while a 10 s plan runs in its worker;
-- Plan click -> first book path drawn (the raw planner path, previewed before post-processing; explicit Euclidean,
-  M->T) for two budgets, with the warm worker ready (8 s after the previous plan), and the final motion's time;
-- playback frames per second sent by the server (target 30) and the most `render()` calls per second.
+- `page_ready_s`: goto -> the Plan button and the 3D canvas are on the page;
+- `first_path_s`: Plan click -> the panel's anytime note says a path is on screen (the planner's best so far,
+  drawn while it plans, or the raw path before post-processing). The note is sent right after the path's line and
+  label on the same websocket, so the path is in the browser's scene by then (viser's 3D labels are WebGL text,
+  not DOM, so the note is what a page query can see);
+- `final_motion_s`: Plan click -> the status line says Done (sent after the finished motion's overlays);
+- `round_trip_ms_median` (and max, count): typing a budget the panel refuses -> its refusal on the page, and back,
+  while the plan runs (a browser -> server -> browser round trip through a callback);
+- `playback_fps`: frames the page actually drew per second while the motion plays (requestAnimationFrame
+  callbacks; three.js draws in them), and `playback_updates_per_s`: playback status updates that reached the page;
+  `idle_fps` the same frame count before Play, for comparison.
 
 Optionally (`--screenshot FILE`) a Chromium screenshot of 'Compare metrics' on B->T (docs/screenshot.png).
 """
@@ -14,216 +22,173 @@ Optionally (`--screenshot FILE`) a Chromium screenshot of 'Compare metrics' on B
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
-import queue
+import os
+import re
 import statistics
+import subprocess
+import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
-
-class FakeBrowser:
-    """A websocket client that counts as a connected browser and records every message it receives."""
-
-    def __init__(self, port: int) -> None:
-        self.port = port
-        self.inbox: queue.Queue = queue.Queue()
-        self._outbox: asyncio.Queue | None = None
-        self._loop = asyncio.new_event_loop()
-        self._ready = threading.Event()
-        self._stop = False
-        threading.Thread(target=self._run, daemon=True).start()
-        if not self._ready.wait(30):
-            raise RuntimeError("fake browser did not connect")
-
-    def _run(self) -> None:
-        asyncio.set_event_loop(self._loop)
-        self._loop.run_until_complete(self._main())
-
-    async def _main(self) -> None:
-        import msgspec
-        import viser
-        import websockets
-        import zstandard
-
-        dec = zstandard.ZstdDecompressor()
-        self._outbox = asyncio.Queue()
-        async with websockets.connect(f"ws://127.0.0.1:{self.port}", subprotocols=[f"viser-v{viser.__version__}"],
-                                      max_size=None) as ws:
-            await ws.send(msgspec.msgpack.encode({
-                "type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0), "position": (2.0, -2.0, 1.5),
-                "fov": 1.0, "near": 0.01, "far": 100.0, "image_height": 800, "image_width": 1280,
-                "look_at": (0.4, 0.0, 0.5), "up_direction": (0.0, 0.0, 1.0)}))
-            self._ready.set()
-
-            async def sender():
-                while True:
-                    msg = await self._outbox.get()
-                    await ws.send(msgspec.msgpack.encode(msg))
-
-            task = asyncio.create_task(sender())
-            try:
-                while not self._stop:
-                    try:
-                        raw = await asyncio.wait_for(ws.recv(), timeout=0.5)
-                    except TimeoutError:
-                        continue
-                    except websockets.ConnectionClosed:
-                        break
-                    now = time.perf_counter()
-                    n = int.from_bytes(raw[8:16], "little")
-                    inner = msgspec.msgpack.decode(dec.decompress(raw[16:16 + n]))
-                    for m in inner["messages"]:
-                        self.inbox.put((now, m))
-            finally:
-                task.cancel()
-
-    def send(self, message: dict) -> float:
-        t = time.perf_counter()
-        self._loop.call_soon_threadsafe(self._outbox.put_nowait, message)
-        return t
-
-    def set_value(self, handle, value) -> float:
-        return self.send({"type": "GuiUpdateMessage", "uuid": handle._impl.uuid, "updates": {"value": value}})
-
-    def wait_for(self, predicate, timeout: float = 30.0) -> float | None:
-        """Arrival time of the first received message satisfying predicate(msg), or None."""
-        end = time.perf_counter() + timeout
-        while time.perf_counter() < end:
-            try:
-                t, m = self.inbox.get(timeout=0.05)
-            except queue.Empty:
-                continue
-            if predicate(m):
-                return t
-        return None
-
-    def drain(self) -> list:
-        out = []
-        while True:
-            try:
-                out.append(self.inbox.get_nowait())
-            except queue.Empty:
-                return out
-
-    def close(self) -> None:
-        self._stop = True
+CHROMIUM_ARGS = ("--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                 "--disable-background-networking",
+                 "--disable-dev-shm-usage", "--disable-extensions", "--disable-sync", "--no-first-run",
+                 "--mute-audio", "--disable-default-apps")
+PROBLEM = ("M", "T", "explicit", "euclidean")
 
 
-def _status_update(uuid: str, needle: str):
-    def pred(m) -> bool:
-        return (m.get("type") == "GuiUpdateMessage" and m.get("uuid") == uuid
-                and needle in str(m.get("updates", {}).get("_markdown", "")))
-    return pred
+def start_serve(port: int, workdir: Path, low_graphics: bool = True, timeout: float = 300.0) -> subprocess.Popen:
+    """`workbench serve --port PORT` (the CLI, through `python -m workbench.cli`) in `workdir` (its sessions/ go
+    there); returns once it printed its URL."""
+    from . import headless
+
+    env = dict(os.environ, PYTHONPATH=str(headless.REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    env["WORKBENCH_TEST_LIGHTING"] = "1" if low_graphics else "0"
+    scene = headless.REPO / "scenes" / "bimanual_shelf.toml"
+    log = open(workdir / "serve.log", "w+b")  # noqa: SIM115 - lives as long as the server
+    proc = subprocess.Popen([sys.executable, "-m", "workbench.cli", "--scene", str(scene), "serve", "--port",
+                             str(port)], cwd=workdir, env=env, stdout=log, stderr=subprocess.STDOUT)
+    proc.log = log
+    end = time.monotonic() + timeout  # a safety net for a hung start-up
+    while time.monotonic() < end and proc.poll() is None:
+        log.seek(0)
+        if b"workbench ready" in log.read():
+            return proc
+        time.sleep(0.2)
+    log.seek(0)
+    text = log.read().decode(errors="replace")
+    headless.stop_server(proc)
+    raise RuntimeError(f"workbench serve did not start (exit code {proc.returncode}):\n{text}")
 
 
-_TRIP = [0]
+def launch(playwright):
+    from . import headless
+
+    if not Path(headless.CHROMIUM).exists():
+        raise FileNotFoundError(f"{headless.CHROMIUM} not found: apt-get install -y chromium")
+    return playwright.chromium.launch(executable_path=headless.CHROMIUM, args=list(CHROMIUM_ARGS), headless=True)
 
 
-def _round_trips(app, fb: FakeBrowser, n: int, gap: float = 0.2) -> list[float]:
-    out = []
-    duration = app.playback.timeline.duration
-    for _ in range(n):
-        _TRIP[0] += 1
-        k = _TRIP[0]
-        value = round((0.05 + 0.9 * ((k * 0.37) % 1.0)) * duration, 2)
-        fb.drain()
-        t0 = fb.set_value(app.panel.time, value)
-        t1 = fb.wait_for(_status_update(app.panel.play_status._impl.uuid, f"t = {value:.2f}"), timeout=10)
-        if t1 is not None:
-            out.append(1000.0 * (t1 - t0))
-        time.sleep(gap)
-    return out
+def _log(what: str) -> None:
+    print(f"[measure {time.strftime('%H:%M:%S')}] {what}", file=sys.stderr, flush=True)
 
 
-def _summary(xs: list[float]) -> dict:
-    xs = sorted(xs)
-    return {"n": len(xs), "median": round(statistics.median(xs), 1), "p95": round(xs[int(0.95 * (len(xs) - 1))], 1),
-            "max": round(xs[-1], 1)} if xs else {"n": 0}
+def _round_trip(page, text: str, visible: bool, timeout_ms: float) -> float:
+    """Type `text` into the budget field; seconds until its refusal is shown (`visible`) or gone."""
+    from . import headless
+
+    box = headless.field(page, "Budget (s)")
+    alert = page.get_by_role("alert").filter(has_text="budget")
+    t0 = time.perf_counter()
+    box.fill(text)
+    if visible:
+        alert.first.wait_for(state="visible", timeout=timeout_ms)
+    else:
+        page.wait_for_function("() => !Array.from(document.querySelectorAll('[role=alert]'))"
+                               ".some(e => e.textContent.includes('budget') && e.offsetParent !== null)",
+                               timeout=timeout_ms)
+    return time.perf_counter() - t0
 
 
-def _click_to_path(app, fb: FakeBrowser, budget: float) -> float | None:
-    p = app.panel
-    p.start.value, p.goal.value, p.representation.value, p.metric.value = "M", "T", "explicit", "euclidean"
-    p.budget.value = budget
-    time.sleep(8.0)  # a user's think time: the warm worker has finished starting up
-    fb.drain()
-    t0 = fb.set_value(p.plan_button, True)
-    t1 = fb.wait_for(lambda m: str(m.get("name", "")).startswith("/overlays/paths/"), timeout=budget + 120)
-    app.wait_idle(60)
-    return None if t1 is None else t1 - t0
+FRAME_COUNTER = """() => { window.__frames = 0; const tick = () => { window.__frames++; requestAnimationFrame(tick); };
+requestAnimationFrame(tick); }"""
+STATUS_COUNTER = """() => { window.__updates = 0;
+const el = Array.from(document.querySelectorAll('p, div')).filter(e => / t = [0-9.]+ \\/ /.test(e.textContent)).pop();
+if (!el) return false; let last = el.textContent;
+new MutationObserver(() => { if (el.textContent !== last) { last = el.textContent; window.__updates++; } })
+  .observe(el, {subtree: true, childList: true, characterData: true}); return true; }"""
 
 
-def measure(plan_seconds: float = 10.0) -> dict:
-    import viser
+def measure(budget: float = 3.0, seed: int = 0, low_graphics: bool = True, safety: float = 900.0,
+            playback_seconds: float = 5.0, shots: Path | None = None) -> dict:
+    """Run the measurement (see the module docstring); with `shots`, save screenshots of the Plan and Plots tabs
+    there after measuring."""
+    from playwright.sync_api import sync_playwright
 
-    from workbench.context import Workspace
+    from . import headless
 
-    from .server import build_app
-
-    ws = Workspace.load()
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    app = build_app(server, ws, sessions_dir=Path(tempfile.mkdtemp()) / "sessions")
-    fb = FakeBrowser(server.get_port())
-    time.sleep(1.0)
-    results: dict = {}
+    work = Path(tempfile.mkdtemp(prefix="workbench-measure-"))
+    port = headless.free_port()
+    proc = start_serve(port, work, low_graphics)
+    start, goal, representation, metric = PROBLEM
+    out: dict = {"budget_s": budget, "problem": f"{start}->{goal} {representation}/{metric}", "seed": seed,
+                 "low_graphics": low_graphics, "chromium_args": list(CHROMIUM_ARGS)}
     try:
-        for b in (1.5, 5.0):
-            total = _click_to_path(app, fb, b)
-            t = app.motions[-1].timings
-            # the first path drawn is the raw planner path, sent before post-processing: only planning precedes it
-            results[f"click_to_first_path_budget_{b:g}s"] = {
-                "total_s": round(total or -1.0, 2), "plan": round(t.get("plan", 0.0), 2),
-                "setup_ipc_draw_s": round((total or 0.0) - t.get("plan", 0.0), 2),
-                "then_postprocess_s": round(t.get("postprocess", 0.0), 2),
-                "then_retime_s": round(t.get("retime", 0.0), 2),
-                "click_to_final_path_s": round(app.measurements.get("click_to_first_final_path_s", -1.0), 2)}
-        results["round_trip_idle_ms"] = _summary(_round_trips(app, fb, 20))
-        p = app.panel
-        p.start.value, p.goal.value, p.metric.value, p.budget.value = "B", "T", "kinetic", plan_seconds
-        fb.set_value(p.plan_button, True)
-        end = time.monotonic() + 30
-        while app.runner.jobs_started < 3 and time.monotonic() < end:
-            time.sleep(0.05)
-        started = time.monotonic()
-        trips, stages = [], set()
-        while time.monotonic() - started < plan_seconds + 1.0 and app.runner.busy:
-            job = app.runner.job
-            stage = job.progress.stage if job is not None else "none"
-            if stage == "planning":
-                stages.add(stage)
-                trips += _round_trips(app, fb, 1)
-            else:
-                time.sleep(0.05)
-        results["round_trip_while_planning_ms"] = _summary(trips)
-        app.wait_idle(120)
-        m = app.motions[-1]
-        results["last_plan_timings_s"] = {k: round(v, 2) for k, v in m.timings.items()}
-        # playback
-        app.select_playback(app.motions[-1].label)
-        pb = app.playback
-        pb.loop = True
-        fb.drain()
-        f0, t0 = pb.frames, time.perf_counter()
-        pb.play()
-        time.sleep(5.0)
-        pb.pause()
-        sent = (pb.frames - f0) / (time.perf_counter() - t0)
-        got = [t for t, m in fb.drain() if m.get("type") == "SetPositionMessage" and m.get("name") == "/book"]
-        client_fps = (len(got) - 1) / (got[-1] - got[0]) if len(got) > 1 else 0.0
-        tl = pb.timeline
-        k, t0 = 300, time.perf_counter()
-        for i in range(k):
-            pb.render(tl.duration * i / k)
-        results["playback"] = {"target_fps": pb.fps, "server_fps": round(sent, 1), "client_fps": round(client_fps, 1),
-                               "max_render_fps": round(k / (time.perf_counter() - t0), 1)}
+        with sync_playwright() as p:
+            browser = launch(p)
+            try:
+                page = browser.new_page(viewport={"width": 1280, "height": 800})
+                page.set_default_timeout(safety * 1000)
+                t0 = time.perf_counter()
+                page.goto(f"http://127.0.0.1:{port}")
+                page.get_by_role("button", name="Plan", exact=True).wait_for()
+                page.locator("canvas").first.wait_for()
+                out["page_ready_s"] = round(time.perf_counter() - t0, 3)
+                _log(f"page ready in {out['page_ready_s']} s")
+                headless.dismiss_toasts(page)
+                for label, value in zip(("Start", "Goal", "Representation", "Metric"), PROBLEM, strict=True):
+                    headless.choose(page, label, value)
+                headless.set_number(page, "Seed", seed)
+                headless.set_number(page, "Budget (s)", f"{budget:g}")
+                page.wait_for_timeout(500)
+                _log("problem set; Plan")
+                live = page.get_by_text(re.compile("path on screen"))  # see the module docstring
+                done = page.get_by_text(re.compile(rf"^(Done {start}→{goal}|Error:)"))
+                click = time.perf_counter()
+                page.get_by_role("button", name="Plan", exact=True).click()
+                trips: list[float] = []
+                first = None
+                while done.count() == 0 and time.perf_counter() - click < safety:
+                    if first is None and live.count() > 0:
+                        first = time.perf_counter() - click
+                    bad = len(trips) % 2 == 0
+                    trips.append(_round_trip(page, "abc" if bad else f"{budget:g}", bad, safety * 1000))
+                    if first is None and live.count() > 0:
+                        first = time.perf_counter() - click
+                done_at = time.perf_counter() - click
+                if not len(trips) % 2 == 0:
+                    trips.append(_round_trip(page, f"{budget:g}", False, safety * 1000))
+                _log(f"plan done after {len(trips)} round trips; first path {first}")
+                out["final_motion_s"] = round(done_at, 3)  # polled between round trips: at most one trip late
+                out["first_path_s"] = None if first is None else round(first, 3)
+                out["status"] = done.first.inner_text()[:200]
+                out["round_trip_ms_median"] = round(1000 * statistics.median(trips), 1) if trips else None
+                out["round_trip_ms_max"] = round(1000 * max(trips), 1) if trips else None
+                out["round_trips"] = len(trips)
+                page.get_by_role("tab", name="Playback").click()
+                _log("playback")
+                page.evaluate(FRAME_COUNTER)
+                page.wait_for_timeout(300)
+                f0, t1 = page.evaluate("window.__frames"), time.perf_counter()
+                page.wait_for_timeout(playback_seconds * 1000)
+                out["idle_fps"] = round((page.evaluate("window.__frames") - f0) / (time.perf_counter() - t1), 1)
+                counting = page.evaluate(STATUS_COUNTER)
+                page.get_by_role("radio", name="Play").or_(page.get_by_role("button", name="Play", exact=True)) \
+                    .first.click()
+                page.wait_for_timeout(500)
+                f0, u0, t1 = page.evaluate("window.__frames"), page.evaluate("window.__updates"), time.perf_counter()
+                page.wait_for_timeout(playback_seconds * 1000)
+                f1, u1, t2 = page.evaluate("window.__frames"), page.evaluate("window.__updates"), time.perf_counter()
+                out["playback_fps"] = round((f1 - f0) / (t2 - t1), 1)
+                out["playback_updates_per_s"] = round((u1 - u0) / (t2 - t1), 1) if counting else None
+                out["load_average_1min"] = round(os.getloadavg()[0], 2)
+                if shots is not None:
+                    shots.mkdir(parents=True, exist_ok=True)
+                    page.get_by_role("button", name="Pause", exact=True).first.click()
+                    for tab, name in (("Plan", "workbench-plan.png"), ("Plots", "workbench-plots.png")):
+                        page.get_by_role("tab", name=tab).click()
+                        page.wait_for_timeout(1500)
+                        page.screenshot(path=str(shots / name), timeout=120_000)
+            finally:
+                browser.close()
     finally:
-        fb.close()
-        app.close()
-        server.stop()
-    return results
+        headless.stop_server(proc)
+    log = (work / "serve.log").read_text(errors="replace")
+    out["server_tracebacks"] = log.count("Traceback")
+    return out
 
 
 def screenshot(path: Path, budget: float = 6.0, test_lighting: bool = True, seeds: tuple[int, ...] = (0, 1, 2)) -> None:
@@ -267,23 +232,30 @@ def screenshot(path: Path, budget: float = 6.0, test_lighting: bool = True, seed
         headless.stop_server(proc)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m workbench.app.measure", description=__doc__.split("\n")[0])
-    parser.add_argument("--plan-seconds", type=float, default=10.0)
-    parser.add_argument("--json", default=None)
-    parser.add_argument("--screenshot", default=None, help="also save a Compare-metrics screenshot here")
-    parser.add_argument("--full-lighting", action="store_true", help="screenshot with shadows and environment map")
-    args = parser.parse_args()
+    parser.add_argument("--budget", type=float, default=3.0, help="the plan's budget in seconds (default 3)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", default=None, help="also write the figures here")
+    parser.add_argument("--full-lighting", action="store_true",
+                        help="default lighting (shadows, environment map) instead of low graphics")
+    parser.add_argument("--screenshot", default=None, help="only save a Compare-metrics screenshot here")
+    parser.add_argument("--shots", default=None, metavar="DIR",
+                        help="after measuring, save screenshots of the Plan and Plots tabs in DIR")
+    args = parser.parse_args(argv)
     if args.screenshot:
         screenshot(Path(args.screenshot), test_lighting=not args.full_lighting)
         print(f"wrote {args.screenshot}")
-        return
-    results = measure(args.plan_seconds)
+        return 0
+    results = measure(args.budget, args.seed, low_graphics=not args.full_lighting,
+                      shots=None if args.shots is None else Path(args.shots))
     text = json.dumps(results, indent=2)
     print(text)
     if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(text + "\n")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -272,11 +272,11 @@ def _show_refusal(box, reason: str | None) -> None:
 def legend_html(entries: list[tuple[str, str, tuple[int, int, int], bool]]) -> str:
     """The on-screen legend: one line per motion (label, title, colour, visible)."""
     if not entries:
-        return "<div style='font-size:0.75em;opacity:0.7'>Legend: no motions yet.</div>"
+        return "<div style='font-size:0.75em;opacity:0.7;margin:2px 0 6px 0'>Legend: no motions yet.</div>"
     rows = []
     for label, title, (r, g, b), visible in entries:
         swatch = (f"<span style='display:inline-block;width:18px;height:4px;margin-right:4px;vertical-align:middle;"
                   f"background:rgb({r},{g},{b})'></span>")
         rows.append(f"<div style='opacity:{1.0 if visible else 0.4}'>{swatch}<b>{html.escape(label)}</b> "
                     f"{html.escape(title)}</div>")
-    return "<div style='font-size:0.75em'>" + "".join(rows) + "</div>"
+    return "<div style='font-size:0.75em;margin:2px 0 6px 0'>" + "".join(rows) + "</div>"
