@@ -71,12 +71,13 @@ def test_plan_in_the_browser(tmp_path):
             browser = headless.launch(p)
             try:
                 page = headless.open_workbench(browser, f"http://127.0.0.1:{port}")
+                page.set_default_timeout(300_000)  # a safety net: software WebGL on a busy machine is slow
                 headless.choose(page, "Start", "B")
                 headless.choose(page, "Goal", "T")
                 headless.choose(page, "Representation", "explicit")
                 headless.choose(page, "Metric", "kinetic")
-                headless.set_number(page, "Budget (s)", SAFETY_BUDGET)
-                headless.set_number(page, "Seed", 1)
+                _set_number(page, "Budget (s)", SAFETY_BUDGET)
+                _set_number(page, "Seed", 1)
                 page.wait_for_timeout(300)
                 before = _canvas_pixels(page, Image)
                 page.get_by_role("button", name="Plan", exact=True).click()
@@ -112,6 +113,7 @@ def test_plan_in_the_browser(tmp_path):
                 httpd = replay(str(json_path), "127.0.0.1", 0, block=False)
                 try:
                     viewer = browser.new_page(viewport={"width": 960, "height": 640})
+                    viewer.set_default_timeout(300_000)
                     viewer.goto(httpd.url)
                     viewer.locator("canvas").first.wait_for(timeout=60_000)
                     replayed = _wait_for_path(viewer, Image, DRAWN_REPLAY)
@@ -149,6 +151,16 @@ def _path_pixels(rgb: np.ndarray) -> int:
     if w >= 1280:
         green[:, w - 420:] = False
     return int(green.sum())
+
+
+def _set_number(page, label: str, value) -> None:
+    """Type `value` into the panel row labelled `label` and press Enter. The row, not `get_by_label`: on a busy
+    machine the panel re-renders between headless.field's count() and its fill(), and the label lookup it took then
+    never resolves again (measured with two CPU hogs)."""
+    row = page.locator("div.mantine-Flex-root").filter(has=page.get_by_text(label, exact=True)).last
+    box = row.locator("input").first
+    box.fill(str(value))
+    box.press("Enter")
 
 
 def _wait_for_path(page, Image, drawn: int, safety: float = 120.0) -> np.ndarray:
