@@ -66,7 +66,8 @@ def run_trial(trial: Trial) -> dict:
             record.update(success=bool(out.success), first_solution_s=_num(out.first_solution_time),
                           length_euclidean=_num(out.lengths.get("euclidean", math.nan)),
                           length_kinetic=_num(out.lengths.get("kinetic", math.nan)),
-                          iterations=int(out.iterations), message=out.message)
+                          postprocess_s=_num(out.postprocess_time), iterations=int(out.iterations),
+                          message=out.message)
     except WorkbenchError as exc:
         record.update(success=False, message=str(exc))
     return record
@@ -153,7 +154,8 @@ def run(n: int, budget: float, results: Path, workers: int = 1, peers: bool = Tr
 
 def aggregate(records: list[dict]) -> dict:
     """results[variant][problem] with success_rate, median_first_solution_s (over all trials, a failure counted at
-    its budget) and median lengths (over the successes); ratios ours / best peer per problem; and whether the
+    its budget), median lengths and median_postprocess_s (post-processing, verification and measuring, over the
+    successes); ratios ours / best peer per problem; and whether the
     paper's Table II property holds on every problem (None where a variant or problem was not run)."""
     results: dict[str, dict[str, dict]] = {}
     for r in records:
@@ -174,6 +176,7 @@ def aggregate(records: list[dict]) -> dict:
                 "trials": len(rs), "successes": len(ok), "success_rate": len(ok) / len(rs),
                 "median_first_solution_s": float(np.median(times)),
                 "median_length_euclidean": med("length_euclidean"), "median_length_kinetic": med("length_kinetic"),
+                "median_postprocess_s": med("postprocess_s"),
             }
     problems = [f"{a}->{b}" for a, b in PROBLEMS]
     prop = {}

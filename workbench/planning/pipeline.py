@@ -76,7 +76,8 @@ class PlanRequest:
 @dataclass
 class PlanOutcome:
     """A finished problem. `path` (N, dim) in planning coordinates, `configurations` (N, 14); `raw_*` before
-    post-processing; `lengths` maps 'euclidean'/'kinetic' to induced lengths of the final path."""
+    post-processing; `lengths` maps 'euclidean'/'kinetic' to induced lengths of the final path; `postprocess_time`
+    (s) covers everything after planning: post-processing, the independent verification and the lengths."""
 
     request: PlanRequest
     success: bool
@@ -163,13 +164,14 @@ def plan(request: PlanRequest, ws: Workspace | None = None, progress: Callable[[
             progress({"stage": "postprocess", "best_cost": result.cost, "iterations": result.iterations,
                       "elapsed": result.elapsed, "raw_q": result.configurations.tolist()})
         path = postprocess(space, result.candidates, rng)
-    post_time = time.perf_counter() - t0
     check = verify_path(ws, request.representation, path)
     Q = np.array([space.configuration(x) for x in path])
+    lengths = measure_lengths(ws, request.representation, path)
+    post_time = time.perf_counter() - t0
     return PlanOutcome(
         request=request, success=check.valid, message="solved" if check.valid else f"invalid: {check.failure}",
         path=path, configurations=Q, raw_path=result.path, raw_cost=result.cost, cost=geo.length(path),
-        lengths=measure_lengths(ws, request.representation, path), first_solution_time=result.first_solution_time,
+        lengths=lengths, first_solution_time=result.first_solution_time,
         iterations=result.iterations, planning_time=result.elapsed, postprocess_time=post_time,
         history=result.history, verified=check.valid, verification=check.failure or f"{check.states} states ok",
     )
