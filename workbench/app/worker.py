@@ -92,12 +92,27 @@ def pipeline_task(request, smooth: bool, progress=None, cancel=None, ws=None) ->
     return run_pipeline(request, smooth, progress=progress, cancel=cancel, ws=ws if same else None)
 
 
+WARMUP_ITERATIONS = 30  # a capped plan per representation loads the compiled kernels (~1.5 s on the first call)
+
+
 def prepare_workspace(scene_path) -> dict:
-    """Import everything and load the workspace with its cached models, before a request arrives."""
+    """Import everything, load the workspace with its cached models and run one tiny capped plan per
+    representation (its result is dropped), before a request arrives: the first plan call in a process loads the
+    compiled kernels, which would otherwise be on the clock of the user's first plan."""
     from workbench.context import Workspace
+    from workbench.planning.pipeline import PlanRequest, plan
+
+    import workbench.timing  # noqa: F401 - toppra's import, for retiming
 
     ws = Workspace.load(scene_path)
     ws.collision, ws.explicit, ws.implicit  # noqa: B018 - build the cached models now, not on the clock
+    a, b = list(ws.scene.compartments)[:2]
+    for representation in ("explicit", "implicit"):
+        try:
+            plan(PlanRequest(a, b, representation, "euclidean", 60.0, 0, postprocess=False,
+                             max_iterations=WARMUP_ITERATIONS, restarts=1, scene_path=str(ws.scene.path)), ws=ws)
+        except Exception:  # noqa: BLE001 - a warm-up only; the real request reports its own errors
+            pass
     return {"ws": ws}
 
 
