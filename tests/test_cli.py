@@ -44,8 +44,10 @@ def test_bench_kernels_cli(tmp_path):
     out = tmp_path / "k.json"
     assert main(["bench", "kernels", "--repeats", "60", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
-    assert set(data) == set(KERNELS)
-    assert all(v["median_us"] > 0 for v in data.values())
+    assert all(data[k]["median_us"] > 0 for k in KERNELS)
+    for representation in ("explicit", "implicit"):  # the planner-edge rates of the compiled core
+        assert data[f"edge_states_per_second_{representation}"] > 0
+        assert 0 <= data[f"coal_fraction_{representation}"] <= 1
 
 
 # Commands that plan run on iteration caps; their time budgets are safety nets (600 s), so a busy machine changes
