@@ -246,9 +246,9 @@ def test_bad_input_is_reported(app):
     p.goal.value = "T"
     p.metric.value = "flat"
     p.representation.value = "implicit"
-    assert p.metric.value == "euclidean" and "flat" not in p.metric.options
+    assert p.metric.value == "flat" and "explicit representation" in p.metric_refusal.content  # refused, kept
     p.representation.value = "explicit"
-    assert "flat" in p.metric.options
+    assert not p.metric_refusal.visible
     before = len(app.notifications)
     p.play_motion.value = "(none)"  # nothing to play: no error, nothing loaded
     assert len(app.notifications) == before and app.playback.timeline is None and not app.playback.playing

@@ -285,7 +285,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     from workbench.app.server import serve
 
-    serve(args.scene, args.host, args.port, allow_origin=args.allow_origin)
+    serve(args.scene, args.host, args.port, allow_origin=args.allow_origin,
+          low_graphics=True if args.low_graphics else None)
     return 0
 
 
@@ -404,6 +405,8 @@ def build_parser() -> argparse.ArgumentParser:
     sv = sub.add_parser("serve", help="the browser workbench (binds to loopback unless --host says otherwise)")
     sv.add_argument("--host", default="127.0.0.1")
     sv.add_argument("--port", type=int, default=8080)
+    sv.add_argument("--low-graphics", action="store_true",
+                    help="no shadows, no environment map, an ambient light: for browsers without a GPU")
     sv.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
                     help="also accept websockets from pages of this origin (e.g. http://myhost:8080); repeatable; "
                          "by default only the workbench's own page (http://127.0.0.1:PORT, http://localhost:PORT)")
