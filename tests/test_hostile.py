@@ -412,7 +412,7 @@ def _send(port: int, messages: list[dict], settle: float = 1.0) -> None:
 
 
 @pytest.mark.parametrize("uuid_of, value", [
-    ("start", "Z"), ("goal", 7), ("metric", "evil"), ("budget", 1e308), ("budget", -1.0), ("budget", "x"),
+    ("start", "Z"), ("goal", 7), ("metric", "evil"), ("budget", 1e308), ("budget", -1.0), ("budget", ["x"]),
     ("seed", 2.5), ("smoothing", "yes"), ("session_name", "x" * 10_000), ("play_motion", "../../etc"),
 ])
 def test_bad_websocket_value_is_refused_for_its_sender_only(app_server, chart_session, uuid_of, value):

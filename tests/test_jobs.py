@@ -73,20 +73,26 @@ def test_the_planning_worker_dies_with_the_cli(sig, tmp_path):
 
 
 def test_progress_carries_the_anytime_path_whenever_it_improves(ws):
-    """Every `best_q` a plan reports is a path from the start to the goal whose cost is below the previous one's."""
-    from workbench.planning.pipeline import PlanRequest, plan
+    """Every `best_q` a plan reports is a path from the start to the goal whose cost is below the previous one's.
+    Progress is reported at every iteration here (progress_interval 0), so the test does not depend on timing."""
+    from workbench.planning.grrt import GRRTStar, PlannerSettings, solve_with_restarts
+    from workbench.planning.space import make_space
 
+    space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
+    start, goal = (space.point_of(ws.scene.compartments[c].q) for c in "MT")
     seen: list[tuple[float, list]] = []
 
     def progress(info: dict) -> None:
         if "best_q" in info:
             seen.append((info["best_cost"], info["best_q"]))
 
-    plan(PlanRequest("M", "T", "explicit", "euclidean", budget=600, seed=0, max_iterations=1500, postprocess=False),
-         ws=ws, progress=progress)
-    assert seen
+    planner = GRRTStar(space, PlannerSettings(budget=600, progress_interval=0.0))
+    result = solve_with_restarts(planner, start, goal, np.random.default_rng(0), restarts=3, progress=progress,
+                                 max_iterations=1500)
+    assert result.success and len(seen) >= 2
     costs = [c for c, _ in seen]
     assert all(b < a for a, b in itertools.pairwise(costs))
+    assert costs[-1] >= result.cost  # the last report is the best path at that time
     for _, path in seen:
         Q = np.array(path)
         assert Q.shape[1] == 14
