@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 import viser
 
-from workbench.app.inputs import Refused, field_refusals, parse_budget, parse_seed, problem_refusals
+from workbench.app.inputs import RefusalError, field_refusals, parse_budget, parse_seed, problem_refusals
 from workbench.app.server import build_app, refusal
 
 
@@ -26,7 +26,7 @@ from workbench.app.server import build_app, refusal
     (True, "expected a number"),
 ])
 def test_bad_budgets_are_refused_in_words(text, words):
-    with pytest.raises(Refused) as exc:
+    with pytest.raises(RefusalError) as exc:
         parse_budget(text)
     assert words in str(exc.value)
 
@@ -39,7 +39,7 @@ def test_good_budgets_are_taken_as_typed(text, value):
 
 @pytest.mark.parametrize("text", ["1.5", "-1", "abc", "2147483648", "1e3", "", 2.5, False])
 def test_bad_seeds_are_refused(text):
-    with pytest.raises(Refused):
+    with pytest.raises(RefusalError):
         parse_seed(text)
 
 

@@ -90,7 +90,7 @@ class App:
         self.refusals.append(reason)
         client = self.server.get_clients().get(client_id)
         if client is not None:
-            self.notify("Refused", reason, "red", client)
+            self.notify("RefusalError", reason, "red", client)
 
     def error(self, message: str, client: viser.ClientHandle | None = None) -> None:
         self.set_status(f"**Error:** {message}")
@@ -354,7 +354,8 @@ class App:
         motion = self.motion(self.selected)
         panel = self.panel
         if motion is None or motion.trajectory is None:
-            panel.plot_note.content = ("Select a motion (Playback tab) to plot its retimed trajectory." if motion is None
+            panel.plot_note.content = ("Select a motion (Playback tab) to plot its retimed trajectory."
+                                       if motion is None
                                        else f"{motion.label} has no retimed trajectory (retiming failed): "
                                             "nothing to plot.")
             for plot in panel.velocity_plots.values():

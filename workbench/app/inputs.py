@@ -21,18 +21,18 @@ _DECIMAL = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
 _INTEGER = re.compile(r"[+-]?\d+")
 
 
-class Refused(ValueError):
+class RefusalError(ValueError):
     """A value the panel does not accept; str() is the refusal shown to the user."""
 
 
 def _text(value: object, what: str) -> str:
     """The text of a field (numbers set from Python are taken as their decimal text)."""
     if isinstance(value, bool):
-        raise Refused(f"{what}: expected a number, got {value!r}")
+        raise RefusalError(f"{what}: expected a number, got {value!r}")
     if isinstance(value, (int, float)):
         return repr(value)
     if not isinstance(value, str):
-        raise Refused(f"{what}: expected a number, got {type(value).__name__}")
+        raise RefusalError(f"{what}: expected a number, got {type(value).__name__}")
     return value.strip()
 
 
@@ -41,33 +41,33 @@ def _shown(text: str) -> str:
 
 
 def parse_budget(value: object) -> float:
-    """The planning budget in seconds, or Refused: a plain decimal number (a point for decimals) in [0.1, 3600]."""
+    """The planning budget in seconds, or RefusalError: a plain decimal number (a point for decimals) in [0.1, 3600]."""
     text = _text(value, "budget")
     if not text:
-        raise Refused(f"budget: enter a number of seconds between {BUDGET_MIN:g} and {BUDGET_MAX:g}")
+        raise RefusalError(f"budget: enter a number of seconds between {BUDGET_MIN:g} and {BUDGET_MAX:g}")
     if "," in text and _DECIMAL.fullmatch(text.replace(",", ".", 1)):
-        raise Refused(f"budget {_shown(text)} is not a number here: use a point for decimals "
+        raise RefusalError(f"budget {_shown(text)} is not a number here: use a point for decimals "
                       f"({text.replace(',', '.', 1)})")
     if not _DECIMAL.fullmatch(text):
-        raise Refused(f"budget {_shown(text)} is not a number: enter seconds, e.g. 5 or 2.5")
+        raise RefusalError(f"budget {_shown(text)} is not a number: enter seconds, e.g. 5 or 2.5")
     budget = float(text)
     if not math.isfinite(budget) or budget > BUDGET_MAX:
-        raise Refused(f"budget {_shown(text)} s is above the maximum of {BUDGET_MAX:g} s (one hour)")
+        raise RefusalError(f"budget {_shown(text)} s is above the maximum of {BUDGET_MAX:g} s (one hour)")
     if budget < BUDGET_MIN:
-        raise Refused(f"budget {_shown(text)} s is below the minimum of {BUDGET_MIN:g} s")
+        raise RefusalError(f"budget {_shown(text)} s is below the minimum of {BUDGET_MIN:g} s")
     return budget
 
 
 def parse_seed(value: object) -> int:
-    """The random seed, or Refused: a whole number in [0, 2^31 - 1]."""
+    """The random seed, or RefusalError: a whole number in [0, 2^31 - 1]."""
     if isinstance(value, float) and value.is_integer():
         value = int(value)
     text = _text(value, "seed")
     if not _INTEGER.fullmatch(text):
-        raise Refused(f"seed {_shown(text)} is not a whole number: enter e.g. 0 or 42")
+        raise RefusalError(f"seed {_shown(text)} is not a whole number: enter e.g. 0 or 42")
     seed = int(text)
     if not 0 <= seed <= SEED_MAX:
-        raise Refused(f"seed {_shown(text)} is outside [0, 2^31 - 1]")
+        raise RefusalError(f"seed {_shown(text)} is outside [0, 2^31 - 1]")
     return seed
 
 
@@ -93,6 +93,6 @@ def field_refusals(fields: dict[str, object]) -> dict[str, str]:
     for key, parse in (("budget", parse_budget), ("seed", parse_seed)):
         try:
             parse(fields.get(key))
-        except Refused as exc:
+        except RefusalError as exc:
             out[key] = str(exc)
     return out

@@ -98,4 +98,4 @@ def sparkline(costs: list[float], width: int = 24) -> str:
     lo, hi = float(c.min()), float(c.max())
     if hi - lo < 1e-12:
         return bars[0] * len(c)
-    return "".join(bars[int(round((x - lo) / (hi - lo) * (len(bars) - 1)))] for x in c)
+    return "".join(bars[int(round((x - lo) / (hi - lo) * (len(bars) - 1)))] for x in c)  # noqa: RUF046 - numpy floats

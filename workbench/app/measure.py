@@ -149,7 +149,7 @@ def measure(budget: float = 3.0, seed: int = 0, low_graphics: bool = True, safet
                     if first is None and live.count() > 0:
                         first = time.perf_counter() - click
                 done_at = time.perf_counter() - click
-                if not len(trips) % 2 == 0:
+                if len(trips) % 2 != 0:
                     trips.append(_round_trip(page, f"{budget:g}", False, safety * 1000))
                 _log(f"plan done after {len(trips)} round trips; first path {first}")
                 out["final_motion_s"] = round(done_at, 3)  # polled between round trips: at most one trip late

@@ -80,7 +80,7 @@ def shade_color(base: tuple[int, int, int], shade: int) -> tuple[int, int, int]:
     """Shade `shade` of a metric colour: 0 is the colour itself, then alternately darker and lighter."""
     f = SHADE_FACTORS[shade % len(SHADE_FACTORS)]
     target = 0.0 if f < 0 else 255.0
-    return tuple(int(round(c + abs(f) * (target - c))) for c in base)
+    return tuple(int(round(c + abs(f) * (target - c))) for c in base)  # noqa: RUF046 - numpy floats
 
 
 def free_shade(motions: list[Motion], metric: str) -> int:

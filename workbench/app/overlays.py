@@ -60,7 +60,8 @@ def label_position(points: np.ndarray, k: int) -> np.ndarray:
     """Where a motion's 3D label goes: on its book path, at a point that moves along the path with the label's
     index `k`, so that labels of motions with similar paths do not sit on top of each other."""
     fractions = (0.5, 0.35, 0.65, 0.25, 0.75, 0.45, 0.55, 0.3, 0.7, 0.4)
-    return np.asarray(points[int(round(fractions[k % len(fractions)] * (len(points) - 1)))], dtype=float)
+    i = int(round(fractions[k % len(fractions)] * (len(points) - 1)))  # noqa: RUF046 - an index
+    return np.asarray(points[i], dtype=float)
 
 
 @dataclass

@@ -13,7 +13,6 @@ import traceback
 from collections.abc import Callable
 
 import numpy as np
-
 import viser
 
 from workbench.errors import WorkbenchError

@@ -7,6 +7,7 @@ arrays, which the app turns into a `Motion`.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import time
@@ -99,20 +100,17 @@ def prepare_workspace(scene_path) -> dict:
     """Import everything, load the workspace with its cached models and run one tiny capped plan per
     representation (its result is dropped), before a request arrives: the first plan call in a process loads the
     compiled kernels, which would otherwise be on the clock of the user's first plan."""
+    import workbench.timing  # noqa: F401 - toppra's import, for retiming
     from workbench.context import Workspace
     from workbench.planning.pipeline import PlanRequest, plan
-
-    import workbench.timing  # noqa: F401 - toppra's import, for retiming
 
     ws = Workspace.load(scene_path)
     ws.collision, ws.explicit, ws.implicit  # noqa: B018 - build the cached models now, not on the clock
     a, b = list(ws.scene.compartments)[:2]
     for representation in ("explicit", "implicit"):
-        try:
+        with contextlib.suppress(Exception):  # a warm-up only: the request reports its own errors
             plan(PlanRequest(a, b, representation, "euclidean", 60.0, 0, postprocess=False,
                              max_iterations=WARMUP_ITERATIONS, restarts=1, scene_path=str(ws.scene.path)), ws=ws)
-        except Exception:  # noqa: BLE001 - a warm-up only; the real request reports its own errors
-            pass
     return {"ws": ws}
 
 
