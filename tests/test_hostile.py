@@ -11,7 +11,6 @@ import asyncio
 import io
 import os
 import resource
-import signal
 import struct
 import subprocess
 import sys
@@ -23,6 +22,7 @@ import numpy as np
 import pytest
 import viser
 import websockets
+from limits import alarm
 
 from workbench.app import export as app_export
 from workbench.errors import SceneError, SessionError, UploadError, WorkbenchError
@@ -39,14 +39,8 @@ SCENE_TEXT = DEFAULT_SCENE.read_text()
 
 @pytest.fixture(autouse=True)
 def time_limit():
-    def expired(*_):
-        raise TimeoutError(f"test case exceeded {CASE_SECONDS} s")
-
-    old = signal.signal(signal.SIGALRM, expired)
-    signal.alarm(CASE_SECONDS)
-    yield
-    signal.alarm(0)
-    signal.signal(signal.SIGALRM, old)
+    with alarm(CASE_SECONDS):
+        yield
 
 
 def _limits():

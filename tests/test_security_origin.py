@@ -9,7 +9,6 @@ from __future__ import annotations
 import asyncio
 import os
 import re
-import signal
 import subprocess
 import sys
 import time
@@ -18,6 +17,7 @@ import msgspec
 import pytest
 import viser
 import websockets
+from limits import alarm
 from websockets.exceptions import InvalidStatus
 
 from workbench.app.server import new_server, normalize_origin
@@ -29,14 +29,8 @@ CASE_SECONDS = 60
 
 @pytest.fixture(autouse=True)
 def time_limit():
-    def expired(*_):
-        raise TimeoutError(f"test case exceeded {CASE_SECONDS} s")
-
-    old = signal.signal(signal.SIGALRM, expired)
-    signal.alarm(CASE_SECONDS)
-    yield
-    signal.alarm(0)
-    signal.signal(signal.SIGALRM, old)
+    with alarm(CASE_SECONDS):
+        yield
 
 
 async def _handshake(port: int, origin: str | None) -> str:

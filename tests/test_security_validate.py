@@ -10,10 +10,10 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import signal
 
 import numpy as np
 import pytest
+from limits import alarm
 
 from workbench import export
 from workbench.cli import main as cli
@@ -29,14 +29,8 @@ CASE_SECONDS = 300
 
 @pytest.fixture(autouse=True)
 def time_limit():
-    def expired(*_):
-        raise TimeoutError(f"test case exceeded {CASE_SECONDS} s")
-
-    old = signal.signal(signal.SIGALRM, expired)
-    signal.alarm(CASE_SECONDS)
-    yield
-    signal.alarm(0)
-    signal.signal(signal.SIGALRM, old)
+    with alarm(CASE_SECONDS):
+        yield
 
 
 def _with_trajectory(ws, session, path_u):
