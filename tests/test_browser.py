@@ -39,17 +39,7 @@ def _start_capped_server(port: int, sessions: Path) -> subprocess.Popen:
     log = open(sessions / "server.log", "w+b")  # noqa: SIM115 - lives as long as the server
     proc = subprocess.Popen([sys.executable, "-c", CAPPED_SERVER, "--port", str(port), "--sessions", str(sessions)],
                             cwd=headless.REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
-    proc.log = log
-    end = time.monotonic() + 300  # a safety net for a hung start-up
-    while time.monotonic() < end and proc.poll() is None:
-        log.seek(0)
-        if b"workbench ready" in log.read():
-            return proc
-        time.sleep(0.2)
-    log.seek(0)
-    text = log.read().decode(errors="replace")
-    headless.stop_server(proc)
-    raise RuntimeError(f"the workbench did not start (exit code {proc.returncode}):\n{text}")
+    return headless.wait_ready(proc, log, 300.0)
 
 
 def test_plan_in_the_browser(tmp_path):

@@ -37,14 +37,19 @@ def start_server(port: int, sessions_dir: Path, test_lighting: bool = True, time
     log = open(log_path or (Path(sessions_dir) / "server.log"), "w+b")  # noqa: SIM115 - lives as long as the server
     proc = subprocess.Popen([sys.executable, "-m", "workbench.app.server", "--port", str(port), "--sessions",
                              str(sessions_dir)], cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
+    return wait_ready(proc, log, timeout)
+
+
+def wait_ready(proc: subprocess.Popen, log, timeout: float) -> subprocess.Popen:
+    """Return `proc` (a workbench server writing to the binary file `log`, kept as `proc.log`) once it printed
+    "workbench ready"; stop it and raise RuntimeError with its output when it exits or `timeout` (s, a safety net
+    for a hung start-up) passes first."""
     proc.log = log
     end = time.monotonic() + timeout
-    while time.monotonic() < end:
+    while time.monotonic() < end and proc.poll() is None:
         log.seek(0)
         if b"workbench ready" in log.read():
             return proc
-        if proc.poll() is not None:
-            break
         time.sleep(0.2)
     log.seek(0)
     text = log.read().decode(errors="replace")

@@ -51,17 +51,7 @@ def start_serve(port: int, workdir: Path, low_graphics: bool = True, timeout: fl
     log = open(workdir / "serve.log", "w+b")  # noqa: SIM115 - lives as long as the server
     proc = subprocess.Popen([sys.executable, "-m", "workbench.cli", "--scene", str(scene), "serve", "--port",
                              str(port)], cwd=workdir, env=env, stdout=log, stderr=subprocess.STDOUT)
-    proc.log = log
-    end = time.monotonic() + timeout  # a safety net for a hung start-up
-    while time.monotonic() < end and proc.poll() is None:
-        log.seek(0)
-        if b"workbench ready" in log.read():
-            return proc
-        time.sleep(0.2)
-    log.seek(0)
-    text = log.read().decode(errors="replace")
-    headless.stop_server(proc)
-    raise RuntimeError(f"workbench serve did not start (exit code {proc.returncode}):\n{text}")
+    return headless.wait_ready(proc, log, timeout)
 
 
 def launch(playwright):
