@@ -7,19 +7,8 @@ import pytest
 from workbench import export
 from workbench.errors import ExportError
 from workbench.motion import dense_configurations
-from workbench.planning.pipeline import PlanRequest, plan
 from workbench.session import load_session, save_session, session_from_plan
 from workbench.timing import retime
-
-
-@pytest.fixture(scope="module")
-def planned(ws):
-    """A Panda M->T plan (explicit, Euclidean), repeatable: fixed seeds, an iteration cap, no time budget in play."""
-    for seed in range(6):
-        out = plan(PlanRequest("M", "T", "explicit", "euclidean", budget=600, seed=seed, max_iterations=2000), ws)
-        if out.success:
-            return out
-    pytest.fail(f"no M->T plan in 6 seeds: {out.message}")
 
 
 @pytest.fixture(scope="module")

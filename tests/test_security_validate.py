@@ -19,7 +19,6 @@ from workbench import export
 from workbench.cli import main as cli
 from workbench.errors import ExportError
 from workbench.motion import dense_configurations
-from workbench.planning.pipeline import PlanRequest, plan
 from workbench.scene import DEFAULT_SCENE
 from workbench.session import load_session, save_session, session_from_plan
 from workbench.timing import retime
@@ -38,15 +37,6 @@ def _with_trajectory(ws, session, path_u):
     session.results[0] = dataclasses.replace(session.results[0], trajectory_t=traj.t, trajectory_q=traj.q,
                                              trajectory_dq=traj.dq, trajectory_ddq=traj.ddq)
     return session
-
-
-@pytest.fixture(scope="module")
-def planned(ws):
-    for seed in range(6):
-        out = plan(PlanRequest("M", "T", "explicit", "euclidean", budget=600, seed=seed, max_iterations=2000), ws)
-        if out.success:
-            return out
-    pytest.fail(f"no M->T plan in 6 seeds: {out.message}")
 
 
 @pytest.fixture(scope="module")

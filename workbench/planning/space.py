@@ -327,15 +327,8 @@ class ImplicitSpace(PlanningSpace):
         return np.asarray(q, dtype=float)
 
     def admit(self, x: np.ndarray) -> np.ndarray | None:
-        saved = self.manifold.max_displacement
-        self.manifold.max_displacement = self.sample_displacement
-        try:
-            res = self.manifold.project(x, max_iterations=50)
-        finally:
-            self.manifold.max_displacement = saved
-        if not res.converged or not self.robot.within_limits(res.q):
-            return None
-        return res.q
+        Q, ok = self.admit_batch(np.asarray(x, dtype=float)[None])
+        return Q[0] if ok[0] else None
 
     def admit_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         saved = self.manifold.max_displacement
