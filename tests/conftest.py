@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from workbench.context import Workspace
 from workbench.planning.pipeline import PlanRequest, plan
+from workbench.workspace import Workspace
 
 
 @pytest.fixture(scope="session")

@@ -3,10 +3,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from workbench.context import Workspace
 from workbench.robot import FR3_ENVELOPE_7, fr3_limits, limits_for, panda_limits
 from workbench.scene import DEFAULT_SCENE, load_scene
 from workbench.timing import check, retime
+from workbench.workspace import Workspace
 
 FR3_SCENE = DEFAULT_SCENE.with_name("bimanual_shelf_fr3.toml")
 

@@ -25,12 +25,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from workbench import export
-from workbench.context import Workspace
+from workbench import hardware
 from workbench.motion import dense_configurations
 from workbench.planning.pipeline import PlanRequest, plan
 from workbench.session import save_session, session_from_plan
 from workbench.timing import retime
+from workbench.workspace import Workspace
 
 REPO = Path(__file__).resolve().parent.parent
 VENV = Path(os.environ.get("FRANKA_SIM_VENV", REPO / ".venv-franka-sim"))
@@ -74,19 +74,19 @@ def break_export(good: Path, broken: Path) -> None:
     """A copy of `good` with a 0.05 rad step on the left arm's joint 4 halfway through, and the right arm's motion
     played twice as fast (its samples, every other one)."""
     broken.mkdir()
-    for name in export.EXPORT_FILES:
+    for name in hardware.EXPORT_FILES:
         (broken / name).write_bytes((good / name).read_bytes())
     for side in ("left", "right"):
         with np.load(broken / f"{side}.npz") as npz:
-            arm = {k: npz[k].copy() for k in export.ARM_FIELDS}
+            arm = {k: npz[k].copy() for k in hardware.ARM_FIELDS}
         q = arm["q"]
         if side == "left":
             q[len(q) // 2:, 3] += 0.05
         else:
             fast = q[::2]
             arm["q"] = np.vstack([fast, np.repeat(fast[-1:], len(q) - len(fast), axis=0)])
-        (broken / f"{side}.npz").write_bytes(export._arm_npz(arm))
-        (broken / f"{side}.csv").write_bytes(export._arm_csv(arm))
+        (broken / f"{side}.npz").write_bytes(hardware._arm_npz(arm))
+        (broken / f"{side}.csv").write_bytes(hardware._arm_csv(arm))
 
 
 @pytest.fixture(scope="module")
@@ -106,7 +106,7 @@ def sim(tmp_path_factory):
         traj = retime(dense_configurations(ws, "explicit", out.path), sim_limits, safety=SIM_SAFETY)
         session.results[0] = dataclasses.replace(session.results[0], trajectory_t=traj.t, trajectory_q=traj.q,
                                                  trajectory_dq=traj.dq, trajectory_ddq=traj.ddq)
-        exports[metric] = export.export_session(save_session(session, folder), folder / f"export_{metric}")
+        exports[metric] = hardware.export_session(save_session(session, folder), folder / f"export_{metric}")
     exports["broken"] = folder / "export_broken"
     break_export(exports["euclidean"], exports["broken"])
     runner = subprocess.Popen([str(python), str(RUNNER), *(f"{name}={path}" for name, path in exports.items())],
@@ -144,7 +144,7 @@ def test_both_arms_run_the_export_to_the_end(sim, metric):
 
 
 def test_broken_export_is_rejected_offline_and_by_libfranka(sim):
-    violations = export.validate(sim["exports"]["broken"]).violations
+    violations = hardware.validate(sim["exports"]["broken"]).violations
     assert any(v.startswith("left arm joint 4: acceleration reaches") for v in violations), violations
     # the right arm at twice the speed: 2x velocity, 4x acceleration, 8x jerk; which limit breaks first depends on
     # how close the retimed motion runs to each

@@ -111,10 +111,10 @@ def test_one_atomic_writer(tmp_path, monkeypatch):
 def test_writers_share_the_one_implementation():
     import inspect
 
-    from workbench import export, scene, session
+    from workbench import hardware, scene, session
     from workbench.app import export as app
 
-    for module in (export, scene, session, app):
+    for module in (hardware, scene, session, app):
         source = inspect.getsource(module)
         assert "mkstemp" not in source and "os.replace" not in source, module.__name__
 
@@ -224,9 +224,9 @@ def test_sessions_and_exports_pointing_at_devices_or_fifos(chart_session, tmp_pa
 
 def test_validated_export_with_device_members(ws, chart_session, tmp_path):
     """A real export whose CSV is replaced by a FIFO and whose NPZ by a /dev/zero link."""
-    from workbench import export
+    from workbench import hardware
 
-    out = export.export_session(chart_session["good"], tmp_path / "out")
+    out = hardware.export_session(chart_session["good"], tmp_path / "out")
     (out / "left.csv").unlink()
     os.mkfifo(out / "left.csv")
     code, _, err = run_cli("validate", out)
@@ -285,7 +285,7 @@ def _patch_headers(data: bytes, flag_or: int = 0, method: int | None = None) -> 
 
 
 def test_upload_round_trip_keeps_trajectory_csvs(ws, tmp_path):
-    from workbench import export
+    from workbench import hardware
     from workbench.motion import dense_configurations, trajectory_fields
     from workbench.timing import retime
 
@@ -313,7 +313,7 @@ def test_upload_round_trip_keeps_trajectory_csvs(ws, tmp_path):
             zf.writestr(f"timed/{name}", content)
     again = app_export.read_upload("folder.zip", buf.getvalue(), tmp_path / "sessions")
     assert again != loaded and again.is_file()
-    assert export.validate(again).samples == len(traj.t)
+    assert hardware.validate(again).samples == len(traj.t)
 
 
 @pytest.fixture
@@ -509,8 +509,8 @@ def test_silently_wrong_scene_is_refused_by_every_command(tmp_path, case):
 
 
 def test_scene_checks_pass_on_the_shipped_scenes(ws):
-    from workbench.context import Workspace
     from workbench.motion import check_scene
+    from workbench.workspace import Workspace
 
     check_scene(ws)
     check_scene(Workspace.load(ROOT / "scenes" / "bimanual_shelf_fr3.toml"))

@@ -190,8 +190,8 @@ def test_conservative_near_the_compartments(ws):
 
 
 def test_conservative_with_a_self_collision_margin(ws):
-    from workbench.context import Workspace
     from workbench.scene import DEFAULT_SCENE
+    from workbench.workspace import Workspace
 
     fr3 = Workspace.load(DEFAULT_SCENE.with_name("bimanual_shelf_fr3.toml"))
     cc = fr3.collision

@@ -369,8 +369,8 @@ def test_midpoint_distance_batch_matches_induced_geometry(ws, metric, step):
 def test_chart_matches_frankik_chart_for_the_fr3_scene():
     """With the FR3's joint ranges (the model's limits intersected with frankik's strict Panda filter) the compiled
     chart still decides as the frankik chart."""
-    from workbench.context import Workspace
     from workbench.scene import DEFAULT_SCENE
+    from workbench.workspace import Workspace
 
     ex = Workspace.load(DEFAULT_SCENE.with_name("bimanual_shelf_fr3.toml")).explicit
     rng = np.random.default_rng(41)

@@ -88,7 +88,7 @@ def test_projected_samplers_output_is_measured(ws):
 def _peer(args) -> tuple:
     """In a fresh process: run one peer on M->T; (success, iterations, valid after our verification)."""
     space, name, seed, cap = args
-    from workbench.context import Workspace
+    from workbench.workspace import Workspace
 
     ws = Workspace.load()
     r = run_peer(ws, name, ws.scene.compartments["M"].q, ws.scene.compartments["T"].q, SAFETY_BUDGET, seed=seed,

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from limits import alarm
 
-from workbench import export
+from workbench import hardware
 from workbench.cli import main as cli
 from workbench.errors import ExportError
 from workbench.motion import dense_configurations
@@ -50,14 +50,14 @@ def sessions(ws, planned, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def exported(sessions, tmp_path_factory):
-    return export.export_session(sessions["good"], tmp_path_factory.mktemp("export") / "out")
+    return hardware.export_session(sessions["good"], tmp_path_factory.mktemp("export") / "out")
 
 
 @pytest.fixture
 def copy(exported, tmp_path):
     out = tmp_path / "copy"
     out.mkdir()
-    for name in export.EXPORT_FILES:
+    for name in hardware.EXPORT_FILES:
         (out / name).write_bytes((exported / name).read_bytes())
     return out
 
@@ -72,21 +72,21 @@ def resign(folder):
 
 def rewrite(folder, side, **arrays):
     with np.load(folder / f"{side}.npz") as npz:
-        arm = {k: npz[k].copy() for k in export.ARM_FIELDS}
+        arm = {k: npz[k].copy() for k in hardware.ARM_FIELDS}
     arm.update(arrays)
-    (folder / f"{side}.npz").write_bytes(export._arm_npz(arm))
-    (folder / f"{side}.csv").write_bytes(export._arm_csv(arm))
+    (folder / f"{side}.npz").write_bytes(hardware._arm_npz(arm))
+    (folder / f"{side}.csv").write_bytes(hardware._arm_csv(arm))
     resign(folder)
 
 
 def test_good_export_is_ok_and_reports_its_derivative_errors(exported, sessions):
-    report = export.validate(exported)
+    report = hardware.validate(exported)
     assert report.ok, report.violations
-    assert report.dq_error < export.DQ_TOLERANCE and report.ddq_error < 3.0
-    assert report.start_error <= export.ENDPOINT_TOLERANCE and report.goal_error <= export.ENDPOINT_TOLERANCE
+    assert report.dq_error < hardware.DQ_TOLERANCE and report.ddq_error < 3.0
+    assert report.start_error <= hardware.ENDPOINT_TOLERANCE and report.goal_error <= hardware.ENDPOINT_TOLERANCE
     assert report.problem == "M->T" and report.scene == str(DEFAULT_SCENE)
     assert "dq vs differences of q" in report.table()
-    assert export.validate(sessions["good"]).ok
+    assert hardware.validate(sessions["good"]).ok
 
 
 @pytest.mark.parametrize("column", ["dq", "ddq"])
@@ -95,7 +95,7 @@ def test_commanded_derivatives_that_positions_do_not_follow_are_rejected(copy, c
         values = npz[column].copy()
     values[1:-1] = 1e6
     rewrite(copy, "left", **{column: values})
-    report = export.validate(copy)
+    report = hardware.validate(copy)
     assert not report.ok
     assert any(v.startswith(f"{column} column of the left arm disagrees with the positions") for v in report.violations)
     assert not any("changed after the export" in v for v in report.violations)  # re-signed: caught by physics
@@ -104,9 +104,9 @@ def test_commanded_derivatives_that_positions_do_not_follow_are_rejected(copy, c
 def test_small_derivative_offset_beyond_tolerance_is_rejected(copy):
     with np.load(copy / "right.npz") as npz:
         dq = npz["dq"].copy()
-    dq[len(dq) // 2, 3] += 2 * export.DQ_TOLERANCE
+    dq[len(dq) // 2, 3] += 2 * hardware.DQ_TOLERANCE
     rewrite(copy, "right", dq=dq)
-    violations = export.validate(copy).violations
+    violations = hardware.validate(copy).violations
     assert any(v.startswith("dq column of the right arm") and "joint 4" in v for v in violations), violations
 
 
@@ -115,27 +115,27 @@ def test_commanded_motion_not_at_rest_at_the_ends_is_rejected(copy):
         dq = npz["dq"].copy()
     dq[0, 0] = 0.5
     rewrite(copy, "left", dq=dq)
-    assert any("first sample commands dq" in v for v in export.validate(copy).violations)
+    assert any("first sample commands dq" in v for v in hardware.validate(copy).violations)
 
 
 def test_motion_that_stops_short_of_its_goal_is_rejected(sessions, tmp_path):
-    report = export.validate(sessions["short"])
+    report = hardware.validate(sessions["short"])
     assert any(v.startswith("the motion ends") and "compartment T" in v for v in report.violations), report.violations
-    assert report.start_error <= export.ENDPOINT_TOLERANCE and report.goal_error > 0.01
-    out = export.export_session(sessions["short"], tmp_path / "short")
+    assert report.start_error <= hardware.ENDPOINT_TOLERANCE and report.goal_error > 0.01
+    out = hardware.export_session(sessions["short"], tmp_path / "short")
     assert json.loads((out / "metadata.json").read_text())["validation"]["ok"] is False
-    assert any("compartment T" in v for v in export.validate(out).violations)
+    assert any("compartment T" in v for v in hardware.validate(out).violations)
 
 
 def test_metadata_claiming_another_problem_is_rejected(copy):
     meta = json.loads((copy / "metadata.json").read_text())
     meta["problem"] = {"start": "T", "goal": "M"}
     (copy / "metadata.json").write_text(json.dumps(meta))
-    violations = export.validate(copy).violations
+    violations = hardware.validate(copy).violations
     assert any(v.startswith("the motion starts") and "compartment T" in v for v in violations), violations
     meta["problem"] = {"start": "Z", "goal": "M"}
     (copy / "metadata.json").write_text(json.dumps(meta))
-    assert any("is not two different compartments" in v for v in export.validate(copy).violations)
+    assert any("is not two different compartments" in v for v in hardware.validate(copy).violations)
 
 
 def _moved_boards(text: str) -> str:
@@ -159,12 +159,12 @@ def test_edited_bundled_scene_is_reported_and_the_real_scene_is_used(copy):
     assert edited != (copy / "scene.toml").read_text()
     (copy / "scene.toml").write_text(edited)
     resign(copy)
-    report = export.validate(copy)
+    report = hardware.validate(copy)
     assert report.scene == str(DEFAULT_SCENE)  # the scene it was planned on, not the copy under check
     assert any(v.startswith("scene.toml (the export's copy") for v in report.violations), report.violations
-    assert export.cmd_validate(copy) == 1
+    assert hardware.cmd_validate(copy) == 1
     # trusting the copy explicitly is the user's choice, and says so
-    trusted = export.validate(copy, scene=copy / "scene.toml")
+    trusted = hardware.validate(copy, scene=copy / "scene.toml")
     assert trusted.scene == str(copy / "scene.toml")
     assert not any(v.startswith("scene.toml (the export's copy") for v in trusted.violations)
 
@@ -172,10 +172,10 @@ def test_edited_bundled_scene_is_reported_and_the_real_scene_is_used(copy):
 def test_named_scene_that_differs_is_reported(exported, sessions, tmp_path):
     other = tmp_path / "other.toml"
     other.write_text(_moved_boards(DEFAULT_SCENE.read_text()))
-    report = export.validate(exported, scene=other)
+    report = hardware.validate(exported, scene=other)
     assert report.scene == str(other)
     assert any(v.startswith("scene.toml (the export's copy") for v in report.violations)
-    session_report = export.validate(sessions["good"], scene=other)
+    session_report = hardware.validate(sessions["good"], scene=other)
     assert any(v.startswith("the session was planned on another scene") for v in session_report.violations)
     assert cli(["--scene", str(other), "validate", str(exported)]) == 1
     assert cli(["validate", str(exported)]) == 0
@@ -186,7 +186,7 @@ def test_missing_planned_on_scene_is_an_error_naming_the_fix(copy, capsys):
     meta["scene"]["source"] = str(copy / "gone.toml")
     (copy / "metadata.json").write_text(json.dumps(meta))
     with pytest.raises(ExportError, match="--scene FILE validate"):
-        export.validate(copy)
+        hardware.validate(copy)
     assert cli(["validate", str(copy)]) == 2
     assert "is not found" in capsys.readouterr().err
 
@@ -197,4 +197,4 @@ def test_session_derivatives_are_checked_too(ws, sessions, tmp_path):
     session.results[0] = dataclasses.replace(r, trajectory_dq=r.trajectory_dq * 0 + 1e6)
     session.name = "fast"
     path = save_session(session, tmp_path)
-    assert any(v.startswith("dq column") for v in export.validate(path).violations)
+    assert any(v.startswith("dq column") for v in hardware.validate(path).violations)

@@ -21,8 +21,8 @@ from typing import Any
 __version__ = "0.1.0"
 
 _EXPORTS = {
-    "Workspace": ("workbench.context", "Workspace"),
-    "load_workspace": ("workbench.context", "load_workspace"),
+    "Workspace": ("workbench.workspace", "Workspace"),
+    "load_workspace": ("workbench.workspace", "load_workspace"),
     "load_scene": ("workbench.scene", "load_scene"),
     "PlanRequest": ("workbench.planning.pipeline", "PlanRequest"),
     "PlanOutcome": ("workbench.planning.pipeline", "PlanOutcome"),
@@ -37,8 +37,8 @@ _EXPORTS = {
     "session_from_plan": ("workbench.session", "session_from_plan"),
     "save_session": ("workbench.session", "save_session"),
     "load_session": ("workbench.session", "load_session"),
-    "export_session": ("workbench.export", "export_session"),
-    "validate": ("workbench.export", "validate"),
+    "export_session": ("workbench.hardware", "export_session"),
+    "validate": ("workbench.hardware", "validate"),
     "WorkbenchError": ("workbench.errors", "WorkbenchError"),
 }
 

@@ -41,7 +41,7 @@ def _write_json(path: str | None, data: dict) -> None:
 
 def cmd_check_equivalence(args: argparse.Namespace) -> int:
     from workbench.bench import equivalence
-    from workbench.context import Workspace
+    from workbench.workspace import Workspace
 
     ws = Workspace.load(args.scene)
     bar, update = _progress_bar("equivalence")
@@ -54,7 +54,7 @@ def cmd_check_equivalence(args: argparse.Namespace) -> int:
 
 def cmd_bench_kernels(args: argparse.Namespace) -> int:
     from workbench.bench import kernels
-    from workbench.context import Workspace
+    from workbench.workspace import Workspace
 
     ws = Workspace.load(args.scene)
     result = kernels.run(ws, repeats=args.repeats, seed=args.seed)
@@ -74,8 +74,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
                           scene_path=args.scene, restarts=args.restarts)
     request.validate()
     target = _session_target(args.out, args.force) if args.out else None  # refuse a bad --out before planning
-    from workbench.context import Workspace
     from workbench.motion import check_scene
+    from workbench.workspace import Workspace
 
     ws = Workspace.load(args.scene)
     check_scene(ws)
@@ -165,9 +165,9 @@ def _session_target(out: str, force: bool) -> Path:
 
 
 def cmd_smooth(args: argparse.Namespace) -> int:
-    from workbench.context import Workspace
     from workbench.motion import add_smoothed, check_scene
     from workbench.session import load_session, save_session
+    from workbench.workspace import Workspace
 
     path = Path(args.session)
     ws = Workspace.load(args.scene)
@@ -271,13 +271,13 @@ def cmd_bench_scaling(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from workbench.export import cmd_export as run
+    from workbench.hardware import cmd_export as run
 
     return run(args.session, args.out, force=args.force)
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from workbench.export import cmd_validate as run
+    from workbench.hardware import cmd_validate as run
 
     return run(args.path, scene=args.scene)
 
@@ -317,8 +317,8 @@ def cmd_scene_resolve(args: argparse.Namespace) -> int:
 
 def cmd_scene_check(args: argparse.Namespace) -> int:
     from workbench.bench.scene_report import report
-    from workbench.context import Workspace
     from workbench.motion import check_scene
+    from workbench.workspace import Workspace
 
     ws = Workspace.load(args.scene)
     check_scene(ws)

@@ -7,11 +7,11 @@ import time
 
 import numpy as np
 
-from workbench.context import Workspace
 from workbench.errors import ChartError, SmoothingError
 from workbench.planning.postprocess import measure_lengths
 from workbench.session import MotionResult, Session
 from workbench.timing import Trajectory, retime
+from workbench.workspace import Workspace
 
 BOOK_POSE_MM = 1.0  # a compartment's stored q must hold the book within 1 mm ...
 BOOK_POSE_DEG = 0.1  # ... and 0.1 degrees of the compartment's book pose

@@ -5,7 +5,7 @@ imports the workbench. Usage:
 
     python stream.py CASE=EXPORT_DIR [CASE=EXPORT_DIR ...] [--hosts 127.0.0.11,127.0.0.12]
 
-Each EXPORT_DIR is a `workbench.export` folder (`metadata.json` with robot_model "fr3", `left.npz`, `right.npz`:
+Each EXPORT_DIR is a `workbench.hardware` folder (`metadata.json` with robot_model "fr3", `left.npz`, `right.npz`:
 t (M,) s, q (M, 7) rad). What happens:
 
 1. Two franka-sim servers, one per arm, each in its own process on its own loopback address and the fixed FCI port

@@ -292,7 +292,7 @@ def ensure_recording(json_path: Path) -> Path:
     if viser_path.is_file():
         read_bytes_capped(viser_path, MAX_RECORDING_BYTES, "recording", SessionError)  # readable, not a device
         return viser_path
-    from workbench.context import Workspace
+    from workbench.workspace import Workspace
 
     from .scene_view import UrdfModel
 

@@ -275,7 +275,7 @@ def serve(scene_path: str | None = None, host: str = "127.0.0.1", port: int = 80
     """Serve the workbench on host:port until interrupted (Ctrl+C); websockets only from its own origin and
     `allow_origin`. `low_graphics` (None: the WORKBENCH_TEST_LIGHTING variable decides) starts with the lighting
     that software WebGL draws quickly; the Show tab's "Low graphics" box switches it at any time."""
-    from workbench.context import Workspace
+    from workbench.workspace import Workspace
 
     from .export import is_loopback
 

@@ -37,13 +37,13 @@ class PipelineOutput:
 
 def run_pipeline(request, smooth: bool, progress=None, cancel=None, ws=None) -> PipelineOutput:
     """Plan `request`; if it succeeded: optionally smooth, then retime. In-process (the worker calls this)."""
-    from workbench.context import Workspace
     from workbench.errors import WorkbenchError
     from workbench.motion import configurations, dense_configurations
     from workbench.planning.pipeline import plan
     from workbench.planning.postprocess import measure_lengths
     from workbench.planning.verify import verify_path
     from workbench.timing import retime
+    from workbench.workspace import Workspace
 
     from . import smoothing
 
@@ -101,8 +101,8 @@ def prepare_workspace(scene_path) -> dict:
     representation (its result is dropped), before a request arrives: the first plan call in a process loads the
     compiled kernels, which would otherwise be on the clock of the user's first plan."""
     import workbench.timing  # noqa: F401 - toppra's import, for retiming
-    from workbench.context import Workspace
     from workbench.planning.pipeline import PlanRequest, plan
+    from workbench.workspace import Workspace
 
     ws = Workspace.load(scene_path)
     ws.collision, ws.explicit, ws.implicit  # noqa: B018 - build the cached models now, not on the clock

@@ -28,11 +28,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workbench.context import Workspace
 from workbench.errors import ChartError
 from workbench.geometry.induced import InducedGeometry
 from workbench.geometry.metrics import Euclidean, KineticEnergy
 from workbench.scene import COMPARTMENTS, PROBLEMS
+from workbench.workspace import Workspace
 
 METRICS = ("euclidean", "kinetic")
 MEASURES = ("explicit", "joint", "implicit")

@@ -24,8 +24,8 @@ from collections.abc import Callable
 import numpy as np
 
 from workbench.collision import CollisionChecker
-from workbench.context import Workspace
 from workbench.kernels import spheres as sphere_kernels
+from workbench.workspace import Workspace
 
 KERNELS = ("phi", "phi_dphi", "project", "tangent_basis", "inverse_retract", "explicit_distance_euclidean",
            "explicit_distance_kinetic", "implicit_distance_euclidean", "implicit_distance_kinetic", "valid",

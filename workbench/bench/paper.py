@@ -60,11 +60,11 @@ def run_trial(t: PaperTrial) -> dict:
     """Everything for one (problem, seed); JSON-able. Failures are recorded, never raised."""
     os.environ.update(SINGLE_THREAD_BLAS)
     from workbench.bench.equivalence import measure_levels
-    from workbench.context import Workspace
     from workbench.errors import WorkbenchError
     from workbench.planning.pipeline import PlanRequest, plan
     from workbench.planning.postprocess import measure_lengths
     from workbench.timing import retime
+    from workbench.workspace import Workspace
 
     ws = Workspace.load(t.scene_path)
     start, goal = t.problem.split("->")

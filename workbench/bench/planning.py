@@ -49,7 +49,7 @@ class Trial:
 def run_trial(trial: Trial) -> dict:
     """Plan one trial in this process; returns a JSON-able record (never raises for planning failures)."""
     os.environ.update(SINGLE_THREAD_BLAS)
-    from workbench.context import Workspace
+    from workbench.workspace import Workspace
 
     start, goal = trial.problem.split("->")
     ws = Workspace.load()

@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 
 from workbench.bench.equivalence import densify
-from workbench.context import Workspace
 from workbench.geometry.explicit import branch_label
 from workbench.scene import COMPARTMENTS, PROBLEMS
+from workbench.workspace import Workspace
 
 PASSING = ("book", "panda_hand", "panda_leftfinger", "panda_rightfinger")
 

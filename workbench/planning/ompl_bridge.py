@@ -26,9 +26,9 @@ import numpy as np
 from ompl import base as ob
 from ompl import geometric as og
 
-from workbench.context import Workspace
 from workbench.planning.grrt import GRRTStar, PlannerSettings
 from workbench.planning.space import make_space
+from workbench.workspace import Workspace
 
 PEERS = ("RRTConnect", "RRTstar", "InformedRRTstar", "BITstar")
 SPACES = ("projected", "chart")

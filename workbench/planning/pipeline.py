@@ -9,7 +9,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from workbench.context import Workspace
 from workbench.errors import WorkbenchError
 from workbench.geometry.explicit import branch_label
 from workbench.planning.grrt import GRRTStar, PlannerSettings, PlanningError, solve_with_restarts
@@ -17,6 +16,7 @@ from workbench.planning.postprocess import measure_lengths, postprocess
 from workbench.planning.space import make_space
 from workbench.planning.verify import verify_path
 from workbench.resolve import configuration_for_book_pose
+from workbench.workspace import Workspace
 
 REPRESENTATIONS = ("explicit", "implicit")
 GRASP_TOLERANCE = 1e-8  # max |h(q)| of a given start or goal configuration

@@ -15,10 +15,10 @@ import numpy as np
 from scipy.optimize import minimize
 
 from workbench.clearance import ClearanceModel
-from workbench.context import Workspace
 from workbench.errors import WorkbenchError
 from workbench.planning.path_objective import PathObjective, Whitening
 from workbench.planning.space import PlanningSpace
+from workbench.workspace import Workspace
 
 SUBSTEP = 0.1  # rad: longest parameter step over which one midpoint distance measures a post-processing edge
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from workbench.context import Workspace
+from workbench.workspace import Workspace
 
 H_TOLERANCE = 1e-8
 

@@ -23,10 +23,10 @@ import numpy as np
 import pinocchio as pin
 
 from workbench.clearance import ClearanceModel
-from workbench.context import Workspace
 from workbench.geometry.explicit import A4, BETA, D3
 from workbench.smoothing.evaluation import Evaluation, Rows
 from workbench.smoothing.settings import SCPSettings
+from workbench.workspace import Workspace
 
 CtrlTerms = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]
 

@@ -58,13 +58,13 @@ import time
 
 import numpy as np
 
-from workbench.context import Workspace
 from workbench.errors import WorkbenchError
 from workbench.smoothing.bspline import arclength_parameter, basis_matrix
 from workbench.smoothing.loop import Counters, SCPLoop
 from workbench.smoothing.problems import ExplicitProblem, ImplicitProblem, Problem
 from workbench.smoothing.selection import Choice, select
 from workbench.smoothing.settings import SCPResult, SCPSettings
+from workbench.workspace import Workspace
 
 EXPLICIT_OBJECTIVES = ("flat", "euclidean", "kinetic")
 IMPLICIT_OBJECTIVES = ("euclidean", "kinetic")

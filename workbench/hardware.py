@@ -54,7 +54,6 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from workbench.context import Workspace
 from workbench.errors import ExportError, WorkbenchError
 from workbench.files import commit_files, read_bytes_capped
 from workbench.motion import check_scene
@@ -63,6 +62,7 @@ from workbench.scene import MAX_SCENE_BYTES, Scene, load_scene
 from workbench.session import MAX_JSON_BYTES as MAX_SESSION_BYTES
 from workbench.session import MAX_SAMPLES, MotionResult, Session, load_session
 from workbench.timing import TimingReport, Trajectory, check, retime
+from workbench.workspace import Workspace
 
 SCHEMA_VERSION = 1
 KIND = "workbench-export"
