@@ -2,13 +2,15 @@
 
 For every leader q7 on a grid and every leader IK branch, and every follower q7 on a grid, phi gives a candidate on
 the chart; candidates must be collision-free and within limits. Each leader branch label is scored by its worst
-compartment, so the three compartments share one leader branch; within it the candidate with the largest margin
-(limits, singularity, clearance, and the share of small parameter steps that stay in the chart) wins. The result
-satisfies h = 0 to the IK's precision (<= 1e-10).
+compartment, so all of the scene's compartments (any number, `Scene.compartment_names`) share one leader branch;
+within it the candidate with the largest margin (limits, singularity, clearance, and the share of small parameter steps
+that stay in the chart) wins. The result satisfies h = 0 to the IK's precision (<= 1e-10). Nothing here is specific to
+the shipped scene: the arms' base poses, the shelf, the book, the grasp and the compartments all come from the `Scene`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import frankik
@@ -19,7 +21,7 @@ from workbench.errors import SceneError
 from workbench.geometry.explicit import _TCP_TO_IK, ExplicitManifold, branch_label, singularity_measure
 from workbench.geometry.implicit import ImplicitManifold
 from workbench.robot import BimanualPanda
-from workbench.scene import COMPARTMENTS, Scene
+from workbench.scene import Scene
 
 
 @dataclass(frozen=True)
@@ -90,32 +92,41 @@ def configuration_for_book_pose(scene: Scene, explicit: ExplicitManifold, checke
     return max(preferred or cands, key=lambda c: c[1])[2]
 
 
-def resolve_scene(scene: Scene, grid: int = 48, progress=None) -> dict[str, Resolved]:
-    """Resolved configurations of all compartments; SceneError when a compartment has no valid configuration."""
+def resolve_scene(scene: Scene, grid: int = 48,
+                  progress: Callable[[float, str], None] | None = None) -> dict[str, Resolved]:
+    """Resolved configurations of all of the scene's compartments, keyed by name in the file's order.
+
+    `grid` is the number of q7 samples per arm (leader and follower; the work grows as grid^2 per compartment);
+    `progress(fraction, message)` is told before each compartment. SceneError when a compartment has no valid
+    configuration on the chart's branch or the compartments share no leader IK branch."""
     robot = BimanualPanda(scene)
     explicit = ExplicitManifold(robot)
     checker = CollisionChecker(robot)
     implicit = ImplicitManifold(robot)
     per_comp = {}
-    for k, name in enumerate(COMPARTMENTS):
+    names = scene.compartment_names
+    for k, name in enumerate(names):
         if progress:
-            progress(k / len(COMPARTMENTS), f"resolving compartment {name}")
+            progress(k / len(names), f"resolving compartment {name}")
         cands = candidates(scene, explicit, checker, scene.compartments[name].book_pose, grid)
         if not cands:
-            raise SceneError(f"{scene.path}: compartment {name}: no collision-free configuration on the chart's "
-                             f"branch holds the book there; move the book pose or the arm bases")
+            raise SceneError(f"{scene.path}: key 'compartments.{name}.book_xyz': no collision-free configuration on "
+                             f"the chart's branch holds the book there; move the book pose, the shelf or the arm "
+                             f"bases (arms.*.base_xyz)")
         per_comp[name] = cands
     labels = set.intersection(*({c[0] for c in cands} for cands in per_comp.values()))
     if not labels:
-        raise SceneError(f"{scene.path}: the compartments share no leader IK branch; adjust the scene")
+        raise SceneError(f"{scene.path}: key 'compartments': the compartments {', '.join(names)} share no leader IK "
+                         f"branch (each is reachable, but not on a common one); move the book poses closer "
+                         f"together or the arm bases")
 
     def best(name: str, label: tuple[int, int]) -> tuple[float, np.ndarray]:
         s, q = max(((c[1], c[2]) for c in per_comp[name] if c[0] == label), key=lambda t: t[0])
         return s, q
 
-    label = max(labels, key=lambda lab: min(best(n, lab)[0] for n in COMPARTMENTS))
+    label = max(labels, key=lambda lab: min(best(n, lab)[0] for n in names))
     out = {}
-    for name in COMPARTMENTS:
+    for name in names:
         _, q = best(name, label)
         lim = robot.limits
         out[name] = Resolved(

@@ -3,15 +3,19 @@
 A scene names the robot model (`panda`, the default, or `fr3`: the same kinematics and meshes, the FR3's limits), the
 two arms (URDF from the installed `example-robot-data` wheel, base poses in the world frame),
 the shelf (boxes, world frame), the book (size, mass, inertia about its centre, book frame), the grasp (each hand's
-`panda_hand_tcp` pose in the book frame), the explicit chart's IK branch, and one book pose per compartment with its
-resolved 14-joint configuration. Units: metres, radians, kilograms. Every problem with a file is reported as a
-`SceneError` naming the file, the key and what is wrong.
+`panda_hand_tcp` pose in the book frame), the explicit chart's IK branch, and the compartments: any number (2 to 16)
+of `[compartments.NAME]` tables, NAME a short identifier, each with the book's world pose there, its opening and its
+resolved 14-joint configuration. `Scene.compartment_names` keeps the file's order; `Scene.problems` are the ordered
+(start, goal) pairs to plan (the optional top-level `problems = ["A->B", ...]`, else every ordered pair). Units:
+metres, radians, kilograms. Every problem with a file is reported as a `SceneError` naming the file, the key and what
+is wrong.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -24,8 +28,13 @@ from workbench.errors import SceneError
 from workbench.files import atomic_write, read_bytes_capped
 
 SCHEMA_VERSION = 1
+# The shipped scene's (scenes/bimanual_shelf.toml) compartments and problems, for the tests and tables written for it;
+# code that works on a loaded scene uses `Scene.compartment_names` and `Scene.problems`, which come from the file.
 COMPARTMENTS = ("B", "M", "T")
 PROBLEMS = tuple((a, b) for a in COMPARTMENTS for b in COMPARTMENTS if a != b)
+COMPARTMENT_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,15}")  # a short identifier: letter, then letters/digits/_
+MIN_COMPARTMENTS = 2
+MAX_COMPARTMENTS = 16
 DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "bimanual_shelf.toml"
 MAX_SCENE_BYTES = 1_000_000
 MAX_URDF_BYTES = 5_000_000
@@ -110,6 +119,21 @@ class Scene:
     self_collision_margin: float
     shelf: tuple[Box, ...]
     compartments: dict[str, Compartment] = field(default_factory=dict)
+    problem_pairs: tuple[tuple[str, str], ...] | None = None
+
+    @property
+    def compartment_names(self) -> tuple[str, ...]:
+        """The compartments' names in the order the file lists them (at least two)."""
+        return tuple(self.compartments)
+
+    @property
+    def problems(self) -> tuple[tuple[str, str], ...]:
+        """The scene's planning problems, ordered (start, goal) compartment pairs with start != goal: the file's
+        top-level `problems = ["A->B", ...]` when it has one, else every ordered pair in file order (n (n - 1))."""
+        if self.problem_pairs is not None:
+            return self.problem_pairs
+        names = self.compartment_names
+        return tuple((a, b) for a in names for b in names if a != b)
 
     @property
     def grasp(self) -> np.ndarray:
@@ -248,7 +272,7 @@ def check_panda_urdf(path: Path, where: _Reader) -> None:
 def _parse(path: Path, data: dict[str, Any]) -> Scene:
     top = _Reader(path, data)
     top.unknown({"schema_version", "name", "robot", "arms", "book", "grasp", "chart", "collision", "shelf",
-                 "compartments"})
+                 "compartments", "problems"})
     version = top.data.get("schema_version")
     if version != SCHEMA_VERSION:
         raise top.fail("schema_version", f"this workbench reads version {SCHEMA_VERSION}, got {top.shown(version)}")
@@ -324,9 +348,14 @@ def _parse(path: Path, data: dict[str, Any]) -> Scene:
         raise shelf.fail("boxes", "box names must be unique")
 
     comps = top.table("compartments")
-    comps.unknown(set(COMPARTMENTS))
+    if len(comps.data) < MIN_COMPARTMENTS or len(comps.data) > MAX_COMPARTMENTS:
+        raise top.fail("compartments", f"a scene names {MIN_COMPARTMENTS} to {MAX_COMPARTMENTS} compartments as "
+                                       f"[compartments.NAME] tables, got {len(comps.data)}")
     compartments = {}
-    for cname in COMPARTMENTS:
+    for cname in comps.data:  # file order (TOML tables keep it)
+        if not COMPARTMENT_NAME.fullmatch(cname):
+            raise comps.fail(cname, "a compartment name is a short identifier: a letter, then up to 15 letters, "
+                                    "digits or underscores (e.g. B, top_left)")
         comp = comps.table(cname)
         comp.unknown({"book_xyz", "book_rpy", "q", "opening_lo", "opening_hi"})
         pose = pose_matrix(comp.vector("book_xyz", 3, bound=MAX_COORDINATE),
@@ -336,6 +365,7 @@ def _parse(path: Path, data: dict[str, Any]) -> Scene:
         if np.any(hi <= lo):
             raise comp.fail("opening_hi", "must exceed opening_lo on every axis")
         compartments[cname] = Compartment(cname, pose, q, lo, hi)
+    problems = _problems(top, tuple(compartments)) if top.has("problems") else None
 
     return Scene(
         path=path, name=name, robot_model=model, urdf_path=urdf_path, finger_opening=finger,
@@ -343,32 +373,61 @@ def _parse(path: Path, data: dict[str, Any]) -> Scene:
         tcp_left_in_book=tcp["left"], tcp_right_in_book=tcp["right"], branch_shoulder=shoulder,
         branch_wrist=wrist, singularity_margin=sing, collision_margin=margin, self_collision_margin=self_margin,
         shelf=tuple(boxes),
-        compartments=compartments,
+        compartments=compartments, problem_pairs=problems,
     )
 
 
+def _problems(top: _Reader, names: tuple[str, ...]) -> tuple[tuple[str, str], ...]:
+    """The optional top-level `problems = ["A->B", ...]`: distinct ordered pairs of the file's compartments."""
+    value = top.data["problems"]
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise top.fail("problems", f'expected a non-empty list of "START->GOAL" strings, got {top.shown(value)}')
+    out: list[tuple[str, str]] = []
+    for text in value:
+        a, sep, b = text.partition("->")
+        a, b = a.strip(), b.strip()
+        if not sep or a not in names or b not in names:
+            raise top.fail("problems", f"{top.shown(text)} is not START->GOAL with both compartments among "
+                                       f"{', '.join(names)}")
+        if a == b:
+            raise top.fail("problems", f"{top.shown(text)}: start and goal must be different compartments")
+        if (a, b) in out:
+            raise top.fail("problems", f"{top.shown(text)} is listed twice")
+        out.append((a, b))
+    return tuple(out)
+
+
 def write_resolved(scene: Scene, configurations: dict[str, np.ndarray]) -> None:
-    """Store resolved configurations in the scene file, atomically, replacing each compartment's `q` line."""
+    """Store resolved configurations q (14,) (rad) in the scene file, atomically, replacing each named compartment's
+    `q` line (or adding one at the end of its `[compartments.NAME]` table); other lines are kept as they are."""
     lines = read_bytes_capped(scene.path, MAX_SCENE_BYTES, "scene", SceneError).decode("utf-8").splitlines()
     out: list[str] = []
     current: str | None = None
+    header = 0  # index in `out` of the current table's header line
     pending = dict(configurations)
+
+    def close() -> None:  # the table `current` ends: its q goes after its last key (before blank and comment lines)
+        if current not in pending:
+            return
+        at = len(out)
+        while at > header + 1 and (not out[at - 1].strip() or out[at - 1].lstrip().startswith("#")):
+            at -= 1
+        out.insert(at, _q_line(pending.pop(current)))
+
     for line in lines:
         stripped = line.strip()
-        if stripped.startswith("[compartments.") and stripped.endswith("]"):
-            if current in pending:
-                out.append(_q_line(pending.pop(current)))
-            current = stripped[len("[compartments."):-1]
-        elif stripped.startswith("[") and current in pending:
-            out.append(_q_line(pending.pop(current)))
+        if stripped.startswith("["):
+            close()
             current = None
-        if current in configurations and stripped.startswith("q ="):
+            if stripped.startswith("[compartments.") and stripped.endswith("]"):
+                current = stripped[len("[compartments."):-1].strip().strip("\"'")
+                header = len(out)
+        if current in configurations and re.match(r"q\s*=", stripped):
             continue
         out.append(line)
-    if current in pending:
-        out.append(_q_line(pending.pop(current)))
+    close()
     if pending:
-        raise SceneError(f"{scene.path}: no [compartments.X] table for {sorted(pending)}")
+        raise SceneError(f"{scene.path}: no [compartments.NAME] table for {sorted(pending)}; add one per compartment")
     atomic_write_text(scene.path, "\n".join(out) + "\n")
 
 

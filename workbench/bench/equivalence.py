@@ -1,6 +1,6 @@
 """`workbench check equivalence`: the paper's Table I on our scene (Theorem 1, measured).
 
-Chart paths cover the six problems (each problem's chord in u, and seeded random chart walks from each
+Chart paths cover the scene's problems (each problem's chord in u, and seeded random chart walks from each
 compartment). A path U (N, 8) is a polyline in the chart's parameters u; the physical path is its lift
 q(t) = phi(u(t)) in joint space. Every path is measured three ways per ambient metric G (Euclidean, kinetic-energy):
 
@@ -31,7 +31,6 @@ import numpy as np
 from workbench.errors import ChartError
 from workbench.geometry.induced import InducedGeometry
 from workbench.geometry.metrics import Euclidean, KineticEnergy
-from workbench.scene import COMPARTMENTS, PROBLEMS
 from workbench.workspace import Workspace
 
 METRICS = ("euclidean", "kinetic")
@@ -205,13 +204,13 @@ def chart_paths(ws: Workspace, rng: np.random.Generator,
                 walks_per_compartment: int = 2) -> list[tuple[str, np.ndarray]]:
     """Named parameter paths: the chord of every problem whose chord stays in the chart, and random walks."""
     ex = ws.explicit
-    u = {c: ex.chart(ws.scene.compartments[c].q) for c in COMPARTMENTS}
+    u = {c: ex.chart(ws.scene.compartments[c].q) for c in ws.scene.compartment_names}
     paths = []
-    for a, b in PROBLEMS:
+    for a, b in ws.scene.problems:
         chord = densify(np.stack([u[a], u[b]]), 0.01)
         if all(ex.is_valid(x) for x in chord):
             paths.append((f"chord {a}->{b}", np.stack([u[a], u[b]])))
-    for c in COMPARTMENTS:
+    for c in ws.scene.compartment_names:
         for k in range(walks_per_compartment):
             paths.append((f"walk {c}#{k}", random_walk(ws, u[c], rng)))
     return paths
