@@ -115,3 +115,51 @@ def test_rrtconnect_solves_m_to_t(space, seed, cap):
     constraint, at_ends, _ = checks
     assert at_ends and shape[1] == (8 if space == "chart" else 14)
     assert constraint <= 1e-3  # projected: every state of the path is OMPL-projected (|h| within tolerance-ish)
+
+
+GRRT_WRAPPER_SCRIPT = r'''
+import json
+import numpy as np
+from ompl import base as ob
+from workbench.planning.grrt import PlannerSettings
+from workbench.planning.ompl_bridge import GRRTStarPlanner, ProjectedProblem
+from workbench.workspace import Workspace
+
+ws = Workspace.load()
+qa, qb = ws.scene.compartments["M"].q, ws.scene.compartments["T"].q
+prob = ProjectedProblem(ws, qa, qb)
+planner = GRRTStarPlanner(prob.si, ws, seed=0, settings=PlannerSettings(stop_at_first=True), max_iterations=5000)
+prob.setup.setPlanner(planner)
+solved = []
+for _ in range(2):  # a second solve on the same planner hands out the same start and goal again
+    status = prob.setup.solve(ob.PlannerTerminationCondition(lambda: False))
+    path = prob.setup.getSolutionPath()
+    X = np.array([[s[i] for i in range(14)] for s in path.getStates()])
+    solved.append({"exact": bool(prob.setup.haveExactSolutionPath()), "status": str(status),
+                   "start": bool(np.allclose(X[0], qa, atol=1e-9)), "goal": bool(np.allclose(X[-1], qb, atol=1e-9)),
+                   "same_as_planner": bool(np.allclose(X, planner.result.path, atol=1e-12)),
+                   "residual": float(max(np.linalg.norm(ws.implicit.constraint(q)) for q in X))})
+    prob.setup.clear()
+print(json.dumps(solved))
+'''
+
+
+def test_grrt_planner_wrapper_solves_and_exits_cleanly(tmp_path):
+    """Our G-RRT* as an ob.Planner through SimpleSetup on M->T, twice, in a subprocess: it solves from the
+    ProblemDefinition's start to its goal, and the interpreter exits with status 0 (no double free of the start
+    state at teardown: ProblemDefinition.getStartState's binding hands its State* to Python to own)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "wrapper.py"
+    script.write_text(GRRT_WRAPPER_SCRIPT)
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=1800)
+    assert done.returncode == 0, f"exit status {done.returncode}: {done.stderr[-2000:]}"
+    solved = json.loads(done.stdout.strip().splitlines()[-1])
+    assert len(solved) == 2
+    for s in solved:
+        assert s["exact"] and s["start"] and s["goal"] and s["same_as_planner"], s
+        assert s["residual"] < 1e-6

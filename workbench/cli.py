@@ -198,12 +198,43 @@ def cmd_bench_planning(args: argparse.Namespace) -> int:
     results = Path(args.results or f"bench-planning-{args.trials}x{args.budget:g}s.jsonl")
     problems = None if args.problems is None else [p.strip() for p in args.problems.split(",") if p.strip()]
     records = planning.run(args.trials, args.budget, results, workers=args.workers, peers=not args.no_peers,
-                           progress=progress, planners_from=args.planners_from, problems=problems)
+                           progress=progress, planners_from=args.planners_from, problems=problems,
+                           variants=not args.no_variants)
     bar.close()
     summary = planning.aggregate(records)
     print(planning.format_tables(summary))
     _write_json(args.json, {**summary, "trials": args.trials, "budget": args.budget, "records": records,
                             "finished": planning.timestamp()})
+    return 0
+
+
+def cmd_bench_peers_evidence(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from workbench.bench import planning
+
+    if args.from_json:
+        try:
+            cells = planning.zero_cells(json.loads(Path(args.from_json).read_text(encoding="utf-8")))
+        except (OSError, ValueError, KeyError) as exc:
+            raise WorkbenchError(f"cannot read a bench planning summary from {args.from_json}: {exc}") from exc
+    else:
+        names = planning.PEER_NAMES if args.peers is None else [p.strip() for p in args.peers.split(",") if p.strip()]
+        problems = planning.problem_names(None if args.problems is None else
+                                          [p.strip() for p in args.problems.split(",") if p.strip()])
+        cells = {name: problems for name in names}
+    bar = tqdm(desc="evidence tasks", file=sys.stderr)
+
+    def progress(done: int, total: int, record: dict) -> None:
+        bar.total = total
+        bar.update(1)
+
+    result = planning.evidence(cells, args.trials, args.budget, Path(args.results or "bench-peers-evidence.jsonl"),
+                               max_iterations=args.max_iterations, samples=args.samples, workers=args.workers,
+                               progress=progress)
+    bar.close()
+    print(planning.format_evidence(result))
+    _write_json(args.json, {**result, "finished": planning.timestamp()})
     return 0
 
 
@@ -368,6 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--budget", type=float, default=10.0)
     bp.add_argument("--workers", type=int, default=1, help="parallel worker processes (timings compete for cores)")
     bp.add_argument("--no-peers", action="store_true", help="skip the OMPL peers")
+    bp.add_argument("--no-variants", action="store_true", help="run only the OMPL peers (no ratios)")
     bp.add_argument("--json", help="write results (and every trial record) as JSON to this file")
     bp.add_argument("--results", help="JSON-lines file of finished trials (resumed on rerun)")
     bp.add_argument("--planners-from", metavar="DIR",
@@ -376,6 +408,20 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--problems", default=None, metavar="LIST",
                     help='comma-separated problems to run, e.g. "M->T" or "B->M,M->T" (default: all six)')
     bp.set_defaults(func=cmd_bench_planning)
+
+    bpe = bench.add_parser("peers-evidence", help="OMPL peers that score zero: runs without the shelf, samplers")
+    bpe.add_argument("--from", dest="from_json", metavar="FILE",
+                     help="a `bench planning --json` file: examine its peers that score zero on some problem")
+    bpe.add_argument("--peers", default=None, metavar="LIST", help="comma-separated peers (without --from)")
+    bpe.add_argument("--problems", default=None, metavar="LIST", help="comma-separated problems (without --from)")
+    bpe.add_argument("--trials", type=int, default=3)
+    bpe.add_argument("--budget", type=float, default=5.0)
+    bpe.add_argument("--max-iterations", type=int, default=None, help="also stop each run after this many")
+    bpe.add_argument("--samples", type=int, default=200, help="sampler draws per space")
+    bpe.add_argument("--workers", type=int, default=1)
+    bpe.add_argument("--results", help="JSON-lines file of finished tasks (resumed on rerun)")
+    bpe.add_argument("--json", help="write the evidence as JSON to this file")
+    bpe.set_defaults(func=cmd_bench_peers_evidence)
 
     bpp = bench.add_parser("paper", help="the paper's Tables I-IV as a resumable sweep")
     bpp.add_argument("--trials", type=int, default=50)

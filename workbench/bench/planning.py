@@ -136,11 +136,12 @@ def trial_key(t: Trial) -> str:
 
 def run(n: int, budget: float, results: Path, workers: int = 1, peers: bool = True,
         progress: Callable[[int, int, dict], None] | None = None, planners_from: Path | None = None,
-        problems: list[str] | tuple[str, ...] | None = None) -> list[dict]:
+        problems: list[str] | tuple[str, ...] | None = None, variants: bool = True) -> list[dict]:
     """Run every trial not yet in `results` (JSON lines) in spawned workers; returns this sweep's records. With
     `planners_from` (a `bench paper` output directory) the five variants' records come from that sweep and only the
-    OMPL peers run here. `problems` (e.g. ['M->T']) restricts the run to those problems."""
-    todo = trials(n, budget, peers, variants=planners_from is None, problems=problems)
+    OMPL peers run here; `variants` False runs only the peers (no ratios then). `problems` (e.g. ['M->T'])
+    restricts the run to those problems."""
+    todo = trials(n, budget, peers, variants=variants and planners_from is None, problems=problems)
     done = run_sweep(run_trial, todo, trial_key, results, workers=workers, progress=progress) if todo else {}
     records = [done[trial_key(t)] for t in todo if trial_key(t) in done]
     if planners_from is not None:
@@ -255,3 +256,114 @@ def format_tables(summary: dict) -> str:
 
 def timestamp() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S")
+
+
+# ------------------------------------------------------------------------------------------ peers' evidence
+@dataclass(frozen=True)
+class EvidenceTask:
+    """One evidence run. kind 'noshelf': peer `name` (a PEER_NAMES entry) on `problem` in the scene without its
+    shelf, `seed`, `budget` s, `max_iterations` (None: budget only); kind 'sampler': `samples` draws of the
+    sampler of space `name` ('projected' | 'chart')."""
+
+    kind: str
+    name: str
+    problem: str = ""
+    seed: int = 0
+    budget: float = 0.0
+    max_iterations: int | None = None
+    samples: int = 0
+
+
+def evidence_key(t: EvidenceTask) -> str:
+    return f"{t.kind}|{t.name}|{t.problem}|{t.seed}|{t.budget}|{t.max_iterations}|{t.samples}"
+
+
+def run_evidence_task(task: EvidenceTask) -> dict:
+    """One evidence task in this (fresh, spawned) process; a JSON-able record."""
+    os.environ.update(SINGLE_THREAD_BLAS)
+    from workbench.planning.ompl_bridge import run_peer, sampler_evidence, without_shelf
+    from workbench.workspace import Workspace
+
+    ws = Workspace.load()
+    if task.kind == "sampler":
+        return {"kind": "sampler", **sampler_evidence(ws, task.name, task.samples, task.seed)}
+    _, space, planner = task.name.split("-", 2)
+    bare = without_shelf(ws)
+    start, goal = task.problem.split("->")
+    qa, qb = bare.scene.compartments[start].q, bare.scene.compartments[goal].q
+    r = run_peer(bare, planner, qa, qb, task.budget, seed=task.seed, space=space,
+                 max_iterations=task.max_iterations)
+    record = {"kind": "noshelf", "peer": task.name, "problem": task.problem, "seed": task.seed,
+              "budget": task.budget, "max_iterations": task.max_iterations, "success": bool(r.success),
+              "first_solution_s": _num(r.first_solution_time), "iterations": int(r.iterations),
+              "path_states": len(r.path)}
+    if r.success:
+        Q = r.path if space == "projected" else np.array([bare.explicit.phi(u) for u in r.path])
+        record["max_constraint_residual"] = float(max(np.linalg.norm(bare.implicit.constraint(q)) for q in Q))
+        record["ends_at_start_and_goal"] = bool(np.allclose(Q[[0, -1]], np.stack([qa, qb]), atol=1e-6))
+        record["states_valid_without_shelf"] = bool(all(bare.collision.valid(q) for q in Q))
+        record["states_valid_with_shelf"] = bool(all(ws.collision.valid(q) for q in Q))
+    return record
+
+
+def zero_cells(summary: dict) -> dict[str, list[str]]:
+    """The peers of a `bench planning` summary (its JSON) that score zero on some problem: {peer: [problems]}."""
+    out: dict[str, list[str]] = {}
+    for name, per in summary["results"].items():
+        if name.startswith("ompl-"):
+            zero = [p for p in problem_names() if p in per and per[p]["successes"] == 0]
+            if zero:
+                out[name] = zero
+    return out
+
+
+def evidence(cells: dict[str, list[str]], n: int, budget: float, results: Path, max_iterations: int | None = None,
+             samples: int = 200, workers: int = 1, seed: int = 0,
+             progress: Callable[[int, int, dict], None] | None = None) -> dict:
+    """The evidence that a peer scoring zero is set up right (issue 12): each peer of `cells` ({peer: problems})
+    runs `n` seeds on each of its problems in the scene without the shelf (`budget` s, `max_iterations`), and the
+    sampler of each space involved is measured on `samples` draws (`sampler_evidence`: how often OMPL's projection
+    converges from the peer's own samples, and how often they land in bounds, on the manifold, collision-free).
+    Every task runs in its own spawned process (OMPL seeds once per process); `results` (JSON lines) resumes."""
+    unknown = sorted(set(cells) - set(PEER_NAMES))
+    if unknown:
+        raise WorkbenchError(f"unknown peer(s) {', '.join(unknown)}; choose from {', '.join(PEER_NAMES)}")
+    spaces = sorted({name.split("-")[1] for name in cells})
+    todo = [EvidenceTask("sampler", s, seed=seed, samples=samples) for s in spaces]
+    todo += [EvidenceTask("noshelf", name, p, seed + k, budget, max_iterations)
+             for name, problems in cells.items() for p in problem_names(problems) for k in range(n)]
+    done = run_sweep(run_evidence_task, todo, evidence_key, results, workers=workers, progress=progress)
+    records = [done[evidence_key(t)] for t in todo if evidence_key(t) in done]
+    samplers = {r["space"]: {k: v for k, v in r.items() if k not in ("kind", "key")}
+                for r in records if r["kind"] == "sampler"}
+    without: dict[str, dict[str, dict]] = {}
+    for name, problems in cells.items():
+        without[name] = {}
+        for p in problem_names(problems):
+            rs = [r for r in records if r["kind"] == "noshelf" and r["peer"] == name and r["problem"] == p]
+            ok = [r for r in rs if r["success"]]
+            times = [r["first_solution_s"] if r["success"] and r["first_solution_s"] is not None else budget
+                     for r in rs]
+            without[name][p] = {
+                "trials": len(rs), "successes": len(ok), "success_rate": len(ok) / len(rs) if rs else None,
+                "median_first_solution_s": float(np.median(times)) if times else None,
+                "median_iterations": float(np.median([r["iterations"] for r in rs])) if rs else None,
+                "paths_valid_with_shelf": sum(bool(r.get("states_valid_with_shelf")) for r in ok)}
+    return {"cells": cells, "trials": n, "budget": budget, "max_iterations": max_iterations, "samples": samples,
+            "without_shelf": without, "samplers": samplers, "records": records}
+
+
+def format_evidence(result: dict) -> str:
+    """Markdown: each zero-scoring peer's runs without the shelf, and the samplers' fractions."""
+    lines = ["Peers that scored zero, without the shelf: successes / trials, median first solution (s), median "
+             "iterations", "", "| peer | problem | without shelf | first solution | iterations |",
+             "|---|---|---:|---:|---:|"]
+    for name, per in result["without_shelf"].items():
+        for p, c in per.items():
+            t = "-" if c["median_first_solution_s"] is None else f"{c['median_first_solution_s']:.2f}"
+            lines.append(f"| {name} | {p} | {c['successes']}/{c['trials']} | {t} | {c['median_iterations']:g} |")
+    for space, s in result["samplers"].items():
+        fractions = ", ".join(f"{k} {v:.1%}" for k, v in s.items() if k not in ("space", "samples", "seed",
+                                                                              "tolerance"))
+        lines += ["", f"{space} sampler, {s['samples']} samples: {fractions}"]
+    return "\n".join(lines)

@@ -107,7 +107,7 @@ class _Problem:
 
     def close(self) -> None:
         """Drop the OMPL objects (they hold Python callbacks) before interpreter shutdown."""
-        for name in ("setup", "si", "space", "objective", "motion_validator", "constraint"):
+        for name in ("setup", "si", "space", "ambient", "objective", "motion_validator", "constraint"):
             if hasattr(self, name):
                 delattr(self, name)
         gc.collect()
@@ -123,7 +123,7 @@ class ProjectedProblem(_Problem):
     def __init__(self, ws: Workspace, q_start: np.ndarray, q_goal: np.ndarray, delta: float | None = None,
                  lambda_: float | None = None, validity=None) -> None:
         lim = ws.robot.limits
-        rvss = ob.RealVectorStateSpace(14)
+        self.ambient = rvss = ob.RealVectorStateSpace(14)
         rvss.setBounds(_bounds(lim.q_lo, lim.q_hi))
         self.constraint = GraspConstraint(ws)
         self.space = ob.ProjectedStateSpace(rvss, self.constraint)
@@ -226,32 +226,125 @@ def run_peer(ws: Workspace, name: str, q_start: np.ndarray, q_goal: np.ndarray, 
         prob.close()
 
 
+def without_shelf(ws: Workspace) -> Workspace:
+    """The same scene with every shelf box removed (robots, book, grasp and compartment configurations kept): the
+    peers' sanity check, built in memory (no scene file)."""
+    import dataclasses
+
+    return Workspace(dataclasses.replace(ws.scene, shelf=()))
+
+
+def sampler_evidence(ws: Workspace, space: str = "projected", samples: int = 200, seed: int = 0) -> dict:
+    """What a peer's own sampler gives on `space`, measured on `samples` draws of OMPL's samplers (seeded with
+    `seed`; OMPL seeds once per process, so call this in a fresh one).
+
+    projected: uniform samples of the ambient joint box (the RealVectorStateSampler that OMPL's
+    ProjectedStateSampler draws from), each projected by OMPL's own Constraint::project (Newton with our h and
+    Jacobian): `converged` (project() returned true and |h| <= OMPL's tolerance), `converged_in_bounds` (and the
+    result inside the joint limits, which ProjectedStateSampler::sampleUniform enforces by clamping afterwards),
+    `converged_valid` (and collision-free); then the ProjectedStateSampler's own output: `sampler_on_manifold`
+    (|h| <= tolerance) and `sampler_valid` (on the manifold and collision-free). chart: uniform samples of the
+    chart's box (RealVectorStateSampler over u): `in_chart` (phi(u) exists on the chart's branch) and `valid`
+    (the chart space's point validity). Fractions of `samples`."""
+    from ompl import util as ou
+
+    if space not in SPACES:
+        raise ValueError(f"space must be one of {SPACES}, got {space!r}")
+    ou.RNG.setSeed(int(seed) + 1)
+    ou.setLogLevel(ou.LOG_WARN)
+    qa, qb = ws.scene.compartments["M"].q, ws.scene.compartments["T"].q
+    out: dict = {"space": space, "samples": int(samples), "seed": int(seed)}
+    if space == "projected":
+        prob: _Problem = ProjectedProblem(ws, qa, qb)
+        try:
+            prob.setup.setup()
+            tol = prob.constraint.getTolerance()
+            lim = ws.robot.limits
+            ambient_sampler = prob.ambient.allocDefaultStateSampler()
+            a = prob.ambient.allocState()
+            counts = dict.fromkeys(("converged", "converged_in_bounds", "converged_valid"), 0)
+            for _ in range(samples):
+                ambient_sampler.sampleUniform(a)
+                x = _state_values(a)
+                ok = bool(prob.constraint.project(x)) and bool(np.linalg.norm(ws.implicit.constraint(x)) <= tol)
+                inside = ok and bool(np.all(x >= lim.q_lo) and np.all(x <= lim.q_hi))
+                counts["converged"] += ok
+                counts["converged_in_bounds"] += inside
+                counts["converged_valid"] += inside and bool(ws.collision.valid(x))
+            sampler, state = prob.space.allocStateSampler(), prob.space.allocState()
+            on = valid = 0
+            for _ in range(samples):
+                sampler.sampleUniform(state)
+                q = _state_values(state)
+                hit = bool(np.linalg.norm(ws.implicit.constraint(q)) <= tol * (1 + 1e-9))
+                on += bool(hit)
+                valid += bool(hit and ws.collision.valid(q))
+            out.update({k: v / samples for k, v in counts.items()}, sampler_on_manifold=on / samples,
+                       sampler_valid=valid / samples, tolerance=float(tol))
+        finally:
+            prob.close()
+    else:
+        prob = ChartProblem(ws, ws.explicit.chart(qa), ws.explicit.chart(qb), seed=seed)
+        try:
+            prob.setup.setup()
+            sampler, state = prob.space.allocDefaultStateSampler(), prob.space.allocState()
+            in_chart = valid = 0
+            for _ in range(samples):
+                sampler.sampleUniform(state)
+                u = _state_values(state, 8)
+                in_chart += prob.planning_space.configuration(u) is not None
+                valid += bool(prob.planning_space.point_valid(u))
+            out.update(in_chart=in_chart / samples, valid=valid / samples)
+        finally:
+            prob.close()
+    return out
+
+
 class GRRTStarPlanner(ob.Planner):
     """Our G-RRT* behind OMPL's Planner interface, so it runs through SimpleSetup and OMPL's benchmark tooling.
-    The OMPL space must be a 14-D state space of joint configurations on Q (e.g. ProjectedProblem.si)."""
+    The OMPL space must be a 14-D state space of joint configurations on Q (e.g. ProjectedProblem.si).
+    `max_iterations` caps each solve (None: only OMPL's termination condition stops it).
+
+    Start and goal come from the planner's PlannerInputStates (`nextStart`, `nextGoal`), as OMPL's C++ planners
+    take them, never from `ProblemDefinition.getStartState`: the 2.0.1 binding returns that `State*` without a
+    return-value policy, so nanobind's default (take_ownership for a pointer) makes the Python wrapper delete the
+    ProblemDefinition's own start state when the wrapper dies; the ProblemDefinition then reads freed memory and
+    frees it a second time when it is destroyed (the double free at interpreter teardown). `nextStart`/`nextGoal`
+    are bound with reference_internal; the path's states come from `si.allocState()`, a shared_ptr whose deleter
+    is the space's freeState."""
 
     def __init__(self, si, ws: Workspace, metric: str = "euclidean", seed: int = 0,
-                 settings: PlannerSettings | None = None) -> None:
+                 settings: PlannerSettings | None = None, max_iterations: int | None = None) -> None:
         super().__init__(si, "GRRTstar")
         self.ws = ws
         self.space = make_space(ws.geometry("implicit", metric), ws.collision, seed=seed)
         self.settings = settings or PlannerSettings()
         self.seed = seed
+        self.max_iterations = max_iterations
         self.result = None
 
     def solve(self, ptc):
-        pdef = self.getProblemDefinition()
-        start = _state_values(pdef.getStartState(0))
-        goal = _state_values(pdef.getGoal().getState())
+        inputs = self.getPlannerInputStates()
+        inputs.restart()  # every solve starts afresh: hand out the start and goal again
+        start_state = inputs.nextStart()
+        if start_state is None:
+            return ob.PlannerStatus(ob.PlannerStatus.INVALID_START)
+        start = _state_values(start_state)  # copied out: no Python reference to OMPL's state is kept
+        goal_state = inputs.nextGoal(ptc)
+        if goal_state is None:
+            return ob.PlannerStatus(ob.PlannerStatus.INVALID_GOAL)
+        goal = _state_values(goal_state)
         settings = PlannerSettings(**{**self.settings.__dict__, "budget": math.inf})
         self.result = GRRTStar(self.space, settings).solve(start, goal, np.random.default_rng(self.seed),
-                                                          cancel=lambda: bool(ptc()))
+                                                          cancel=lambda: bool(ptc()),
+                                                          max_iterations=self.max_iterations)
         if not self.result.success:
             return ob.PlannerStatus(ob.PlannerStatus.TIMEOUT)
-        path = og.PathGeometric(self.getSpaceInformation())
+        si = self.getSpaceInformation()
+        path = og.PathGeometric(si)
+        state = si.allocState()  # one scratch state: append copies it
         for q in self.result.path:
-            state = self.getSpaceInformation().allocState()
             state.copy(q.tolist())
             path.append(state)
-        pdef.addSolutionPath(path)
+        self.getProblemDefinition().addSolutionPath(path)
         return ob.PlannerStatus(ob.PlannerStatus.EXACT_SOLUTION)
