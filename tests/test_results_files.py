@@ -1,0 +1,194 @@
+"""The README's Results section states the figures of the committed JSON files in docs/results/: each figure the
+README prints (Theorem 1, kernels, planning, browser, scaling) is parsed out of its bullet and compared with the
+file's value rounded as the README prints it (same decimals, same significant figures, same exponent form)."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "docs" / "results"
+NUMBER = r"(?:[0-9]{1,3}(?:,[0-9]{3})+|[0-9]+(?:\.[0-9]+)?(?:e[-+]?[0-9]+)?)"
+
+
+def _results_section() -> str:
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    start = text.index("## Results")
+    end = text.index("\n### ", start)
+    return re.sub(r"\s+", " ", text[start:end])
+
+
+def _bullet(name: str) -> str:
+    """The README bullet `- **name** ...` up to the next bullet, whitespace collapsed."""
+    section = _results_section()
+    match = re.search(r"- \*\*" + re.escape(name) + r"\*\*(.*?)(?= - \*\*|$)", section)
+    assert match, f"the README's Results section has no bullet **{name}**"
+    return match.group(1)
+
+
+def _load(name: str) -> dict:
+    return json.loads((RESULTS / name).read_text(encoding="utf-8"))
+
+
+def as_printed(value: float, printed: str) -> str:
+    """`value` rounded the way `printed` is written: 4.5e-8 (mantissa decimals), 3.0e3, 154,000 (significant
+    figures of a number with thousands separators), 9.5 (decimals), 52 (an integer)."""
+    if "e" in printed:
+        mantissa = printed.split("e")[0]
+        decimals = len(mantissa.split(".")[1]) if "." in mantissa else 0
+        m, e = f"{value:.{decimals}e}".split("e")
+        return f"{m}e{int(e)}"
+    if "," in printed:
+        digits = printed.replace(",", "")
+        figures = len(digits.rstrip("0")) or 1
+        rounded = round(value, figures - len(str(int(value))))
+        return f"{int(rounded):,}"
+    decimals = len(printed.split(".")[1]) if "." in printed else 0
+    return f"{value:.{decimals}f}"
+
+
+def expect(text: str, pattern: str, *values: float) -> None:
+    """`pattern` (NUMBER groups) matches in `text` and each group equals its value as printed."""
+    match = re.search(pattern, text)
+    assert match, f"the README no longer says {pattern!r} in: {text[:300]}..."
+    printed = match.groups()
+    assert len(printed) == len(values)
+    for p, v in zip(printed, values, strict=True):
+        assert p == as_printed(v, p), f"README states {p} where the file has {v!r} ({as_printed(v, p)} as printed)"
+
+
+def test_as_printed_rounds_as_the_readme_prints():
+    assert as_printed(4.4967e-8, "4.5e-8") == "4.5e-8"
+    assert as_printed(2974.4, "3.0e3") == "3.0e3"
+    assert as_printed(154406.4, "154,000") == "154,000"
+    assert as_printed(15065.6, "15,000") == "15,000"
+    assert as_printed(9.538, "9.5") == "9.5"
+    assert as_printed(52.02, "52") == "52"
+    assert as_printed(4.348, "4.4") == "4.3"
+
+
+def test_theorem_1_figures_equal_equivalence_json():
+    text, d = _bullet("Theorem 1"), _load("equivalence.json")
+    assert "docs/results/equivalence.json" in text
+    conv = {c["step"]: c for c in d["convergence"]}
+    fine, mid, coarse = conv[0.0005], conv[0.001], conv[0.002]
+    expect(text, rf"on ({NUMBER}) chart paths", len(d["paths"]))
+    expect(text, rf"agree to ({NUMBER}) and ({NUMBER}) relative under both metrics at ({NUMBER}) rad",
+           fine["joint"], fine["implicit"], fine["step"])
+    expect(text, rf"\(({NUMBER}) \| ({NUMBER}) at ({NUMBER}) rad, ({NUMBER}) \| ({NUMBER}) at ({NUMBER}) rad\)",
+           coarse["joint"], coarse["implicit"], coarse["step"], mid["joint"], mid["implicit"], mid["step"])
+    expect(text, rf"falling ({NUMBER})× per halving", *[
+        round(min(a[k] / b[k] for a, b in ((coarse, mid), (mid, fine)) for k in ("joint", "implicit")))])
+    assert all(round(a[k] / b[k]) == 4 for a, b in ((coarse, mid), (mid, fine)) for k in ("joint", "implicit"))
+    expect(text, rf"to ({NUMBER}) \| ({NUMBER}) after Richardson", d["max_relative_difference_extrapolated"]["joint"],
+           d["max_relative_difference_extrapolated"]["implicit"])
+    expect(text, rf"pullback metric ({NUMBER}) \(Euclidean\) and ({NUMBER}) \(kinetic-energy\)",
+           d["eigenvalue_ratio"]["euclidean"], d["eigenvalue_ratio"]["kinetic"])
+    assert d["max_relative_difference"] == max(fine["joint"], fine["implicit"])
+
+
+def test_kernel_figures_equal_kernels_json():
+    text, d = _bullet("Kernels"), _load("kernels.json")
+    assert "docs/results/kernels.json" in text
+    expect(text, rf"(?<!D)φ {NUMBER} → ({NUMBER}) µs", d["phi"]["median_us"])
+    expect(text, rf"φ\+Dφ {NUMBER} → ({NUMBER}) µs", d["phi_dphi"]["median_us"])
+    expect(text, rf"Newton projection {NUMBER} → ({NUMBER}) µs", d["project"]["median_us"])
+    expect(text, rf"implicit midpoint distances {NUMBER}/{NUMBER} → ({NUMBER})/({NUMBER}) µs",
+           d["implicit_distance_euclidean"]["median_us"], d["implicit_distance_kinetic"]["median_us"])
+    expect(text, rf"validity {NUMBER} → ({NUMBER}) µs", d["valid"]["median_us"])
+    expect(text, rf"collision alone ({NUMBER}) µs against coal's ({NUMBER}) µs", d["collision_free"]["median_us"],
+           d["collision_free_coal"]["median_us"])
+    expect(text, rf"({NUMBER}) states/s explicit and ({NUMBER}) implicit, against ({NUMBER}) and ({NUMBER}) with "
+                 "coal alone", d["edge_states_per_second_explicit"], d["edge_states_per_second_implicit"],
+           d["edge_states_per_second_explicit_coal"], d["edge_states_per_second_implicit_coal"])
+    expect(text, rf"leaves ({NUMBER}) % \(explicit\) and ({NUMBER}) % \(implicit\)",
+           100 * d["coal_fraction_explicit"], 100 * d["coal_fraction_implicit"])
+
+
+def _range(cells: list[dict], key: str) -> tuple[float, float]:
+    values = [c[key] for c in cells]
+    return min(values), max(values)
+
+
+def test_planning_figures_equal_the_planning_json():
+    text = _bullet("Planning")
+    match = re.search(r"--json docs/results/(\S+\.json)", text)
+    assert match, "the Planning bullet names no JSON file"
+    d = _load(match.group(1))
+    res = d["results"]
+    expect(text, rf"--trials ({NUMBER}) --budget ({NUMBER})", d["trials"], d["budget"])
+    expect(text, rf"({NUMBER}) trials × ({NUMBER}) s on each problem", d["trials"], d["budget"])
+    if "every run solved" in text:
+        assert all(r["success"] for r in d["records"]), [r for r in d["records"] if not r["success"]]
+    first = {v: _range(list(res[v].values()), "median_first_solution_s") for v in res}
+    expect(text, rf"median first solution ({NUMBER})–({NUMBER}) s \(explicit Euclidean\), ({NUMBER})–({NUMBER}) s "
+                 rf"\(explicit kinetic-energy\), ({NUMBER})–({NUMBER}) s \(implicit Euclidean\), ({NUMBER})–({NUMBER})"
+                 r" s \(implicit kinetic-energy\)",
+           *first["explicit-euclidean"], *first["explicit-kinetic"], *first["implicit-euclidean"],
+           *first["implicit-kinetic"])
+    implicit = list(res["implicit-euclidean"].values()) + list(res["implicit-kinetic"].values())
+    expect(text, rf"\(`median_postprocess_s`\): ({NUMBER})–({NUMBER}) s explicit Euclidean, ({NUMBER})–({NUMBER}) s "
+                 "implicit", *_range(list(res["explicit-euclidean"].values()), "median_postprocess_s"),
+           *_range(implicit, "median_postprocess_s"))
+    prop = d["table_ii_property"]
+    expect(text, rf"the Table II property holds on ({NUMBER}) of ({NUMBER}) problems",
+           sum(v is True for v in prop.values()), len(prop))
+    match = re.search(rf"long homotopy class on (.+?) \(({NUMBER})–({NUMBER}) against the explicit planner's "
+                      rf"({NUMBER})–({NUMBER})\)", text)
+    assert match, "the Planning bullet no longer names the implicit planner's long class"
+    problems = [p.replace("→", "->") for p in re.split(r", | and ", match.group(1))]
+    assert len(problems) == 4 and all(p in res["implicit-euclidean"] for p in problems), problems
+    lo, hi = _range([res["implicit-euclidean"][p] for p in problems], "median_length_euclidean")
+    elo, ehi = _range([res["explicit-euclidean"][p] for p in problems], "median_length_euclidean")
+    for printed, value in zip(match.groups()[1:], (lo, hi, elo, ehi), strict=True):
+        assert printed == as_printed(value, printed), f"README {printed}, file {value!r}"
+
+
+def test_browser_figures_equal_browser_measure_json():
+    text, d = _bullet("Browser workbench"), _load("browser_measure.json")
+    assert "docs/results/browser_measure.json" in text
+    expect(text, rf"--budget ({NUMBER}) --json docs/results/browser_measure.json", d["budget_s"])
+    assert "M→T explicit Euclidean" in text and d["problem"] == "M->T explicit/euclidean"
+    expect(text, rf"seed ({NUMBER})", d["seed"])
+    assert ("low graphics" in text) == bool(d["low_graphics"])
+    expect(text, rf"load average ({NUMBER})\)", d["load_average_1min"])
+    expect(text, rf"page ready in ({NUMBER}) s", d["page_ready_s"])
+    expect(text, rf"on screen in ({NUMBER}) s", d["first_path_s"])
+    expect(text, rf"retimed motion arrives in ({NUMBER}) s", d["final_motion_s"])
+    expect(text, rf"round trip while planning ({NUMBER}) ms median", d["round_trip_ms_median"])
+    expect(text, rf"draws ({NUMBER}) frames per second when idle but only ({NUMBER}) while", d["idle_fps"],
+           d["playback_fps"])
+    assert d["server_tracebacks"] == 0
+
+
+def test_scaling_figures_equal_scaling_json():
+    text, d = _bullet("Scaling"), _load("scaling.json")
+    assert "docs/results/scaling.json" in text
+    expect(text, rf"\(({NUMBER}) paper trials, planner capped at ({NUMBER}) iterations", d["tasks"],
+           d["max_iterations"])
+    w = d["wall_s"]
+    expect(text, rf"takes ({NUMBER}) s with 1 worker and ({NUMBER}) s with 2 on the local pool \(speedup ({NUMBER})\)"
+                 rf", ({NUMBER}) s and ({NUMBER}) s on Ray \(({NUMBER});", w["local"]["1"], w["local"]["2"],
+           d["speedup"]["local"], w["ray"]["1"], w["ray"]["2"], d["speedup"]["ray"])
+    if "identical across" in text:
+        assert d["identical_results"] is True
+
+
+@pytest.mark.parametrize("name", ["equivalence.json", "kernels.json", "browser_measure.json", "scaling.json"])
+def test_result_files_hold_finite_numbers(name):
+    def walk(x):
+        if isinstance(x, dict):
+            for v in x.values():
+                walk(v)
+        elif isinstance(x, list):
+            for v in x:
+                walk(v)
+        elif isinstance(x, float):
+            assert math.isfinite(x)
+
+    walk(_load(name))
