@@ -19,18 +19,18 @@ def main() -> None:
     ws = wb.load_workspace()
     request = wb.PlanRequest("M", "T", "explicit", "kinetic", budget=600, seed=0,
                              max_iterations=args.max_iterations)
-    outcome = wb.plan(request, ws)
-    if not outcome.success:
-        raise SystemExit(f"no motion: {outcome.message}")
-    print(f"M -> T: {len(outcome.path)} waypoints, induced length {outcome.lengths['kinetic']:.3f} (kinetic-energy), "
-          f"{outcome.lengths['euclidean']:.3f} (Euclidean); verified: {outcome.verification}")
-
-    trajectory = wb.retime(wb.dense_configurations(ws, "explicit", outcome.path), ws.robot.limits)
-    peak = np.max(np.abs(trajectory.dq) / ws.robot.limits.dq_max)
-    print(f"retimed: {trajectory.duration:.2f} s at 1 kHz, peak joint speed {100 * peak:.0f} % of its limit")
+    motion = wb.run(request, ws)  # plan, post-process, verify, measure, retime
+    if not motion.success:
+        raise SystemExit(f"no motion: {motion.message}")
+    print(f"M -> T: {len(motion.path)} waypoints, induced length {motion.lengths['kinetic']:.3f} (kinetic-energy), "
+          f"{motion.lengths['euclidean']:.3f} (Euclidean); verified: {motion.verification}")
+    if motion.trajectory is None:
+        raise SystemExit(f"not retimed: {'; '.join(motion.notes)}")
+    peak = np.max(np.abs(motion.trajectory.dq) / ws.robot.limits.dq_max)
+    print(f"retimed: {motion.duration:.2f} s at 1 kHz, peak joint speed {100 * peak:.0f} % of its limit")
 
     if args.out:
-        path = wb.save_session(wb.session_from_plan(outcome, ws.scene, name="example"), args.out)
+        path = wb.save_session(wb.session_from_motions([motion], ws.scene, name="example"), args.out)
         print(f"saved {path}")
 
 

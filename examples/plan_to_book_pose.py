@@ -22,13 +22,13 @@ def main() -> None:
     c, s = np.cos(np.radians(10)), np.sin(np.radians(10))
     goal[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ goal[:3, :3]
     goal[0, 3] += 0.03
-    outcome = wb.plan(wb.PlanRequest(start, goal, "explicit", "euclidean", budget=600, seed=0,
+    motion = wb.plan(wb.PlanRequest(start, goal, "explicit", "euclidean", budget=600, seed=0,
                                      max_iterations=args.max_iterations), ws)
-    if not outcome.success:
-        raise SystemExit(f"no motion: {outcome.message}")
-    reached = ws.robot.book_pose(outcome.configurations[-1])
+    if not motion.success:
+        raise SystemExit(f"no motion: {motion.message}")
+    reached = ws.robot.book_pose(motion.q[-1])
     print(f"reached the book pose to {1000 * np.linalg.norm(reached[:3, 3] - goal[:3, 3]):.3f} mm; "
-          f"induced length {outcome.lengths['euclidean']:.3f} (Euclidean); verified: {outcome.verification}")
+          f"induced length {motion.lengths['euclidean']:.3f} (Euclidean); verified: {motion.verification}")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from workbench.planning.pipeline import PlanRequest, plan
+from workbench.motion import plan
+from workbench.planning.request import PlanRequest
 from workbench.workspace import Workspace
 
 

@@ -68,4 +68,4 @@ def test_the_readme_python_example_runs(tmp_path):
     code = blocks[0].split("```")[0]
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900, cwd=tmp_path)
     assert done.returncode == 0, done.stdout + done.stderr
-    assert (tmp_path / "sessions" / "m-to-t.json").is_file()
+    assert (tmp_path / "sessions" / "m_to_t.json").is_file()

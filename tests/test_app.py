@@ -15,8 +15,7 @@ import numpy as np
 import pytest
 import viser
 
-from workbench.app import smoothing
-from workbench.app.export import replay
+from workbench.app.replay import replay
 from workbench.app.server import build_app
 from workbench.app.worker import PipelineJob
 from workbench.jobs import JobResult, Progress
@@ -252,9 +251,8 @@ def test_bad_input_is_reported(app):
     before = len(app.notifications)
     p.play_motion.value = "(none)"  # nothing to play: no error, nothing loaded
     assert len(app.notifications) == before and app.playback.timeline is None and not app.playback.playing
-    assert smoothing.available()  # the test install has the smoother: ticking "smooth" must not warn
-    p.smoothing.value = True
-    assert all(smoothing.UNAVAILABLE not in body for _, body, _ in app.notifications)
+    p.smoothing.value = True  # ticking "smooth" is no error and starts nothing
+    assert len(app.notifications) == before and app.runner.jobs_started == 0
 
 
 def test_start_compartment_poses_the_arms(app, ws):

@@ -48,13 +48,16 @@ def test_good_seeds():
     assert parse_seed(str(2**31 - 1)) == 2**31 - 1
 
 
+SHIPPED = ("B", "M", "T")  # the shipped scene's compartments
+
+
 def test_problem_refusals_name_the_control():
-    assert problem_refusals("B", "T", "explicit", "flat") == {}
-    assert "same compartment" in problem_refusals("M", "M", "explicit", "euclidean")["goal"]
-    assert "explicit representation" in problem_refusals("B", "T", "implicit", "flat")["metric"]
-    assert set(problem_refusals("X", "T", "sideways", "flat")) == {"start", "representation"}
+    assert problem_refusals("B", "T", "explicit", "flat", SHIPPED) == {}
+    assert "same compartment" in problem_refusals("M", "M", "explicit", "euclidean", SHIPPED)["goal"]
+    assert "explicit representation" in problem_refusals("B", "T", "implicit", "flat", SHIPPED)["metric"]
+    assert set(problem_refusals("X", "T", "sideways", "flat", SHIPPED)) == {"start", "representation"}
     assert set(field_refusals({"start": "B", "goal": "B", "representation": "implicit", "metric": "flat",
-                               "budget": "abc", "seed": "-1"})) == {"goal", "metric", "budget", "seed"}
+                               "budget": "abc", "seed": "-1"}, SHIPPED)) == {"goal", "metric", "budget", "seed"}
 
 
 # --------------------------------------------------------------------------------------------------- panel

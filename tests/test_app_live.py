@@ -167,8 +167,8 @@ def planned(ws, tmp_path_factory):
         show(points, color, text)
         events.append(("preview", text))
 
-    def spy_add(motion, drawing):
-        add(motion, drawing)
+    def spy_add(motion, drawing, view):
+        add(motion, drawing, view)
         events.append(("final", motion.label))
 
     app.overlays.show_preview, app.overlays.add = spy_preview, spy_add
@@ -198,19 +198,20 @@ def test_the_planners_first_path_is_drawn_before_the_final_motion(planned):
 def test_motions_get_their_own_shade_label_legend_and_best_marks(planned):
     app = planned
     base = app.motions[0]
-    assert base.color == METRIC_COLORS["euclidean"]
-    longer = replace(base, label="m9_MT_exp_euclidean", lengths={k: v * 1.5 for k, v in base.lengths.items()},
-                     shade=0)
+    assert app.views[base.label].color == METRIC_COLORS["euclidean"]
+    longer = replace(base, label="m9_MT_exp_euclidean", lengths={k: v * 1.5 for k, v in base.lengths.items()})
     app.add_motion(longer)
     try:
         second = app.motion("m9_MT_exp_euclidean")
-        assert second.shade == 1 and second.color == shade_color(METRIC_COLORS["euclidean"], 1) != base.color
+        view = app.views[second.label]
+        assert view.shade == 1 and view.color == shade_color(METRIC_COLORS["euclidean"], 1)
+        assert view.color != app.views[base.label].color
         line = app.overlays.handles(second.label)[0]
-        assert tuple(line.colors.reshape(-1, 3)[0]) == second.color
+        assert tuple(line.colors.reshape(-1, 3)[0]) == view.color
         assert app.overlays.labels[second.label].text == second.label
         assert app.overlays.labels[base.label].text == base.label
         legend = app.panel.legend.content
-        assert base.label in legend and second.label in legend and "rgb({},{},{})".format(*second.color) in legend
+        assert base.label in legend and second.label in legend and "rgb({},{},{})".format(*view.color) in legend
         # the shorter motion's lengths carry the best mark, the longer one's do not
         table = app.panel.table.content
         assert f"<b>{base.lengths['euclidean']:.3f} ★</b>" in table
@@ -222,7 +223,7 @@ def test_motions_get_their_own_shade_label_legend_and_best_marks(planned):
         with app._lock:
             app._remove(longer.label)
     assert longer.label not in app.overlays.labels and longer.label not in app.panel.legend.content
-    one = table_html([base])
+    one = table_html([base], app.views)
     assert "★</b>" not in one  # a single motion has nothing to be best against
 
 
@@ -230,7 +231,7 @@ def test_plots_tab_shows_velocities_against_limits_with_the_bottleneck(planned, 
     app = planned
     app.select_playback(app.motions[0].label)
     m = app.motions[0]
-    dq = m.trajectory[2]
+    dq = m.trajectory.dq
     for side, arm in (("Left", slice(0, 7)), ("Right", slice(7, 14))):
         plot = app.panel.velocity_plots[side]
         t, *series, limit = plot.data
@@ -254,11 +255,11 @@ def test_csv_download_is_the_retimed_trajectory(planned):
     m = app.motions[0]
     assert name == f"{m.label}.trajectory.csv"
     rows = list(csv.reader(io.StringIO(data.decode("ascii"))))
-    assert ",".join(rows[0]) == CSV_HEADER and len(rows) - 1 == len(m.trajectory[0])
+    assert ",".join(rows[0]) == CSV_HEADER and len(rows) - 1 == len(m.trajectory.t)
     table = np.array(rows[1:], dtype=float)
-    np.testing.assert_array_equal(table[:, 0], m.trajectory[0])
-    np.testing.assert_array_equal(table[:, 1:15], m.trajectory[1])
-    np.testing.assert_array_equal(table[:, 15:29], m.trajectory[2])
+    np.testing.assert_array_equal(table[:, 0], m.trajectory.t)
+    np.testing.assert_array_equal(table[:, 1:15], m.trajectory.q)
+    np.testing.assert_array_equal(table[:, 15:29], m.trajectory.dq)
 
 
 def test_camera_presets_and_low_graphics(planned):

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from workbench.app import headless
-from workbench.app.export import replay
 from workbench.app.motions import METRIC_COLORS
+from workbench.app.replay import replay
 
 MAX_ITERATIONS = 3000  # B->T explicit/kinetic, seed 1: solved (first solution after about 1 s of 8 s planning)
 SAFETY_BUDGET = 600  # the panel's budget: a safety net, the plan ends at MAX_ITERATIONS

@@ -26,9 +26,10 @@ import numpy as np
 import pytest
 
 from workbench import hardware
-from workbench.motion import dense_configurations
-from workbench.planning.pipeline import PlanRequest, plan
-from workbench.session import save_session, session_from_plan
+from workbench.geometry.paths import dense_configurations
+from workbench.motion import plan
+from workbench.planning.request import PlanRequest
+from workbench.session import save_session, session_from_motions
 from workbench.timing import retime
 from workbench.workspace import Workspace
 
@@ -102,8 +103,8 @@ def sim(tmp_path_factory):
     exports = {}
     for metric in SEEDS:
         out = plan_bt(ws, metric)
-        session = session_from_plan(out, ws.scene, name=f"bt_{metric}")
-        traj = retime(dense_configurations(ws, "explicit", out.path), sim_limits, safety=SIM_SAFETY)
+        session = session_from_motions([out], ws.scene, name=f"bt_{metric}")
+        traj = retime(dense_configurations(ws.explicit, out.path), sim_limits, safety=SIM_SAFETY)
         session.results[0] = dataclasses.replace(session.results[0], trajectory_t=traj.t, trajectory_q=traj.q,
                                                  trajectory_dq=traj.dq, trajectory_ddq=traj.ddq)
         exports[metric] = hardware.export_session(save_session(session, folder), folder / f"export_{metric}")

@@ -6,8 +6,8 @@ import pytest
 
 from workbench import hardware
 from workbench.errors import ExportError
-from workbench.motion import dense_configurations
-from workbench.session import load_session, save_session, session_from_plan
+from workbench.geometry.paths import dense_configurations
+from workbench.session import load_session, save_session, session_from_motions
 from workbench.timing import retime
 
 
@@ -15,11 +15,12 @@ from workbench.timing import retime
 def saved(ws, planned, tmp_path_factory):
     """The plan saved as a session with its motion retimed at 1 kHz (json path), and as one without (json path)."""
     folder = tmp_path_factory.mktemp("sessions")
-    timed = session_from_plan(planned, ws.scene, name="timed")
-    traj = retime(dense_configurations(ws, "explicit", planned.path), ws.robot.limits)
+    timed = session_from_motions([planned], ws.scene, name="timed")
+    traj = retime(dense_configurations(ws.explicit, planned.path), ws.robot.limits)
     timed.results[0] = dataclasses.replace(timed.results[0], trajectory_t=traj.t, trajectory_q=traj.q,
                                            trajectory_dq=traj.dq, trajectory_ddq=traj.ddq)
-    return save_session(timed, folder), save_session(session_from_plan(planned, ws.scene, name="untimed"), folder)
+    untimed = session_from_motions([planned], ws.scene, name="untimed")
+    return save_session(timed, folder), save_session(untimed, folder)
 
 
 @pytest.fixture(scope="module")

@@ -24,7 +24,7 @@ import viser
 import websockets
 from limits import alarm
 
-from workbench.app import export as app_export
+from workbench.app import sessions as app_export
 from workbench.errors import SceneError, SessionError, UploadError, WorkbenchError
 from workbench.files import atomic_write, commit_files, read_bytes_capped, read_text_capped
 from workbench.scene import DEFAULT_SCENE, load_scene
@@ -112,9 +112,9 @@ def test_writers_share_the_one_implementation():
     import inspect
 
     from workbench import hardware, scene, session
-    from workbench.app import export as app
+    from workbench.app import replay, sessions
 
-    for module in (hardware, scene, session, app):
+    for module in (hardware, scene, session, sessions, replay):
         source = inspect.getsource(module)
         assert "mkstemp" not in source and "os.replace" not in source, module.__name__
 
@@ -286,17 +286,18 @@ def _patch_headers(data: bytes, flag_or: int = 0, method: int | None = None) -> 
 
 def test_upload_round_trip_keeps_trajectory_csvs(ws, tmp_path):
     from workbench import hardware
-    from workbench.motion import dense_configurations, trajectory_fields
+    from workbench.geometry.paths import dense_configurations
     from workbench.timing import retime
 
     scene = ws.scene
     q0, q1 = scene.compartments["M"].q, scene.compartments["T"].q
     u = np.array([ws.explicit.chart(q0), ws.explicit.chart(q1)])
-    traj = retime(dense_configurations(ws, "explicit", u), ws.robot.limits)
+    traj = retime(dense_configurations(ws.explicit, u), ws.robot.limits)
     session = Session(scene_path=str(scene.path), scene_hash=scene.content_hash(), start="M", goal="T",
                       representation="explicit", metric="euclidean", name="timed",
                       results=[MotionResult("planned", q=np.array([q0, q1]), u=u,
-                                            lengths={"euclidean": 1.0, "kinetic": 1.0}, **trajectory_fields(traj))])
+                                            lengths={"euclidean": 1.0, "kinetic": 1.0}, trajectory_t=traj.t,
+                                            trajectory_q=traj.q, trajectory_dq=traj.dq, trajectory_ddq=traj.ddq)])
     folder = tmp_path / "sessions" / "timed"
     path = save_session(session, folder)
     assert (folder / "timed.planned.trajectory.csv").is_file()
@@ -509,8 +510,7 @@ def test_silently_wrong_scene_is_refused_by_every_command(tmp_path, case):
 
 
 def test_scene_checks_pass_on_the_shipped_scenes(ws):
-    from workbench.motion import check_scene
-    from workbench.workspace import Workspace
+    from workbench.workspace import Workspace, check_scene
 
     check_scene(ws)
     check_scene(Workspace.load(ROOT / "scenes" / "bimanual_shelf_fr3.toml"))
@@ -541,8 +541,8 @@ def test_smooth_does_not_save_a_colliding_result(ws, tmp_path, monkeypatch, caps
     """The straight chord M->T collides; a smoother that returns its seed must not have it saved as 'smoothed'."""
     from types import SimpleNamespace
 
-    from workbench import motion
     from workbench.cli import main as cli
+    from workbench.smoothing import scp
 
     scene = ws.scene
     q0, q1 = scene.compartments["M"].q, scene.compartments["T"].q
@@ -554,9 +554,10 @@ def test_smooth_does_not_save_a_colliding_result(ws, tmp_path, monkeypatch, caps
                       results=[MotionResult("planned", q=q, u=u, lengths={"euclidean": 1.0, "kinetic": 1.0})])
     path = save_session(session, tmp_path)
     before = path.read_bytes()
-    monkeypatch.setattr(motion, "smooth", lambda ws, rep, metric, p: SimpleNamespace(
-        path=np.asarray(p), solve_time=0.0, status="seed", message="no iterate passed the dense check"))
+    monkeypatch.setattr(scp, "smooth", lambda ws, rep, p, objective: SimpleNamespace(
+        path=np.asarray(p), solve_time=0.0, status="seed", message="no iterate passed the dense check",
+        iterations=0, objective=1.0))
     assert cli(["smooth", str(path)]) == 2
     err = capsys.readouterr().err
-    assert "in contact" in err and "nothing was saved" in err, err
+    assert "fails the independent re-check" in err and "collision" in err and "nothing was saved" in err, err
     assert path.read_bytes() == before

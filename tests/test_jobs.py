@@ -43,7 +43,7 @@ def _square(x, progress=None, cancel=None):
 def test_a_job_runs_any_task_and_reports_its_progress():
     job = Job(task=_square, args=(7,)).start()
     result = job.wait(timeout=120)
-    assert result is not None and result.ok and result.outcome == 49
+    assert result is not None and result.ok and result.motion == 49
     assert job.progress.stage == "squaring"
 
 

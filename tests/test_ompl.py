@@ -99,7 +99,8 @@ def _peer(args) -> tuple:
     constraint = max(np.linalg.norm(ws.implicit.constraint(q)) for q in r.path) if rep == "implicit" else 0.0
     ends = r.path[[0, -1]] if rep == "implicit" else np.array([ws.explicit.phi(u) for u in r.path[[0, -1]]])
     at_ends = np.allclose(ends, np.stack([ws.scene.compartments[c].q for c in "MT"]), atol=1e-6)
-    return True, r.iterations, (constraint, at_ends, verify_path(ws, rep, r.path).states > 0), r.path.shape
+    checked = verify_path(ws.manifold(rep), ws.collision, r.path).states > 0
+    return True, r.iterations, (constraint, at_ends, checked), r.path.shape
 
 
 def _in_fresh_process(args) -> tuple:
@@ -115,7 +116,6 @@ def test_rrtconnect_solves_m_to_t(space, seed, cap):
     constraint, at_ends, _ = checks
     assert at_ends and shape[1] == (8 if space == "chart" else 14)
     assert constraint <= 1e-3  # projected: every state of the path is OMPL-projected (|h| within tolerance-ish)
-
 
 GRRT_WRAPPER_SCRIPT = r'''
 import json

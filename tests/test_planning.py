@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from workbench.jobs import Job
+from workbench.motion import plan
 from workbench.planning.grrt import GRRTStar, PlannerSettings, PlanningError, solve_with_restarts
-from workbench.planning.pipeline import PlanRequest, plan
+from workbench.planning.request import PlanRequest
 from workbench.planning.space import make_space
 from workbench.planning.verify import verify_path
 from workbench.scene import PROBLEMS
@@ -39,7 +40,7 @@ def test_every_problem_yields_an_independently_valid_path(ws, representation, st
         a, b, np.random.default_rng(3), max_iterations=FIRST_SOLUTION_CAP)
     assert out.success, out.message
     assert out.iterations < FIRST_SOLUTION_CAP  # it stopped at its first solution, not at the cap
-    check = verify_path(ws, representation, out.path)  # apart from the planner's own edge checks
+    check = verify_path(ws.manifold(representation), ws.collision, out.path)  # apart from the planner's own edge checks
     assert check.valid, check.failure
     assert check.max_constraint <= 1e-8 and check.max_gap <= 0.02
     np.testing.assert_allclose(out.configurations[0], ws.scene.compartments[start].q, atol=1e-12)
@@ -48,7 +49,7 @@ def test_every_problem_yields_an_independently_valid_path(ws, representation, st
 
 def test_verification_catches_a_colliding_path(ws):
     u = [ws.explicit.chart(ws.scene.compartments[c].q) for c in "BT"]
-    check = verify_path(ws, "explicit", np.stack(u))  # the chord collides (scene check)
+    check = verify_path(ws.explicit, ws.collision, np.stack(u))  # the chord collides (scene check)
     assert not check.valid and check.failure
 
 
@@ -88,7 +89,7 @@ def test_restarts_share_the_budget_and_keep_every_runs_best(ws):
     for p in result.candidates:  # every candidate joins start to goal and is valid
         np.testing.assert_array_equal(p[0], start)
         np.testing.assert_array_equal(p[-1], goal)
-        assert verify_path(ws, "explicit", p).valid
+        assert verify_path(ws.explicit, ws.collision, p).valid
     assert len({p.tobytes() for p in result.candidates}) == 3  # independent runs, distinct paths
     times, values = zip(*result.history, strict=True)
     assert list(times) == sorted(times) and list(values) == sorted(values, reverse=True)
@@ -123,7 +124,7 @@ def test_goal_in_collision_or_outside_the_chart_is_a_clear_error(ws):
 
 def test_pipeline_postprocesses_and_measures(ws):
     out = plan(PlanRequest("M", "T", "explicit", "euclidean", budget=SAFETY_BUDGET, seed=1, max_iterations=2000), ws)
-    assert out.success and out.verified
+    assert out.success and out.verification.endswith("states ok")  # success means the re-check passed
     assert out.cost <= out.raw_cost + 1e-9
     assert set(out.lengths) == {"euclidean", "kinetic"} and all(v > 0 for v in out.lengths.values())
 
@@ -137,7 +138,7 @@ def test_cancellation_stops_the_worker():
     result = job.wait(timeout=120)
     assert result is not None and result.cancelled
     if result.ok:  # the plan returned what it had when it was told to stop, long before its budget
-        assert result.outcome.planning_time < SAFETY_BUDGET / 2
+        assert result.motion.planning_time < SAFETY_BUDGET / 2
 
 
 def test_killed_worker_is_a_failure_result():

@@ -2,10 +2,11 @@ import numpy as np
 import pytest
 
 from workbench.clearance import ClearanceModel
+from workbench.motion import plan
 from workbench.planning import path_objective
 from workbench.planning.path_objective import PathObjective, Whitening
-from workbench.planning.pipeline import PlanRequest, plan
 from workbench.planning.postprocess import densify, path_length, smooth_lbfgs
+from workbench.planning.request import PlanRequest
 from workbench.planning.space import make_space
 from workbench.planning.verify import verify_path
 
@@ -98,7 +99,7 @@ def test_lbfgs_smoothing_keeps_validity_and_shortens(ws, raw_paths, rep):
     space = make_space(ws.geometry(rep, "euclidean"), ws.collision, seed=0)
     seed = densify(space, raw_paths[rep], 0.1)
     out = smooth_lbfgs(space, seed)
-    assert verify_path(ws, rep, out).valid
+    assert verify_path(ws.manifold(rep), ws.collision, out).valid
     assert path_length(space, out) <= 0.9 * path_length(space, seed)
 
 
@@ -125,6 +126,6 @@ def test_route_selection_keeps_the_candidate_that_smooths_shortest(ws, raw_paths
     assert len(rounds) == 3
     winner = min(rounds, key=lambda r: r[1])[0]
     np.testing.assert_array_equal(chosen, winner)
-    assert verify_path(ws, "explicit", chosen).valid
+    assert verify_path(ws.explicit, ws.collision, chosen).valid
     np.testing.assert_array_equal(chosen[0], candidates[0][0])
     np.testing.assert_array_equal(chosen[-1], candidates[0][-1])

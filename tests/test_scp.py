@@ -9,7 +9,8 @@ import pytest
 
 from workbench.clearance import SUPPORT, WITNESS, ClearanceModel
 from workbench.geometry.metrics import Euclidean, KineticEnergy
-from workbench.planning.pipeline import PlanRequest, plan
+from workbench.motion import plan
+from workbench.planning.request import PlanRequest
 from workbench.planning.verify import H_TOLERANCE, verify_path
 from workbench.smoothing import SCPSettings, smooth_explicit, smooth_implicit
 from workbench.smoothing.bspline import arclength_parameter, basis_matrix, clamped_knots
@@ -148,7 +149,7 @@ def test_smooth_explicit_is_valid_and_never_costs_more_than_its_seed(ws, seeds, 
     assert result.path.shape == (settings.n_output, 8)
     np.testing.assert_array_equal(result.path[0], U[0])
     np.testing.assert_array_equal(result.path[-1], U[-1])
-    check = verify_path(ws, "explicit", result.path)
+    check = verify_path(ws.explicit, ws.collision, result.path)
     assert check.valid, check.failure
     P0 = _seed_spline(U, settings.n_ctrl)
     E0 = _independent_energy(ws, objective, P0)
@@ -170,14 +171,15 @@ def test_smooth_explicit_is_deterministic(ws, seeds):
 def test_dense_rounds_repair_sparse_sampling(ws, seeds):
     """With few sample points the dense check is what keeps the result valid."""
     result = smooth_explicit(ws, _seed(seeds, "BT"), "euclidean", SCPSettings(n_samples=20, max_qps=25))
-    assert verify_path(ws, "explicit", result.path).valid
+    assert verify_path(ws.explicit, ws.collision, result.path).valid
     assert result.objective <= 1.0
 
 
 def test_never_returns_an_invalid_path(ws, seeds):
     """Six control points cannot follow the B->T seed and no QP is allowed: the seed comes back untouched."""
     U = _seed(seeds, "BT")
-    assert not verify_path(ws, "explicit", _coarse_spline(U, 6)).valid  # what it would return without the check
+    coarse = _coarse_spline(U, 6)  # what it would return without the check
+    assert not verify_path(ws.explicit, ws.collision, coarse).valid
     result = smooth_explicit(ws, U, "euclidean", SCPSettings(n_ctrl=6, max_qps=0))
     assert result.status == "seed", result.message
     np.testing.assert_array_equal(result.path, U)
@@ -194,6 +196,6 @@ def test_smooth_implicit_keeps_the_grasp_constraint(ws, seeds, objective):
     assert result.path.shape[1] == 14
     h = np.array([np.max(np.abs(ws.implicit.constraint(q))) for q in result.path])
     assert h.max() <= H_TOLERANCE
-    check = verify_path(ws, "implicit", result.path)
+    check = verify_path(ws.implicit, ws.collision, result.path)
     assert check.valid, check.failure
     assert result.objective <= 1.0

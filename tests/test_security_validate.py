@@ -18,9 +18,9 @@ from limits import alarm
 from workbench import hardware
 from workbench.cli import main as cli
 from workbench.errors import ExportError
-from workbench.motion import dense_configurations
+from workbench.geometry.paths import dense_configurations
 from workbench.scene import DEFAULT_SCENE
-from workbench.session import load_session, save_session, session_from_plan
+from workbench.session import load_session, save_session, session_from_motions
 from workbench.timing import retime
 
 CASE_SECONDS = 300
@@ -33,7 +33,7 @@ def time_limit():
 
 
 def _with_trajectory(ws, session, path_u):
-    traj = retime(dense_configurations(ws, "explicit", path_u), ws.robot.limits)
+    traj = retime(dense_configurations(ws.explicit, path_u), ws.robot.limits)
     session.results[0] = dataclasses.replace(session.results[0], trajectory_t=traj.t, trajectory_q=traj.q,
                                              trajectory_dq=traj.dq, trajectory_ddq=traj.ddq)
     return session
@@ -42,8 +42,9 @@ def _with_trajectory(ws, session, path_u):
 @pytest.fixture(scope="module")
 def sessions(ws, planned, tmp_path_factory):
     folder = tmp_path_factory.mktemp("sessions")
-    good = save_session(_with_trajectory(ws, session_from_plan(planned, ws.scene, name="good"), planned.path), folder)
-    short = _with_trajectory(ws, session_from_plan(planned, ws.scene, name="short"),
+    good = _with_trajectory(ws, session_from_motions([planned], ws.scene, name="good"), planned.path)
+    good = save_session(good, folder)
+    short = _with_trajectory(ws, session_from_motions([planned], ws.scene, name="short"),
                              planned.path[: max(2, int(0.6 * len(planned.path)))])  # stops on the way to T
     return {"good": good, "short": save_session(short, folder)}
 

@@ -171,7 +171,7 @@ HOSTILE = [
     ("NaN literal", lambda p: p.write_text(p.read_text().replace('"euclidean": 3.25', '"euclidean": NaN')),
      "NaN"),
     ("start is a number", set_key("start", value=5), "start"),
-    ("unknown compartment", set_key("goal", value="X"), "goal"),
+    ("not a compartment name", set_key("goal", value="T/../x"), "goal"),
     ("same start and goal", set_key("goal", value="B"), "goal"),
     ("unknown representation", set_key("representation", value="polar"), "representation"),
     ("unknown metric", set_key("metric", value="riemann"), "metric"),
@@ -257,6 +257,14 @@ def test_scene_change_is_detected(saved, scene, tmp_path):
         load_session(path, scene=changed)
     assert snapshot(path.parent) == before
     assert load_session(path, scene=scene).scene_hash == scene.content_hash()
+
+
+def test_a_compartment_the_scene_lacks_is_refused(saved, scene):
+    _, path = saved
+    set_key("goal", value="X")(path)  # a well-formed name, but not a compartment of the scene
+    load_session(path)  # without a scene there is nothing to check it against
+    with pytest.raises(SessionError, match=r"goal 'X' is not a compartment of .*\(B, M, T\)"):
+        load_session(path, scene=scene)
 
 
 # ---- hostile sessions: save refuses them and leaves the previous files alone

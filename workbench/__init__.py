@@ -2,12 +2,12 @@
 
 The public face, for use as a library (`import workbench as wb`):
 
-    ws = wb.load_workspace()                                   # a scene with its robot, checkers and manifolds
+    ws = wb.load_workspace()                                 # a scene with its robot, checkers and manifolds
     request = wb.PlanRequest("B", "T", "explicit", "kinetic", max_iterations=3000)
-    outcome = wb.plan(request, ws)                             # G-RRT*, post-processing, independent verification
-    record, scp = wb.smooth_and_retime(ws, "explicit", "kinetic", outcome.path)   # SCP smoothing + TOPP-RA
-    trajectory = wb.retime(wb.dense_configurations(ws, "explicit", outcome.path), ws.robot.limits)
-    session = wb.session_from_plan(outcome, ws.scene); wb.save_session(session, "sessions/b-to-t")
+    motion = wb.run(request, ws, smooth=True)                # plan, post-process, verify, smooth, retime: a Motion
+    motion = wb.plan(request, ws)                            # ... or stage by stage: G-RRT* + post-processing,
+    motion = wb.retime_motion(ws, wb.smooth_motion(ws, motion))  # SCP smoothing, TOPP-RA retiming
+    session = wb.session_from_motions([motion], ws.scene, "b_to_t"); wb.save_session(session, "sessions/b_to_t")
 
 A start or goal is a compartment name, a configuration q (14,) on the grasp manifold, or a book pose (4x4, world).
 Names load on first use, so `import workbench` stays cheap.
@@ -24,17 +24,20 @@ _EXPORTS = {
     "Workspace": ("workbench.workspace", "Workspace"),
     "load_workspace": ("workbench.workspace", "load_workspace"),
     "load_scene": ("workbench.scene", "load_scene"),
-    "PlanRequest": ("workbench.planning.pipeline", "PlanRequest"),
-    "PlanOutcome": ("workbench.planning.pipeline", "PlanOutcome"),
-    "plan": ("workbench.planning.pipeline", "plan"),
-    "endpoint_configuration": ("workbench.planning.pipeline", "endpoint_configuration"),
-    "smooth": ("workbench.motion", "smooth"),
-    "smooth_and_retime": ("workbench.motion", "smoothed_result"),
-    "dense_configurations": ("workbench.motion", "dense_configurations"),
+    "PlanRequest": ("workbench.planning.request", "PlanRequest"),
+    "endpoint_configuration": ("workbench.planning.request", "endpoint_configuration"),
+    "Motion": ("workbench.motion", "Motion"),
+    "run": ("workbench.motion", "run"),
+    "plan": ("workbench.motion", "plan"),
+    "smooth_motion": ("workbench.motion", "smooth_motion"),
+    "retime_motion": ("workbench.motion", "retime_motion"),
+    "dense_configurations": ("workbench.geometry.paths", "dense_configurations"),
+    "induced_lengths": ("workbench.geometry.paths", "induced_lengths"),
     "retime": ("workbench.timing", "retime"),
     "Trajectory": ("workbench.timing", "Trajectory"),
     "Session": ("workbench.session", "Session"),
-    "session_from_plan": ("workbench.session", "session_from_plan"),
+    "session_from_motions": ("workbench.session", "session_from_motions"),
+    "motions_from_session": ("workbench.session", "motions_from_session"),
     "save_session": ("workbench.session", "save_session"),
     "load_session": ("workbench.session", "load_session"),
     "export_session": ("workbench.hardware", "export_session"),

@@ -13,7 +13,8 @@ import sys
 import time
 from pathlib import Path
 
-from workbench.errors import WorkbenchError
+from workbench.errors import SmoothingError, WorkbenchError
+from workbench.geometry.names import METRICS, REPRESENTATIONS
 
 
 def _progress_bar(desc: str):
@@ -66,20 +67,19 @@ def cmd_bench_kernels(args: argparse.Namespace) -> int:
 def cmd_plan(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from workbench.jobs import Job
-    from workbench.planning.pipeline import PlanRequest
+    from workbench.jobs import Job, pipeline_task
+    from workbench.planning.request import PlanRequest
 
     request = PlanRequest(args.start, args.goal, args.repr, args.metric, args.budget, args.seed,
                           postprocess=not args.no_postprocess, max_iterations=args.max_iterations,
                           scene_path=args.scene, restarts=args.restarts)
     request.validate()
     target = _session_target(args.out, args.force) if args.out else None  # refuse a bad --out before planning
-    from workbench.motion import check_scene
-    from workbench.workspace import Workspace
+    from workbench.workspace import Workspace, check_scene
 
     ws = Workspace.load(args.scene)
     check_scene(ws)
-    job = Job(request).start()
+    job = Job(request, task=pipeline_task, args=(request, args.smooth, args.smooth)).start()
     bar = tqdm(total=round(args.budget, 1), desc=f"{args.start}->{args.goal} {args.repr}/{args.metric}",
                bar_format="{l_bar}{bar}| {n:.1f}/{total} s {postfix}", file=sys.stderr)
     try:
@@ -88,8 +88,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
             p = job.progress
             cost = "none yet" if p.best_cost == float("inf") else f"{p.best_cost:.3f}"
             run = f", run {p.extra['run'] + 1}/{request.restarts}" if "run" in p.extra else ""
+            stage = {"postprocess": " (post-processing)", "smoothing": " (smoothing)", "retiming": " (retiming)"}
             state = (min(round(p.elapsed, 1), bar.total), f"best {cost}, {p.iterations} it{run}"
-                     + (" (post-processing)" if p.stage == "postprocess" else ""))
+                     + stage.get(p.stage, ""))
             if state != shown:
                 bar.n = state[0]
                 bar.set_postfix_str(state[1], refresh=False)
@@ -104,37 +105,31 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if not result.ok:
         print(f"error: {result.error}", file=sys.stderr)
         return 2
-    out = result.outcome
-    print(f"success: {out.success} ({out.message})")
-    if out.iterations:
-        print(f"first solution: {out.first_solution_time:.3f} s, iterations: {out.iterations}, "
-              f"planning {out.planning_time:.2f} s, post-processing {out.postprocess_time:.2f} s")
-    if out.success:
-        print(f"length under the planning metric ({args.metric}): raw {out.raw_cost:.4f}, final {out.cost:.4f}")
-        print(f"induced lengths: euclidean {out.lengths['euclidean']:.4f} rad, "
-              f"kinetic {out.lengths['kinetic']:.4f} sqrt(kg) m")
-        print(f"verification: {out.verification}")
-    if not out.success:
+    motion = result.motion
+    planned = motion.planned or motion
+    print(f"success: {planned.success} ({planned.message})")
+    if planned.iterations:
+        print(f"first solution: {planned.first_solution_time:.3f} s, iterations: {planned.iterations}, "
+              f"planning {planned.planning_time:.2f} s, post-processing {planned.postprocess_time:.2f} s")
+    if not planned.success:
         return 1
-    from workbench.scene import load_scene
-    from workbench.session import save_session, session_from_plan
+    print(f"length under the planning metric ({args.metric}): raw {planned.raw_cost:.4f}, final {planned.cost:.4f}")
+    print(f"induced lengths: euclidean {planned.lengths['euclidean']:.4f} rad, "
+          f"kinetic {planned.lengths['kinetic']:.4f} sqrt(kg) m")
+    print(f"verification: {planned.verification}")
+    from workbench.session import save_session, session_from_motions
 
-    session = session_from_plan(out, load_scene(args.scene), name=target.stem if target else "session")
-    code = 0
+    motions, code = [planned], 0
     if args.smooth:
-        from workbench.errors import SmoothingError
-        from workbench.motion import add_smoothed
-
-        try:
-            session, res = add_smoothed(ws, session)
-        except SmoothingError as exc:
-            print(f"error: {exc}" + ("; saving the planned motion only" if target else ""), file=sys.stderr)
-            code = 1
+        if motion.smoothed and motion.trajectory is not None:
+            motions.append(motion)
+            print(f"{motion.message} in {motion.timings['smooth']:.2f} s: induced lengths euclidean "
+                  f"{motion.lengths['euclidean']:.4f}, kinetic {motion.lengths['kinetic']:.4f}; retimed duration "
+                  f"{motion.duration:.2f} s")
         else:
-            smoothed = session.results[-1]
-            print(f"smoothed ({res.status}, {res.iterations} QPs, {res.solve_time:.2f} s): induced lengths euclidean "
-                  f"{smoothed.lengths['euclidean']:.4f}, kinetic {smoothed.lengths['kinetic']:.4f}; retimed duration "
-                  f"{smoothed.timings['duration']:.2f} s")
+            why = "; ".join(motion.notes) or "the smoothed motion could not be retimed"
+            print(f"error: {why}" + ("; saving the planned motion only" if target else ""), file=sys.stderr)
+            code = 1
     if target is not None:
         _session_target(args.out, args.force)  # still free (another run may have written it meanwhile)
         try:
@@ -142,6 +137,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise WorkbenchError(f"--out {args.out}: cannot create folder {target.parent} "
                                  f"({exc.strerror or exc})") from exc
+        session = session_from_motions(motions, ws.scene, name=target.stem)
         print(f"wrote {save_session(session, target.parent)}")
     return code
 
@@ -165,19 +161,26 @@ def _session_target(out: str, force: bool) -> Path:
 
 
 def cmd_smooth(args: argparse.Namespace) -> int:
-    from workbench.motion import add_smoothed, check_scene
-    from workbench.session import load_session, save_session
-    from workbench.workspace import Workspace
+    from workbench.motion import retime_motion, smooth_motion
+    from workbench.session import load_session, motions_from_session, save_session, with_motion
+    from workbench.workspace import Workspace, check_scene
 
     path = Path(args.session)
     ws = Workspace.load(args.scene)
     check_scene(ws)
     session = load_session(path, scene=ws.scene)
-    session, res = add_smoothed(ws, session)
-    smoothed = session.results[-1]
-    print(f"smoothed ({res.status}: {res.message}) in {res.solve_time:.2f} s, {res.iterations} QPs")
-    print(f"induced lengths: euclidean {smoothed.lengths['euclidean']:.4f}, kinetic {smoothed.lengths['kinetic']:.4f};"
-          f" retimed duration {smoothed.timings['duration']:.2f} s")
+    planned = next((m for m in motions_from_session(session, ws) if m.label == "planned"), None)
+    if planned is None:
+        raise WorkbenchError(f"{path}: the session has no 'planned' motion to smooth")
+    try:
+        smoothed = retime_motion(ws, smooth_motion(ws, planned))
+    except WorkbenchError as exc:
+        raise SmoothingError(f"{exc}; nothing was saved: plan again (another --seed, a larger --budget) and smooth "
+                             "that") from exc
+    print(f"{smoothed.message} in {smoothed.timings['smooth']:.2f} s")
+    print(f"induced lengths: euclidean {smoothed.lengths['euclidean']:.4f}, kinetic "
+          f"{smoothed.lengths['kinetic']:.4f}; retimed duration {smoothed.duration:.2f} s")
+    session = with_motion(session, smoothed)
     session.name = path.stem
     print(f"wrote {save_session(session, path.parent)}")
     return 0
@@ -322,7 +325,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from workbench.app.export import replay
+    from workbench.app.replay import replay
 
     replay(args.session, args.host, args.port)
     return 0
@@ -348,8 +351,7 @@ def cmd_scene_resolve(args: argparse.Namespace) -> int:
 
 def cmd_scene_check(args: argparse.Namespace) -> int:
     from workbench.bench.scene_report import report
-    from workbench.motion import check_scene
-    from workbench.workspace import Workspace
+    from workbench.workspace import Workspace, check_scene
 
     ws = Workspace.load(args.scene)
     check_scene(ws)
@@ -379,10 +381,10 @@ def build_parser() -> argparse.ArgumentParser:
     kern.set_defaults(func=cmd_bench_kernels)
 
     plan = sub.add_parser("plan", help="plan one problem with G-RRT* (in a worker process)")
-    plan.add_argument("--start", required=True, choices=["B", "M", "T"])
-    plan.add_argument("--goal", required=True, choices=["B", "M", "T"])
-    plan.add_argument("--repr", default="explicit", choices=["explicit", "implicit"])
-    plan.add_argument("--metric", default="euclidean", choices=["flat", "euclidean", "kinetic"])
+    plan.add_argument("--start", required=True, help="a compartment of the scene (B, M, T in the shipped one)")
+    plan.add_argument("--goal", required=True, help="a compartment of the scene")
+    plan.add_argument("--repr", default="explicit", choices=REPRESENTATIONS)
+    plan.add_argument("--metric", default="euclidean", choices=METRICS)
     plan.add_argument("--budget", type=float, default=10.0, help="anytime budget (s)")
     plan.add_argument("--seed", type=int, default=0)
     plan.add_argument("--max-iterations", type=int, default=None, help="stop after this many iterations")

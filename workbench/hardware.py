@@ -56,13 +56,12 @@ import pinocchio as pin
 
 from workbench.errors import ExportError, WorkbenchError
 from workbench.files import commit_files, read_bytes_capped
-from workbench.motion import check_scene
 from workbench.robot import SIDES, BimanualPanda, JointLimits, VelocityEnvelope
 from workbench.scene import MAX_SCENE_BYTES, Scene, load_scene
 from workbench.session import MAX_JSON_BYTES as MAX_SESSION_BYTES
 from workbench.session import MAX_SAMPLES, MotionResult, Session, load_session
 from workbench.timing import TimingReport, Trajectory, check, retime
-from workbench.workspace import Workspace
+from workbench.workspace import Workspace, check_scene
 
 SCHEMA_VERSION = 1
 KIND = "workbench-export"
@@ -334,12 +333,11 @@ def derivative_problems(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
 def _endpoint_problems(q: np.ndarray, scene: Scene, problem: tuple[object, object]) -> tuple[
         float | None, float | None, list[str]]:
     """(start offset rad, goal offset rad, violations): q[0] and q[-1] against the problem's compartments."""
-    from workbench.scene import COMPARTMENTS
-
     start, goal = problem
-    if start not in COMPARTMENTS or goal not in COMPARTMENTS or start == goal:
+    names = list(scene.compartments)
+    if start not in names or goal not in names or start == goal:
         return None, None, [f"the problem {start!r}->{goal!r} is not two different compartments of "
-                            f"{', '.join(COMPARTMENTS)}: the motion's end points cannot be checked"]
+                            f"{', '.join(names)}: the motion's end points cannot be checked"]
     out, errors = [], []
     for what, name, qk in (("starts", start, q[0]), ("ends", goal, q[-1])):
         target = scene.compartments[name].q
@@ -474,10 +472,11 @@ def _motion_arrays(result: MotionResult, ws: Workspace, retimed: bool) -> tuple[
     """(t (M,) s, q, dq, ddq (M, 14) rad, rad/s, rad/s^2) of the motion: its stored trajectory, or with `retimed`
     its path, densified along its own local curves, retimed at 1 kHz now (`timing.retime`, default safety)."""
     if retimed:
-        from workbench.motion import dense_configurations
+        from workbench.geometry.paths import dense_configurations
 
-        path, rep = (result.u, "explicit") if result.u is not None else (result.q, "implicit")
-        traj = retime(dense_configurations(ws, rep, path), ws.robot.limits, rate_hz=RATE_HZ)
+        manifold = ws.explicit if result.u is not None else ws.implicit  # chart parameters were stored, or not
+        path = manifold.path_from_stored(result.q, result.u)
+        traj = retime(dense_configurations(manifold, path), ws.robot.limits, rate_hz=RATE_HZ)
         return traj.t, traj.q, traj.dq, traj.ddq
     return result.trajectory_t, result.trajectory_q, result.trajectory_dq, result.trajectory_ddq
 

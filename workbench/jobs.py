@@ -1,6 +1,6 @@
 """Planning jobs in spawned worker processes: progress, cancellation and crash isolation.
 
-A `Job` runs `workbench.planning.pipeline.plan` in a fresh (spawn) process with single-threaded BLAS, so a long
+A `Job` runs the pipeline (`workbench.motion.run`) in a fresh (spawn) process with single-threaded BLAS, so a long
 plan never holds the caller's GIL. The worker streams progress messages (best cost, iterations, elapsed); `cancel()`
 sets an event the planner polls every iteration; a worker that dies (crash, kill, out of memory) becomes a failed
 `JobResult` naming its exit code, never an exception in the caller. Messages travel over a multiprocessing queue
@@ -22,10 +22,11 @@ BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THR
 
 @dataclass
 class JobResult:
-    """A finished job: `ok` with the pipeline's PlanOutcome, or an error message (including crashes)."""
+    """A finished job: `ok` with the task's return value (the pipeline's `workbench.motion.Motion`), or an error
+    message (including crashes)."""
 
     ok: bool
-    outcome: Any = None
+    motion: Any = None
     error: str = ""
     cancelled: bool = False
 
@@ -55,11 +56,14 @@ def die_with_parent(parent_pid: int, interval: float = 0.2) -> None:
     threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
 
 
-def plan_task(request, progress=None, cancel=None):
-    """The default job: `workbench.planning.pipeline.plan` of one PlanRequest."""
-    from workbench.planning.pipeline import plan
+def pipeline_task(request, smooth: bool = False, retime: bool = False, progress=None, cancel=None, ws=None):
+    """The default job: `workbench.motion.run` of one PlanRequest. `ws`, a workspace a warm worker prepared, is
+    reused only when it is the request's scene."""
+    from workbench.motion import run
 
-    return plan(request, progress=progress, cancel=cancel)
+    same = ws is not None and request.scene_path is not None and \
+        os.path.realpath(request.scene_path) == os.path.realpath(str(ws.scene.path))
+    return run(request, ws if same else None, smooth=smooth, retime=retime, progress=progress, cancel=cancel)
 
 
 def _worker(task, args, messages, cancel_event, parent_pid: int, prepare=None, inbox=None) -> None:
@@ -94,11 +98,11 @@ def _worker(task, args, messages, cancel_event, parent_pid: int, prepare=None, i
 
 
 class Job:
-    """One task in its own process; by default `plan_task(request)`. `task` is a module-level function
+    """One task in its own process; by default `pipeline_task(request)`. `task` is a module-level function
     `task(*args, progress=, cancel=, **prepared)` (args default to `(request,)`). With `warm=True` the process starts
     at once, runs `prepare()` and waits for `assign(*args)`. Not thread-safe: drive it from one thread."""
 
-    def __init__(self, request=None, task=plan_task, args: tuple | None = None, prepare=None,
+    def __init__(self, request=None, task=pipeline_task, args: tuple | None = None, prepare=None,
                  warm: bool = False) -> None:
         ctx = mp.get_context("spawn")
         self.request = request
@@ -194,6 +198,6 @@ class Job:
                                      payload.get("iterations", 0), payload.get("elapsed", 0.0),
                                      {**self.progress.extra, **payload})
         elif kind == "result":
-            self._result = JobResult(True, outcome=payload, cancelled=self._cancel.is_set())
+            self._result = JobResult(True, motion=payload, cancelled=self._cancel.is_set())
         else:
             self._result = JobResult(False, error=str(payload), cancelled=self._cancel.is_set())

@@ -1,160 +1,201 @@
-"""From a planned path to an executable motion: SCP smoothing under the planning metric, TOPP-RA retiming, and the
-session records of both. Plain functions used by the CLI and by the app's worker."""
+"""The pipeline: a `PlanRequest` in, one `Motion` record out.
+
+plan (G-RRT* with restarts) -> post-process -> verify -> measure -> optionally smooth (SCP, under the request's
+metric) -> verify -> measure -> retime (TOPP-RA). The CLI, the app's worker and the benchmark all call these
+functions; sessions save the records they return. Pure data in, pure data out, so it runs in worker processes.
+Every function asks the request's manifold, never branches on the representation's name.
+"""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from workbench.errors import ChartError, SmoothingError
-from workbench.planning.postprocess import measure_lengths
-from workbench.session import MotionResult, Session
+from workbench.errors import SmoothingError, WorkbenchError
+from workbench.geometry.paths import dense_configurations, induced_lengths
+from workbench.planning.grrt import GRRTStar, PlannerSettings, solve_with_restarts
+from workbench.planning.postprocess import postprocess
+from workbench.planning.request import PlanRequest, endpoint_point
+from workbench.planning.space import make_space
+from workbench.planning.verify import verify_path
 from workbench.timing import Trajectory, retime
 from workbench.workspace import Workspace
 
-BOOK_POSE_MM = 1.0  # a compartment's stored q must hold the book within 1 mm ...
-BOOK_POSE_DEG = 0.1  # ... and 0.1 degrees of the compartment's book pose
-GRASP_RESIDUAL = 1e-6  # |h(q)| of a stored configuration
+Progress = Callable[[dict], None]
+Cancel = Callable[[], bool]
 
 
-def check_scene(ws: Workspace) -> None:
-    """Refuse a scene whose geometry is silently wrong; SceneError listing every problem, else None.
+@dataclass(eq=False)
+class Motion:
+    """One motion from a request, whatever stage it reached.
 
-    Every command that loads a scene to plan, smooth, export, validate, serve or check it runs this, so that none
-    of them passes what another refuses. Checks: each compartment's stored q holds the book at the compartment's
-    pose (BOOK_POSE_MM, BOOK_POSE_DEG) with the grasp closed (|h| <= GRASP_RESIDUAL), lies within the joint ranges
-    and touches nothing; no shelf box intersects either robot's base link (world-fixed pairs, which the collision
-    checker skips because they cannot move)."""
-    import coal
+    `path` (N, point_dim) planning points (chart parameters u (N, 8) explicit, configurations (N, 14) implicit),
+    `q` (N, 14) its configurations (rad; empty when not `success`); `lengths` {measure: induced length} under the
+    Euclidean (rad) and the kinetic-energy (sqrt(kg) m) metric; `cost` its induced length under the request's own
+    metric (`raw_cost` before post-processing); `timings` seconds per stage ('plan', 'first_solution',
+    'postprocess' (with verification and lengths), 'smooth', 'retime') and the trajectory's 'duration';
+    `trajectory` the retimed motion at 1 kHz or None; `smoothed` whether the SCP smoother produced `path`, then
+    `planned` is the planner's motion it started from and `smoothing` the smoother's report (status, QPs solved,
+    scaled objective); `notes` sentences on what a stage could not do (smoothing
+    rejected, retiming failed), `verification` the independent re-check's verdict; `history` the planner's
+    (seconds, best cost) anytime curve."""
 
-    from workbench.errors import SceneError
-    from workbench.scene import COMPARTMENTS
+    request: PlanRequest
+    success: bool
+    message: str
+    path: np.ndarray
+    q: np.ndarray
+    lengths: dict[str, float] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+    label: str = "planned"
+    cost: float = np.inf
+    raw_cost: float = np.inf
+    iterations: int = 0
+    history: list[tuple[float, float]] = field(default_factory=list)
+    verification: str = ""
+    trajectory: Trajectory | None = None
+    smoothed: bool = False
+    planned: Motion | None = None
+    smoothing: dict[str, object] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
 
-    scene, robot = ws.scene, ws.robot
-    problems = []
-    limits = robot.limits
-    for name in COMPARTMENTS:
-        q = scene.compartments[name].q
-        if q is None:
-            continue  # `scene resolve` computes it; the commands that need it say so
-        pose = robot.book_pose(q)
-        target = scene.compartments[name].book_pose
-        mm = 1e3 * float(np.linalg.norm(pose[:3, 3] - target[:3, 3]))
-        cos = np.clip((np.trace(target[:3, :3].T @ pose[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
-        deg = float(np.degrees(np.arccos(cos)))
-        if mm > BOOK_POSE_MM or deg > BOOK_POSE_DEG:
-            problems.append(f"compartment {name}: its stored q holds the book {mm:.1f} mm and {deg:.2f} degrees away "
-                            f"from its book_xyz/book_rpy (tolerance {BOOK_POSE_MM:g} mm, {BOOK_POSE_DEG:g} degrees)")
-            continue
-        h = float(np.max(np.abs(ws.implicit.constraint(q))))
-        if h > GRASP_RESIDUAL:
-            problems.append(f"compartment {name}: its stored q does not close the grasp (|h| = {h:.1e})")
-        outside = np.maximum(limits.q_lo - q, q - limits.q_hi)
-        if outside.max() > 0:
-            j = int(np.argmax(outside))
-            problems.append(f"compartment {name}: its stored q puts joint {j % 7 + 1} of the "
-                            f"{('left', 'right')[j // 7]} arm {outside[j]:.4f} rad beyond its range")
-        elif not ws.contact.valid(q):
-            problems.append(f"compartment {name}: its stored q is in collision")
-    gm = ws.contact.geom_model
-    fixed = [go for go in gm.geometryObjects if go.parentJoint == 0]
-    bases = [go for go in fixed if go.name.startswith(("left_", "right_"))]
-    boxes = [go for go in fixed if go.name.startswith("shelf_")]
-    for base in bases:
-        for box in boxes:
-            d = coal.distance(base.geometry, coal.Transform3s(base.placement.rotation, base.placement.translation),
-                              box.geometry, coal.Transform3s(box.placement.rotation, box.placement.translation),
-                              coal.DistanceRequest(), coal.DistanceResult())
-            if d <= 0.0:
-                problems.append(f"shelf box {box.name[len('shelf_'):]!r} intersects the {base.name.split('_')[0]} "
-                                f"robot's base link (panda_link0) by {-d * 1e3:.1f} mm: move the box or the base")
-    if problems:
-        stale = any("stored q" in p for p in problems)
-        raise SceneError(f"{scene.path}: " + "; ".join(problems)
-                         + ("; if the book poses or bases were edited on purpose, run `workbench scene resolve` to "
-                            "recompute the compartments' configurations" if stale else ""))
+    @property
+    def start(self):
+        return self.request.start
 
+    @property
+    def goal(self):
+        return self.request.goal
 
-def smooth(ws: Workspace, representation: str, metric: str, path: np.ndarray):
-    """SCP-smooth a path (N, 8) of chart parameters or (N, 14) configurations under `metric`; an SCPResult whose
-    path is valid (or the seed, with the reason in its message)."""
-    from workbench.smoothing.scp import smooth_explicit, smooth_implicit
+    @property
+    def representation(self) -> str:
+        return self.request.representation
 
-    if representation == "explicit":
-        return smooth_explicit(ws, np.asarray(path, dtype=float), metric)
-    return smooth_implicit(ws, np.asarray(path, dtype=float), metric)
+    @property
+    def metric(self) -> str:
+        return self.request.metric
 
+    @property
+    def first_solution_time(self) -> float:
+        """Seconds to the planner's first solution (NaN when it found none)."""
+        return float(self.timings.get("first_solution", np.nan))
 
-def configurations(ws: Workspace, representation: str, path: np.ndarray) -> np.ndarray:
-    """Joint configurations (N, 14) of a path in planning coordinates."""
-    if representation == "explicit":
-        Q, ok = ws.explicit.phi_batch(np.asarray(path, dtype=float))
-        if not ok.all():
-            k = int(np.argmin(ok))
-            raise ChartError(f"waypoint {k} of {len(ok)} of the path lies outside the explicit chart (u = "
-                             f"{np.round(np.asarray(path)[k], 4).tolist()}): the motion cannot be turned into joint "
-                             "configurations; plan it again")
-        return Q
-    return np.asarray(path, dtype=float)
+    @property
+    def planning_time(self) -> float:
+        return float(self.timings.get("plan", 0.0))
+
+    @property
+    def postprocess_time(self) -> float:
+        return float(self.timings.get("postprocess", 0.0))
+
+    @property
+    def duration(self) -> float | None:
+        """The retimed motion's duration (s), or None without a trajectory."""
+        return None if self.trajectory is None else float(self.trajectory.duration)
 
 
-def dense_configurations(ws: Workspace, representation: str, path: np.ndarray, step: float = 0.01) -> np.ndarray:
-    """Joint configurations (K, 14) along the path's own local curves (chords in u through phi, or projected
-    chords), no joint moving more than `step` (rad) between consecutive states: what a retimer's spline may
-    interpolate without leaving the grasp manifold by more than O(step^2)."""
-    path = np.asarray(path, dtype=float)
-    Q = configurations(ws, representation, path)
-    out = [Q[0]]
-    for a, b, qa, qb in zip(path[:-1], path[1:], Q[:-1], Q[1:], strict=True):
-        k = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / step)))
-        for t in np.arange(1, k + 1) / k:
-            if t == 1.0:
-                out.append(qb)
-            elif representation == "explicit":
-                out.append(ws.explicit.phi(a + t * (b - a)))
-            else:
-                out.append(ws.implicit.project_or_raise((1 - t) * a + t * b))
-    return np.array(out)
-
-
-def smoothed_result(ws: Workspace, representation: str, metric: str, path: np.ndarray,
-                    label: str = "smoothed") -> tuple[MotionResult, object]:
-    """Smooth and retime a path; the session record (trajectory attached) and the SCPResult."""
-    res = smooth(ws, representation, metric, path)
-    Q = configurations(ws, representation, res.path)
+def plan(request: PlanRequest, ws: Workspace | None = None, progress: Progress | None = None,
+         cancel: Cancel | None = None) -> Motion:
+    """Plan, post-process, verify and measure one request; the planner's Motion (no trajectory). PlanningError for
+    an invalid start or goal; a Motion with `success` False when no (valid) path was found."""
+    request.validate()
+    ws = ws or Workspace.load(request.scene_path)
+    geo = ws.geometry(request.representation, request.metric)
+    manifold = geo.manifold
+    space = make_space(geo, ws.collision, seed=request.seed)
+    start = endpoint_point(ws, space, request.start, "start")
+    goal = endpoint_point(ws, space, request.goal, "goal")
+    rng = np.random.default_rng(request.seed)
+    planner = GRRTStar(space, PlannerSettings(budget=request.budget))
+    result = solve_with_restarts(planner, start, goal, rng, request.restarts, progress=progress, cancel=cancel,
+                                 max_iterations=request.max_iterations)
+    timings = {"plan": float(result.elapsed)}
+    if np.isfinite(result.first_solution_time):
+        timings["first_solution"] = float(result.first_solution_time)
+    if not result.success:
+        return Motion(request, False, result.message, np.empty((0, manifold.point_dim)), np.empty((0, 14)),
+                      timings=timings, iterations=result.iterations, history=result.history)
     t0 = time.perf_counter()
-    traj = retime(dense_configurations(ws, representation, res.path), ws.robot.limits)
-    retime_s = time.perf_counter() - t0
-    lengths = measure_lengths(ws, representation, res.path)
-    record = MotionResult(
-        label=label, q=np.ascontiguousarray(Q), u=np.ascontiguousarray(res.path) if representation == "explicit"
-        else None, lengths={k: float(v) for k, v in lengths.items()},
-        timings={"smooth": float(res.solve_time), "retime": float(retime_s), "duration": float(traj.duration)},
-        **trajectory_fields(traj),
-    )
-    return record, res
+    path = result.path
+    if request.postprocess and not (cancel and cancel()):
+        if progress:
+            progress({"stage": "postprocess", "best_cost": result.cost, "iterations": result.iterations,
+                      "elapsed": result.elapsed, "raw_q": result.configurations.tolist()})
+        path = postprocess(space, result.candidates, rng)
+    check = verify_path(manifold, ws.collision, path)
+    Q = manifold.configurations(path)
+    lengths = induced_lengths(manifold, path)
+    timings["postprocess"] = time.perf_counter() - t0
+    return Motion(request, check.valid, "solved" if check.valid else f"invalid: {check.failure}", path, Q, lengths,
+                  timings, cost=geo.length(path), raw_cost=result.cost, iterations=result.iterations,
+                  history=result.history, verification=check.failure or f"{check.states} states ok")
 
 
-def trajectory_fields(traj: Trajectory) -> dict[str, np.ndarray]:
-    return {"trajectory_t": np.ascontiguousarray(traj.t), "trajectory_q": np.ascontiguousarray(traj.q),
-            "trajectory_dq": np.ascontiguousarray(traj.dq), "trajectory_ddq": np.ascontiguousarray(traj.ddq)}
+def smooth_motion(ws: Workspace, motion: Motion, objective: str | None = None) -> Motion:
+    """The SCP-smoothed copy of a successful motion under `objective` (default: the request's metric), verified
+    independently and measured; the new Motion's `planned` is `motion`, it has no trajectory yet. SmoothingError
+    when the smoother's path fails the re-check (nothing of `motion` is changed)."""
+    from workbench.smoothing.scp import smooth
+
+    if not motion.success:
+        raise SmoothingError(f"there is no path to smooth: {motion.message}")
+    rep = motion.request.representation
+    manifold = ws.manifold(rep)
+    manifold.configurations(motion.path)  # ChartError for a path (e.g. a loaded one) outside the manifold's domain
+    res = smooth(ws, rep, motion.path, objective or motion.request.metric)
+    check = verify_path(manifold, ws.collision, res.path)
+    if not check.valid:
+        raise SmoothingError(f"the smoothed path fails the independent re-check ({check.failure}; smoother: "
+                             f"{res.status}: {res.message})")
+    return replace(motion, label="smoothed", path=res.path, q=manifold.configurations(res.path),
+                   lengths=induced_lengths(manifold, res.path), timings={**motion.timings, "smooth": res.solve_time},
+                   cost=ws.geometry(rep, objective or motion.request.metric).length(res.path),
+                   message=f"smoothed ({res.status}: {res.message})", verification=f"{check.states} states ok",
+                   trajectory=None, smoothed=True, planned=motion, notes=list(motion.notes),
+                   smoothing={"status": res.status, "iterations": int(res.iterations),
+                              "objective": float(res.objective)})
 
 
-def add_smoothed(ws: Workspace, session: Session) -> tuple[Session, object]:
-    """Smooth the session's planned motion under its metric, retime it, and append (or replace) 'smoothed'."""
-    planned = next((r for r in session.results if r.label == "planned"), None)
-    if planned is None:
-        from workbench.errors import SessionError
-
-        raise SessionError("the session has no 'planned' motion to smooth")
-    path = planned.u if session.representation == "explicit" else planned.q
-    record, res = smoothed_result(ws, session.representation, session.metric, path)
-    free = ws.contact.valid_batch(record.trajectory_q)
+def retime_motion(ws: Workspace, motion: Motion) -> Motion:
+    """A copy of a successful motion with its TOPP-RA trajectory under the scene's joint limits, densified along the
+    path's own local curves; WorkbenchError when retiming fails or a trajectory sample is in contact."""
+    t0 = time.perf_counter()
+    traj = retime(dense_configurations(ws.manifold(motion.request.representation), motion.path), ws.robot.limits)
+    free = ws.contact.valid_batch(traj.q)
     if not free.all():
         k = int(np.argmin(free))
-        raise SmoothingError(f"smoothing returned a motion in contact or beyond a joint limit at t = "
-                             f"{record.trajectory_t[k]:.3f} s (smoother: {res.status}: {res.message}); nothing was "
-                             "saved: plan again (another --seed, a larger --budget) and smooth that")
-    session.results = [r for r in session.results if r.label != "smoothed"] + [record]
-    return session, res
+        raise WorkbenchError(f"the retimed trajectory is in contact or beyond a joint limit at t = {traj.t[k]:.3f} s")
+    return replace(motion, trajectory=traj, timings={**motion.timings, "retime": time.perf_counter() - t0,
+                                                      "duration": float(traj.duration)})
+
+
+def run(request: PlanRequest, ws: Workspace | None = None, smooth: bool = False, retime: bool = True,
+        progress: Progress | None = None, cancel: Cancel | None = None) -> Motion:
+    """The whole pipeline for one request: `plan`, then (with `smooth`) `smooth_motion`, then (with `retime`)
+    `retime_motion`. A stage that fails after planning leaves a note and the previous stage's motion: a rejected
+    smoothing keeps the planner's path, a failed retiming leaves no trajectory. Stops after any stage when
+    `cancel()` is true."""
+    ws = ws or Workspace.load(request.scene_path)
+    motion = plan(request, ws, progress, cancel)
+    stats = {"best_cost": motion.cost, "iterations": motion.iterations, "elapsed": motion.planning_time}
+    if not motion.success or (cancel and cancel()):
+        return motion
+    if smooth:
+        if progress:
+            progress({"stage": "smoothing", **stats})
+        try:
+            motion = smooth_motion(ws, motion)
+        except (WorkbenchError, ValueError, ArithmeticError) as exc:
+            motion.notes.append(f"smoothing failed ({exc}); kept the planner's path")
+    if not retime or (cancel and cancel()):
+        return motion
+    if progress:
+        progress({"stage": "retiming", **stats})
+    try:
+        motion = retime_motion(ws, motion)
+    except WorkbenchError as exc:
+        motion.notes.append(f"retiming failed ({exc}); playback uses the geometric path")
+    return motion

@@ -26,18 +26,20 @@ import re
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from workbench.errors import SessionError
+from workbench.errors import SessionError, WorkbenchError
 from workbench.files import commit_files, read_bytes_capped
-from workbench.scene import COMPARTMENTS, Scene
+from workbench.geometry.names import MEASURES, METRICS, REPRESENTATIONS, metrics_for
+from workbench.scene import Scene
+
+if TYPE_CHECKING:
+    from workbench.motion import Motion
 
 SCHEMA_VERSION = 1
-REPRESENTATIONS = ("explicit", "implicit")
-METRICS = ("flat", "euclidean", "kinetic")
-LENGTH_KEYS = ("euclidean", "kinetic")
+LENGTH_KEYS = MEASURES
 MIN_ROWS = 2
 MAX_ROWS = 100_000  # waypoints of a path q (N, 14)
 MAX_SAMPLES = 600_000  # samples of a retimed trajectory: ten minutes at 1 kHz
@@ -50,6 +52,7 @@ TRAJECTORY_FIELDS = ARRAY_FIELDS[2:]
 CSV_HEADER = ",".join(["t"] + [f"{p}{i}" for p in ("q", "dq", "ddq") for i in range(14)])
 
 _NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
+_COMPARTMENT = re.compile(r"[A-Za-z0-9_]{1,32}")  # a compartment's name in its scene
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 _TOP_KEYS = {"schema_version", "name", "scene_path", "scene_hash", "start", "goal", "representation", "metric",
              "settings", "seed", "arrays", "results"}
@@ -103,8 +106,9 @@ class Session:
     """The record of one problem and its results.
 
     scene_path: the scene file as the user gave it; scene_hash: sha256 hex of its bytes (`Scene.content_hash()`).
-    start, goal: distinct compartments "B", "M", "T". representation: "explicit" | "implicit". metric: "flat"
-    (explicit only) | "euclidean" | "kinetic". settings: solver settings, JSON scalars and lists only (str keys).
+    start, goal: distinct compartments of the scene (their names). representation: "explicit" | "implicit".
+    metric: "flat" (explicit only) | "euclidean" | "kinetic". settings: solver settings, JSON scalars and lists
+    only (str keys).
     seed: the run's seed, 0 <= seed < 2**64. name: file stem, 1-64 characters of A-Z a-z 0-9 _ -.
     """
 
@@ -229,14 +233,16 @@ def _check_metadata(s: Session, where: str) -> None:
         raise _fail(where, "scene_path", f"expected a non-empty path string, got {s.scene_path!r}")
     if not isinstance(s.scene_hash, str) or not _SHA256.fullmatch(s.scene_hash):
         raise _fail(where, "scene_hash", f"expected 64 lowercase hex digits (sha256), got {s.scene_hash!r}")
-    _choice(s.start, COMPARTMENTS, where, "start")
-    _choice(s.goal, COMPARTMENTS, where, "goal")
+    for key, value in (("start", s.start), ("goal", s.goal)):
+        if not _is_compartment_name(value):
+            raise _fail(where, key, f"expected a compartment's name (1-32 of A-Z a-z 0-9 _), got {value!r}")
     if s.start == s.goal:
         raise _fail(where, "goal", f"must differ from start, both are {s.start!r}")
     _choice(s.representation, REPRESENTATIONS, where, "representation")
     _choice(s.metric, METRICS, where, "metric")
-    if s.metric == "flat" and s.representation != "explicit":
-        raise _fail(where, "metric", "'flat' is the identity in chart parameters u; it needs representation 'explicit'")
+    if s.metric not in metrics_for(s.representation):
+        raise _fail(where, "metric", f"{s.metric!r} is not a metric of the {s.representation} representation "
+                    "('flat' is the identity in chart parameters u; it needs representation 'explicit')")
     if not isinstance(s.settings, dict):
         raise _fail(where, "settings", f"expected an object, got {type(s.settings).__name__}")
     for k, v in s.settings.items():
@@ -384,6 +390,10 @@ def load_session(json_path: str | os.PathLike[str], scene: Scene | None = None) 
             raise SessionError(f"{where}: the scene changed since this session was saved: {scene.path} has sha256 "
                                f"{actual[:12]}..., the session was planned on {session.scene_hash[:12]}... "
                                f"({session.scene_path}); load the original scene file or plan again")
+        for key in ("start", "goal"):
+            if getattr(session, key) not in scene.compartments:
+                raise SessionError(f"{where}: {key} {getattr(session, key)!r} is not a compartment of {scene.path} "
+                                   f"({', '.join(scene.compartments)})")
     return session
 
 
@@ -508,23 +518,108 @@ def _read_npz(raw: bytes, expected: dict[str, tuple], where: str) -> dict[str, n
         raise SessionError(f"{where}: corrupt NPZ archive ({type(exc).__name__}: {exc})") from None
 
 
-def session_from_plan(outcome: Any, scene: Scene, name: str = "session") -> Session:
-    """A session holding one planner result (`workbench.planning.pipeline.PlanOutcome`) as the 'planned' motion."""
-    req = outcome.request
-    explicit = req.representation == "explicit"
-    first = outcome.first_solution_time
-    result = MotionResult(
-        label="planned",
-        q=np.ascontiguousarray(outcome.configurations, dtype=np.float64),
-        u=np.ascontiguousarray(outcome.path, dtype=np.float64) if explicit else None,
-        lengths={k: float(v) for k, v in outcome.lengths.items()},
-        timings={"plan": float(outcome.planning_time), "postprocess": float(outcome.postprocess_time),
-                 **({"first_solution": float(first)} if np.isfinite(first) else {})},
-    )
+MOTION_ROWS_VERSION = 1  # settings["motion_rows_version"]: the layout of settings["motions"]
+
+
+def _is_compartment_name(value: object) -> bool:
+    return isinstance(value, str) and _COMPARTMENT.fullmatch(value) is not None
+
+
+def session_from_motions(motions: list[Motion], scene: Scene, name: str = "session") -> Session:
+    """A session holding `motions` (`workbench.motion.Motion`, successful, between named compartments). The
+    top-level problem and settings are the first motion's request; each motion's own problem travels in
+    `settings["motions"]` as `[label, start, goal, representation, metric, smoothed, budget, seed]` (sessions hold
+    JSON scalars and lists only), so motions of different problems share one session."""
+    if not motions:
+        raise SessionError("nothing to save: plan a motion first")
+    labels = [m.label for m in motions]
+    if len(set(labels)) != len(labels):
+        raise SessionError(f"motion labels must be unique in a session, got {labels}")
+    for m in motions:
+        if not m.success:
+            raise SessionError(f"motion {m.label} has no path ({m.message}); only successful motions are saved")
+        if not (_is_compartment_name(m.request.start) and _is_compartment_name(m.request.goal)):
+            raise SessionError(f"motion {m.label} starts or ends at a configuration or book pose, not a compartment "
+                               "of the scene; a session stores motions between named compartments (add the pose "
+                               "to the scene as a compartment and run `workbench scene resolve`)")
+    req = motions[0].request
+    rows = [[m.label, m.request.start, m.request.goal, m.representation, m.metric, bool(m.smoothed),
+             float(m.request.budget), int(m.request.seed)] for m in motions]
     settings = {"budget": float(req.budget), "postprocess": bool(req.postprocess), "restarts": int(req.restarts),
-                "iterations": int(outcome.iterations)}
+                "iterations": int(motions[0].iterations), "motion_rows_version": MOTION_ROWS_VERSION,
+                "motions": rows}
     if req.max_iterations is not None:
         settings["max_iterations"] = int(req.max_iterations)
     return Session(scene_path=str(scene.path), scene_hash=scene.content_hash(), start=req.start, goal=req.goal,
                    representation=req.representation, metric=req.metric, settings=settings, seed=int(req.seed),
-                   results=[result], name=name)
+                   results=[result_of(m) for m in motions], name=check_name(name))
+
+
+def result_of(motion: Motion) -> MotionResult:
+    """A motion's stored form: its configurations, its planning points when they are not the configurations
+    (chart parameters u), lengths, timings and the trajectory's arrays."""
+    t = motion.trajectory
+    path = np.asarray(motion.path, dtype=np.float64)
+    return MotionResult(
+        label=check_name(motion.label, "motion label"), q=np.ascontiguousarray(motion.q, dtype=np.float64),
+        u=np.ascontiguousarray(path) if path.shape[1:] != (14,) else None,
+        lengths={k: float(motion.lengths[k]) for k in LENGTH_KEYS},
+        timings={k: float(v) for k, v in motion.timings.items()},
+        **({} if t is None else {"trajectory_t": np.ascontiguousarray(t.t), "trajectory_q": np.ascontiguousarray(t.q),
+                                 "trajectory_dq": np.ascontiguousarray(t.dq),
+                                 "trajectory_ddq": np.ascontiguousarray(t.ddq)}))
+
+
+def with_motion(session: Session, motion: Motion) -> Session:
+    """`session` with `motion` added as a result, replacing the result of the same label (and its problem row)."""
+    rows = [r for r in session.settings.get("motions", []) if isinstance(r, list) and r and r[0] != motion.label]
+    if "motions" in session.settings:
+        rows.append([motion.label, motion.request.start, motion.request.goal, motion.representation, motion.metric,
+                     bool(motion.smoothed), float(motion.request.budget), int(motion.request.seed)])
+        session.settings = {**session.settings, "motions": rows}
+    session.results = [r for r in session.results if r.label != motion.label] + [result_of(motion)]
+    return session
+
+
+def _motion_rows(session: Session) -> dict[str, list]:
+    rows = session.settings.get("motions")
+    out: dict[str, list] = {}
+    if not isinstance(rows, list):
+        return out
+    for row in rows:
+        ok = (isinstance(row, list) and len(row) == 8 and isinstance(row[0], str) and _is_compartment_name(row[1])
+              and _is_compartment_name(row[2]) and row[1] != row[2] and row[3] in REPRESENTATIONS
+              and row[4] in metrics_for(row[3]) and isinstance(row[5], bool)
+              and _is_number(row[6]) and _is_int(row[7]) and 0 <= row[7] < 2**64)
+        if ok:
+            out[row[0]] = row
+    return out
+
+
+def motions_from_session(session: Session, ws) -> list[Motion]:
+    """The motions of a loaded session as `workbench.motion.Motion` records (their requests rebuilt from each
+    result's row in `settings["motions"]`, or the session's own problem); an explicit result saved without chart
+    parameters gets them from the chart of its configurations. SessionError if a result cannot be restored."""
+    from workbench.motion import Motion
+    from workbench.planning.request import PlanRequest
+    from workbench.timing import Trajectory
+
+    rows = _motion_rows(session)
+    budget = session.settings.get("budget", 10.0)
+    budget = float(budget) if _is_number(budget) and 0 < float(budget) <= 3600 else 10.0
+    out = []
+    for r in session.results:
+        row = rows.get(r.label) or [r.label, session.start, session.goal, session.representation, session.metric,
+                                    r.label == "smoothed", budget, int(session.seed)]
+        _, start, goal, representation, metric, smoothed, row_budget, seed = row
+        request = PlanRequest(start, goal, representation, metric, min(max(float(row_budget), 1e-3), 3600.0),
+                              int(seed), scene_path=session.scene_path)
+        try:
+            path = ws.manifold(representation).path_from_stored(r.q, r.u)
+        except WorkbenchError as exc:
+            raise SessionError(f"result {r.label}: its configurations are outside the chart ({exc})") from None
+        traj = None if not r.has_trajectory else Trajectory(r.trajectory_t, r.trajectory_q, r.trajectory_dq,
+                                                              r.trajectory_ddq, float(r.trajectory_t[-1]))
+        out.append(Motion(request, True, "loaded", path, r.q, dict(r.lengths), dict(r.timings), label=r.label,
+                          trajectory=traj, smoothed=bool(smoothed)))
+    return out

@@ -10,20 +10,23 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import viser
 
 from workbench.errors import SessionError, WorkbenchError
-from workbench.planning.pipeline import PlanRequest
-from workbench.session import MAX_RESULTS, check_name
+from workbench.geometry.names import metrics_for
+from workbench.motion import Motion
+from workbench.planning.request import PlanRequest
+from workbench.session import MAX_RESULTS, check_name, result_of
 
-from . import export, plots, smoothing
+from . import plots, sessions
 from .live import AnytimeTracker, sparkline
-from .motions import METRIC_COLORS, Motion, book_points, free_shade, motion_from_output, table_html
+from .motions import METRIC_COLORS, View, book_points, free_shade, make_label, table_html, title
 from .overlays import Drawing, Overlays, prepare_drawing
-from .panel import EXPLICIT_METRICS, IMPLICIT_METRICS, NO_MOTION, Panel, legend_html
+from .panel import NO_MOTION, Panel, legend_html
 from .playback import Playback
 from .runner import JobRunner, Task
 from .scene_view import CAMERA_PRESETS, SceneView, UrdfModel
@@ -35,10 +38,10 @@ class App:
     def __init__(self, server: viser.ViserServer, ws, sessions_dir: Path | None = None, test_lighting: bool = False,
                  model: UrdfModel | None = None, ghost_model: UrdfModel | None = None, job_factory=None) -> None:
         self.server, self.ws = server, ws
-        self.sessions_dir = Path(sessions_dir) if sessions_dir is not None else export.default_sessions_dir()
+        self.sessions_dir = Path(sessions_dir) if sessions_dir is not None else sessions.default_sessions_dir()
         self.test_lighting = test_lighting
         scene = ws.scene
-        from workbench.motion import check_scene
+        from workbench.workspace import check_scene
 
         check_scene(ws)  # the checks every command runs on a scene it loads
         self.robot_lock = threading.RLock()
@@ -51,6 +54,7 @@ class App:
         self.overlays.set_bases(scene.base_left, scene.base_right)
         self.playback = Playback(self.view)
         self.motions: list[Motion] = []
+        self.views: dict[str, View] = {}  # label -> how the motion is shown
         self.drawings: dict[str, Drawing] = {}
         self.selected: str | None = None
         self.notifications: list[tuple[str, str, str]] = []
@@ -65,13 +69,13 @@ class App:
         self._failed = False
         self.last_download: tuple[str, bytes] | None = None
         self.camera: str | None = None
-        self.last_export: export.ExportResult | None = None
+        self.last_export: sessions.ExportResult | None = None
         self.runner = JobRunner(self._on_progress, self._on_finish, lambda msg: self.error(msg),
                                 self._on_idle, job_factory=job_factory, warm_scene=str(scene.path))
         self.panel = Panel(server, self)
         from .server import install_message_guards
 
-        install_message_guards(server, export.MAX_UPLOAD_BYTES, self._refused)
+        install_message_guards(server, sessions.MAX_UPLOAD_BYTES, self._refused)
         self.playback.on_time = self._on_playback_time
         self.panel.refresh_sessions()
         self.problem_changed(None)
@@ -101,7 +105,7 @@ class App:
 
     def table_html(self) -> str:
         with self._lock:
-            return table_html(list(self.motions))
+            return table_html(list(self.motions), dict(self.views))
 
     # ------------------------------------------------------------------------------------------- planning
     def _request(self, metric: str | None = None) -> tuple[PlanRequest, bool]:
@@ -109,8 +113,6 @@ class App:
         metric = metric or p["metric"]
         if p["start"] == p["goal"]:
             raise WorkbenchError("start and goal are the same compartment: pick two different ones")
-        if metric == "flat" and p["representation"] != "explicit":
-            raise WorkbenchError("the flat metric needs the explicit representation")
         request = PlanRequest(p["start"], p["goal"], p["representation"], metric, p["budget"], p["seed"],
                               postprocess=True, scene_path=str(self.ws.scene.path))
         request.validate()
@@ -125,9 +127,7 @@ class App:
     def compare(self, client: viser.ClientHandle | None = None) -> bool:
         """Plan every metric of the chosen representation for the chosen problem, one after the other."""
         rep = self.panel.representation.value
-        metrics = EXPLICIT_METRICS if rep == "explicit" else IMPLICIT_METRICS
-        order = [m for m in ("flat", "euclidean", "kinetic") if m in metrics]
-        requests = [self._request(m) for m in order]
+        requests = [self._request(m) for m in metrics_for(rep)]
         tasks = [Task(r, s, i, len(requests)) for i, (r, s) in enumerate(requests)]
         return self._submit(tasks, client)
 
@@ -135,8 +135,6 @@ class App:
         if self.runner.busy:
             self.notify("Busy", "a plan is already running: wait for it or press Cancel", "yellow", client)
             return False
-        if tasks[0].smooth and not smoothing.available():
-            self.notify("Smoothing", f"{smoothing.UNAVAILABLE}: planning without it", "yellow", client)
         self._clicked_at = time.monotonic()
         self._first_drawn = self._final_drawn = False
         self._failed = False
@@ -231,19 +229,20 @@ class App:
             self._failed = True
             self.error(f"{name}: {result.error}")
             return
-        out = result.outcome
-        if not out.outcome.success:
+        out = result.motion
+        if not out.success:
             self._failed = True
-            self.error(f"{name}: {out.outcome.message}")
+            self.error(f"{name}: {out.message}")
             return
         with self._lock:
             taken = {m.label for m in self.motions}
             while True:
                 index = self._next_index
                 self._next_index += 1
-                motion = motion_from_output(out, index, r, task.smooth)
-                if motion.label not in taken:
+                label = make_label(index, r.start, r.goal, r.representation, r.metric)
+                if label not in taken:
                     break
+        motion = replace(out, label=label)
         self.overlays.clear_preview()
         self.add_motion(motion)
         self._mark_drawn()
@@ -278,12 +277,13 @@ class App:
                 old = self.motions[0]
                 self.notify("Results", f"keeping at most {MAX_RESULTS} motions: dropped {old.label}", "yellow")
                 self._remove(old.label)
-            motion.shade = free_shade(self.motions, motion.metric)
+            view = View(motion.metric, shade=free_shade(list(self.views.values()), motion.metric))
             self.motions.append(motion)
+            self.views[motion.label] = view
             self.drawings[motion.label] = drawing
-            self.overlays.add(motion, drawing)
-            self.panel.add_motion(motion)
-            self.panel.table.content = table_html(self.motions)
+            self.overlays.add(motion, drawing, view)
+            self.panel.add_motion(motion, view)
+            self.panel.table.content = table_html(self.motions, self.views)
             self._update_legend()
             labels = [m.label for m in self.motions]
         if select:
@@ -294,6 +294,7 @@ class App:
 
     def _remove(self, label: str) -> None:
         self.motions = [m for m in self.motions if m.label != label]
+        self.views.pop(label, None)
         self.drawings.pop(label, None)
         self.overlays.remove(label)
         self.panel.remove_motion(label)
@@ -301,14 +302,15 @@ class App:
 
     def _update_legend(self) -> None:
         with self._lock:
-            entries = [(m.label, m.title + (" +s" if m.smoothed else ""), m.color, m.visible) for m in self.motions]
+            entries = [(m.label, title(m), self.views[m.label].color, self.views[m.label].visible)
+                       for m in self.motions]
         self.panel.legend.content = legend_html(entries)
 
     def clear(self, client: viser.ClientHandle | None = None) -> None:
         with self._lock:
             for m in list(self.motions):
                 self._remove(m.label)
-            self.panel.table.content = table_html(self.motions)
+            self.panel.table.content = table_html(self.motions, self.views)
         self.selected = None
         self.playback.load(None)
         self.panel.set_motion_options([], None)
@@ -318,11 +320,10 @@ class App:
 
     def set_visible(self, label: str, visible: bool) -> None:
         with self._lock:
-            for m in self.motions:
-                if m.label == label:
-                    m.visible = visible
+            if label in self.views:
+                self.views[label].visible = visible
             self.overlays.set_visible(label, visible)
-            self.panel.table.content = table_html(self.motions)
+            self.panel.table.content = table_html(self.motions, self.views)
             self._update_legend()
 
     def motion(self, label: str | None) -> Motion | None:
@@ -367,7 +368,7 @@ class App:
                 plot.series = fig.series
                 plot.data = fig.data
                 plot.title = fig.title
-        panel.plot_note.content = f"**{motion.label}** ({motion.title}): " + "; ".join(f.summary for f in figures)
+        panel.plot_note.content = f"**{motion.label}** ({title(motion)}): " + "; ".join(f.summary for f in figures)
 
     def download_csv(self, client: viser.ClientHandle | None = None) -> tuple[str, bytes] | None:
         """Offer the selected motion's retimed trajectory as CSV (to `client`; kept in `last_download`)."""
@@ -380,7 +381,7 @@ class App:
         self.last_download = (name, data)
         if client is not None:
             client.send_file_download(name, data)
-        self.notify("CSV", f"{name}: {len(data) / 1e6:.1f} MB, {len(motion.trajectory[0])} samples", "green",
+        self.notify("CSV", f"{name}: {len(data) / 1e6:.1f} MB, {len(motion.trajectory.t)} samples", "green",
                     client)
         return name, data
 
@@ -403,7 +404,7 @@ class App:
         on = self.panel.show_ghosts.value and motion is not None
         self.overlays.set_layer("ghosts", on)
         if on:
-            self.overlays.show_ghosts(motion, int(self.panel.ghost_count.value))
+            self.overlays.show_ghosts(motion, int(self.panel.ghost_count.value), self.views[motion.label].color)
 
     def _on_playback_time(self, t: float) -> None:
         self.panel.time.value = round(t, 2)
@@ -416,7 +417,7 @@ class App:
             return
         kind = "retimed trajectory" if motion.trajectory is not None else "geometric path, constant joint speed"
         state = "playing" if pb.playing else "paused"
-        self.panel.play_status.content = (f"{motion.title}: t = {pb.time:.2f} / {pb.timeline.duration:.2f} s, "
+        self.panel.play_status.content = (f"{title(motion)}: t = {pb.time:.2f} / {pb.timeline.duration:.2f} s, "
                                           f"{state} ({kind})")
 
     def problem_changed(self, client: viser.ClientHandle | None = None) -> None:
@@ -445,13 +446,13 @@ class App:
 
     # ------------------------------------------------------------------------------------------- sessions
     def saved_sessions(self) -> list[str]:
-        return export.list_sessions(self.sessions_dir)
+        return sessions.list_sessions(self.sessions_dir)
 
     def session_results(self) -> list:
         with self._lock:
-            return [m.result() for m in self.motions]
+            return [result_of(m) for m in self.motions]
 
-    def export(self, client: viser.ClientHandle | None = None) -> export.ExportResult | None:
+    def export(self, client: viser.ClientHandle | None = None) -> sessions.ExportResult | None:
         """Save the session (files, recording, HTML replay) and offer it as a download."""
         name = self.panel.session_name.value.strip()
         check_name(name)
@@ -460,17 +461,12 @@ class App:
             return None
         try:
             with self._lock:
-                motions, drawings = list(self.motions), dict(self.drawings)
+                motions, drawings, views = list(self.motions), dict(self.drawings), dict(self.views)
             if not motions:
                 raise SessionError("nothing to export: plan a motion first")
-            p = self.panel.problem()
-            problem = {k: p[k] for k in ("start", "goal", "representation", "metric")}
-            if problem["start"] == problem["goal"] or (problem["metric"] == "flat"
-                                                       and problem["representation"] != "explicit"):
-                problem = None
             self.set_status(f"Exporting {name}…")
-            result = export.export_session(self.ws, self.model, motions, drawings, self.sessions_dir, name, problem,
-                                           test_lighting=self.test_lighting)
+            result = sessions.export_session(self.ws, self.model, motions, drawings, views, self.sessions_dir, name,
+                                             test_lighting=self.test_lighting)
             self.last_export = result
             self.panel.refresh_sessions(select=name)
             self.set_status(f"Exported **{name}** to `{result.json_path.parent}` ({len(motions)} motions, "
@@ -485,11 +481,11 @@ class App:
     def load_saved(self, name: str, client: viser.ClientHandle | None = None) -> bool:
         if name in (None, "", NO_MOTION):
             raise SessionError(f"no saved session selected (sessions live in {self.sessions_dir})")
-        return self.load_path(export.session_json(self.sessions_dir, name), client)
+        return self.load_path(sessions.session_json(self.sessions_dir, name), client)
 
     def load_upload(self, filename: str, content: bytes, client: viser.ClientHandle | None = None) -> bool:
         try:
-            path = export.read_upload(filename, content, self.sessions_dir)
+            path = sessions.read_upload(filename, content, self.sessions_dir)
         except WorkbenchError as exc:
             self.error(f"cannot load the upload: {exc}", client)
             return False
@@ -508,7 +504,7 @@ class App:
             return False
         try:
             with self.robot_lock:
-                session, motions = export.load_motions(Path(json_path), self.ws)
+                session, motions = sessions.load_motions(Path(json_path), self.ws)
         except WorkbenchError as exc:
             self.error(f"cannot load the session: {exc}", client)
             return False

@@ -10,12 +10,10 @@ from __future__ import annotations
 import math
 import re
 
-from workbench.scene import COMPARTMENTS
+from workbench.geometry.names import METRICS, REPRESENTATIONS, metrics_for
 
 BUDGET_MIN, BUDGET_MAX = 0.1, 3600.0  # s
 SEED_MAX = 2**31 - 1
-REPRESENTATIONS = ("explicit", "implicit")
-METRICS = ("euclidean", "kinetic", "flat")
 
 _DECIMAL = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
 _INTEGER = re.compile(r"[+-]?\d+")
@@ -71,25 +69,28 @@ def parse_seed(value: object) -> int:
     return seed
 
 
-def problem_refusals(start: object, goal: object, representation: object, metric: object) -> dict[str, str]:
-    """Refusals of the problem's choices, keyed by the control they belong next to ('goal', 'metric', ...)."""
+def problem_refusals(start: object, goal: object, representation: object, metric: object,
+                     compartments: tuple[str, ...]) -> dict[str, str]:
+    """Refusals of the problem's choices, keyed by the control they belong next to ('goal', 'metric', ...);
+    `compartments` are the scene's."""
     out: dict[str, str] = {}
-    for key, value, choices in (("start", start, COMPARTMENTS), ("goal", goal, COMPARTMENTS),
+    for key, value, choices in (("start", start, compartments), ("goal", goal, compartments),
                                 ("representation", representation, REPRESENTATIONS), ("metric", metric, METRICS)):
         if value not in choices:
             out[key] = f"{key} {str(value)[:20]!r} is not one of {', '.join(choices)}"
     if "start" not in out and "goal" not in out and start == goal:
         out["goal"] = "start and goal are the same compartment: pick two different ones"
-    if "metric" not in out and "representation" not in out and metric == "flat" and representation != "explicit":
+    if "metric" not in out and "representation" not in out and metric not in metrics_for(str(representation)):
         out["metric"] = ("the flat metric needs the explicit representation (it is the identity in the chart's "
                          "parameters u): pick Euclidean or kinetic, or the explicit representation")
     return out
 
 
-def field_refusals(fields: dict[str, object]) -> dict[str, str]:
-    """Every refusal of the panel's fields (start, goal, representation, metric, budget, seed), keyed by field."""
+def field_refusals(fields: dict[str, object], compartments: tuple[str, ...]) -> dict[str, str]:
+    """Every refusal of the panel's fields (start, goal, representation, metric, budget, seed), keyed by field;
+    `compartments` are the scene's."""
     out = problem_refusals(fields.get("start"), fields.get("goal"), fields.get("representation"),
-                           fields.get("metric"))
+                           fields.get("metric"), compartments)
     for key, parse in (("budget", parse_budget), ("seed", parse_seed)):
         try:
             parse(fields.get(key))

@@ -17,7 +17,9 @@ import trimesh
 import viser
 from viser.extras import ViserUrdf
 
-from .motions import Motion, Timeline, book_path, make_timeline
+from workbench.motion import Motion
+
+from .motions import Timeline, View, book_path, make_timeline
 from .scene_view import UrdfModel, wxyz_of
 
 ELLIPSOIDS_PER_PATH = 10
@@ -104,26 +106,26 @@ class Overlays:
         self._base = (base_left, base_right)
 
     # -------------------------------------------------------------------------------------------- motions
-    def add(self, motion: Motion, drawing: Drawing) -> None:
-        """Draw one motion: its book path and its velocity ellipsoids."""
+    def add(self, motion: Motion, drawing: Drawing, view: View) -> None:
+        """Draw one motion as `view` says (colour, visibility): its book path and its velocity ellipsoids."""
         self.remove(motion.label)
-        api, color = self.server.scene, np.array(motion.color, dtype=np.uint8)
+        api, color = self.server.scene, np.array(view.color, dtype=np.uint8)
         pts, centres = drawing.book_points, drawing.centres
         segs = np.stack([pts[:-1], pts[1:]], axis=1)
         wxyz, scales = ellipsoid_instances(drawing.E)
         n = len(centres)
         with self.server.atomic():
             line = api.add_line_segments(f"/overlays/paths/{motion.label}", segs, color, thickness=PATH_THICKNESS,
-                                         visible=motion.visible)
+                                         visible=view.visible)
             ell = api.add_batched_meshes_simple(
                 f"/overlays/ellipsoids/{motion.label}", self._sphere[0], self._sphere[1],
                 batched_wxyzs=wxyz, batched_positions=np.asarray(centres, dtype=float),
                 batched_scales=scales, batched_colors=np.tile(color, (n, 1)),
                 batched_opacities=np.full(n, ELLIPSOID_OPACITY), opacity=ELLIPSOID_OPACITY, cast_shadow=False,
-                receive_shadow=False, visible=motion.visible)
+                receive_shadow=False, visible=view.visible)
             tag = api.add_label(f"/overlays/paths/{motion.label}_label", motion.label,
                                 position=tuple(label_position(pts, len(self.labels))), anchor="bottom-left",
-                                font_screen_scale=0.9, visible=motion.visible)
+                                font_screen_scale=0.9, visible=view.visible)
         self._handles[motion.label] = [line, ell]
         self.labels[motion.label] = tag
 
@@ -173,8 +175,8 @@ class Overlays:
         self.layers[name].visible = visible
 
     # --------------------------------------------------------------------------------------------- ghosts
-    def show_ghosts(self, motion: Motion | None, count: int) -> None:
-        """Ghost arms at `count` intermediate configurations of `motion` (None hides them), in its colour."""
+    def show_ghosts(self, motion: Motion | None, count: int, color: tuple[int, int, int] = (128, 128, 128)) -> None:
+        """Ghost arms at `count` intermediate configurations of `motion` (None hides them), in `color`."""
         if motion is None or count <= 0 or self._ghost_model is None or self._base is None:
             for frame, _, _ in self._ghosts:
                 frame.visible = False
@@ -185,7 +187,6 @@ class Overlays:
         fractions = np.arange(1, count + 1) / (count + 1)
         idx = (fractions * (len(motion.q) - 1)).round().astype(int)
         model = self._ghost_model
-        color = motion.color
         with model.lock, self.server.atomic():
             for k, (frame, left, right) in enumerate(self._ghosts):
                 frame.visible = k < count

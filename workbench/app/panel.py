@@ -16,13 +16,11 @@ import numpy as np
 import viser
 
 from workbench.errors import WorkbenchError
-from workbench.scene import COMPARTMENTS
+from workbench.geometry.names import METRICS, REPRESENTATIONS
 
-from . import inputs, smoothing
-from .motions import METRIC_COLORS
+from . import inputs
+from .motions import METRIC_COLORS, title
 
-EXPLICIT_METRICS = ("euclidean", "kinetic", "flat")
-IMPLICIT_METRICS = ("euclidean", "kinetic")
 NO_MOTION = "(none)"
 
 
@@ -38,12 +36,13 @@ class Panel:
         tabs = gui.add_tab_group()
         self.tabs = tabs
         with tabs.add_tab("Plan", icon=viser.Icon.ROUTE):
-            self.start = gui.add_dropdown("Start", COMPARTMENTS, initial_value="B")
-            self.goal = gui.add_dropdown("Goal", COMPARTMENTS, initial_value="T")
+            names = tuple(app.ws.scene.compartments)
+            self.start = gui.add_dropdown("Start", names, initial_value=names[0])
+            self.goal = gui.add_dropdown("Goal", names, initial_value=names[-1])
             self.goal_refusal = _refusal_box(gui)
-            self.representation = gui.add_dropdown("Representation", ("explicit", "implicit"),
+            self.representation = gui.add_dropdown("Representation", REPRESENTATIONS,
                                                    initial_value="explicit")
-            self.metric = gui.add_dropdown("Metric", EXPLICIT_METRICS, initial_value="euclidean",
+            self.metric = gui.add_dropdown("Metric", METRICS, initial_value="euclidean",
                                            hint="flat is the identity in the explicit chart's parameters u "
                                                 "(explicit representation only)")
             self.metric_refusal = _refusal_box(gui)
@@ -135,7 +134,6 @@ class Panel:
         self.camera.on_click(g(lambda e: app.camera_preset(self.camera.value, e.client)))
         self.low_graphics.on_update(g(lambda e: app.view.set_low_graphics(bool(self.low_graphics.value))))
         self.csv_button.on_click(g(lambda e: app.download_csv(e.client)))
-        self.smoothing.on_update(g(self._on_smoothing))
         self.show_paths.on_update(g(lambda e: app.overlays.set_layer("paths", self.show_paths.value)))
         self.show_ellipsoids.on_update(g(lambda e: app.overlays.set_layer("ellipsoids",
                                                                          self.show_ellipsoids.value)))
@@ -154,11 +152,6 @@ class Panel:
 
     def _on_representation(self, event: viser.GuiEvent) -> None:
         self.show_refusals()  # flat with implicit is refused next to the metric, never rewritten
-
-    def _on_smoothing(self, event: viser.GuiEvent) -> None:
-        if self.smoothing.value and not smoothing.available():
-            self.app.notify("Smoothing", f"{smoothing.UNAVAILABLE}: plans will run without it", "yellow",
-                            event.client)
 
     def _on_play_controls(self, event: viser.GuiEvent) -> None:
         choice = self.play_controls.value
@@ -186,7 +179,7 @@ class Panel:
 
     def show_refusals(self) -> dict[str, str]:
         """Show each field's refusal next to its control (hidden when the field is fine); return them."""
-        refusals = inputs.field_refusals(self.fields())
+        refusals = inputs.field_refusals(self.fields(), tuple(self.app.ws.scene.compartments))
         for key, box in (("goal", self.goal_refusal), ("metric", self.metric_refusal),
                          ("budget", self.budget_refusal), ("seed", self.seed_refusal)):
             _show_refusal(box, refusals.get(key) or (refusals.get("start") if key == "goal" else None))
@@ -216,11 +209,11 @@ class Panel:
         self.cancel_button.disabled = not busy
         self.load_button.disabled = busy
 
-    def add_motion(self, motion) -> None:
-        r, g, b = motion.color
+    def add_motion(self, motion, view) -> None:
+        r, g, b = view.color
         with self.motions_folder:
-            cb = self.server.gui.add_checkbox(f"{motion.label}", motion.visible,
-                                              hint=f"{motion.title}; colour rgb({r},{g},{b})")
+            cb = self.server.gui.add_checkbox(f"{motion.label}", view.visible,
+                                              hint=f"{title(motion)}; colour rgb({r},{g},{b})")
         cb.on_update(self._guard(lambda e, label=motion.label: self.app.set_visible(label, bool(e.target.value))))
         self.visibility[motion.label] = cb
 
@@ -273,9 +266,9 @@ def legend_html(entries: list[tuple[str, str, tuple[int, int, int], bool]]) -> s
     if not entries:
         return "<div style='font-size:0.75em;opacity:0.7;margin:2px 0 6px 0'>Legend: no motions yet.</div>"
     rows = []
-    for label, title, (r, g, b), visible in entries:
+    for label, name, (r, g, b), visible in entries:
         swatch = (f"<span style='display:inline-block;width:18px;height:4px;margin-right:4px;vertical-align:middle;"
                   f"background:rgb({r},{g},{b})'></span>")
         rows.append(f"<div style='opacity:{1.0 if visible else 0.4}'>{swatch}<b>{html.escape(label)}</b> "
-                    f"{html.escape(title)}</div>")
+                    f"{html.escape(name)}</div>")
     return "<div style='font-size:0.75em;margin:2px 0 6px 0'>" + "".join(rows) + "</div>"

@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from workbench.session import _csv_bytes
+from workbench.session import _csv_bytes, result_of
 from workbench.timing import Trajectory, check
 
 MAX_PLOT_POINTS = 400  # samples per series sent to the browser (the 1 kHz trajectory is subsampled)
@@ -37,12 +37,12 @@ def _arm_limits(limits, arm: slice):
 def velocity_figures(motion, limits) -> list[Figure]:
     """Left and right arm: |dq_j| / dq_max_j against time for the seven joints (the retimed trajectory's commanded
     velocities), the limit line at 1, the bottleneck joint drawn thick and named in the legend."""
-    t, q, dq = motion.trajectory[0], motion.trajectory[1], motion.trajectory[2]
+    t, q, dq = motion.trajectory.t, motion.trajectory.q, motion.trajectory.dq
     idx = np.unique(np.r_[np.linspace(0, len(t) - 1, min(MAX_PLOT_POINTS, len(t))).round().astype(int)])
     out = []
     for side, arm in (("Left", slice(0, 7)), ("Right", slice(7, 14))):
         lim = _arm_limits(limits, arm)
-        report = check(Trajectory(t, q[:, arm], dq[:, arm], motion.trajectory[3][:, arm], float(t[-1])), lim)
+        report = check(Trajectory(t, q[:, arm], dq[:, arm], motion.trajectory.ddq[:, arm], float(t[-1])), lim)
         joint, at = report.vel_at
         ratios = np.abs(dq[:, arm]) / lim.dq_max
         series = [{"label": "t (s)"}]
@@ -62,4 +62,4 @@ def velocity_figures(motion, limits) -> list[Figure]:
 
 def trajectory_csv(motion) -> tuple[str, bytes]:
     """(file name, bytes) of the motion's retimed trajectory as the session's CSV (t, q, dq, ddq of 14 joints)."""
-    return f"{motion.label}.trajectory.csv", _csv_bytes(motion.result())
+    return f"{motion.label}.trajectory.csv", _csv_bytes(result_of(motion))

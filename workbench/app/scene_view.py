@@ -7,6 +7,7 @@ server): its `lock` serializes `update_cfg`, which writes the model's configurat
 
 from __future__ import annotations
 
+import os
 import threading
 from dataclasses import dataclass, field
 from functools import partial
@@ -125,3 +126,10 @@ class SceneView:
             self.robots["right"].update_cfg(self.model.cfg(q[7:]))
             self.book.position = book_pose[:3, 3]
             self.book.wxyz = wxyz_of(book_pose[:3, :3])
+
+
+TEST_LIGHTING_ENV = "WORKBENCH_TEST_LIGHTING"
+
+
+def test_lighting_requested() -> bool:
+    return os.environ.get(TEST_LIGHTING_ENV, "") not in ("", "0", "false", "no")

@@ -38,12 +38,7 @@ from urllib.parse import urlsplit
 
 from workbench.errors import WorkbenchError
 
-TEST_LIGHTING_ENV = "WORKBENCH_TEST_LIGHTING"
-
-
-def test_lighting_requested() -> bool:
-    return os.environ.get(TEST_LIGHTING_ENV, "") not in ("", "0", "false", "no")
-
+from .scene_view import test_lighting_requested
 
 # ------------------------------------------------------------------------------------------- origin check
 
@@ -277,7 +272,7 @@ def serve(scene_path: str | None = None, host: str = "127.0.0.1", port: int = 80
     that software WebGL draws quickly; the Show tab's "Low graphics" box switches it at any time."""
     from workbench.workspace import Workspace
 
-    from .export import is_loopback
+    from .replay import is_loopback
 
     t0 = time.perf_counter()
     if not is_loopback(host):

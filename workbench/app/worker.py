@@ -1,97 +1,16 @@
-"""Plan -> smooth -> retime in one spawned worker process, with the progress, cancellation and crash isolation of
-`workbench.jobs.Job` (this module reuses its message protocol and only swaps the process target).
+"""The app's planning workers: `workbench.motion.run` in spawned processes (`workbench.jobs.Job`), one kept warm.
 
-The server never runs planning, smoothing or retiming itself: a `PipelineJob` returns a `PipelineOutput` of plain
-arrays, which the app turns into a `Motion`.
+The server never runs planning, smoothing or retiming itself: a `PipelineJob` returns the pipeline's
+`workbench.motion.Motion`, which the app shows beside its view state.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
-import os
-import time
-from dataclasses import dataclass, field
-from typing import Any
 
-import numpy as np
-
-from workbench.jobs import Job
-
-
-@dataclass
-class PipelineOutput:
-    """What a pipeline worker returns. `path` (N, dim) planning coordinates and `q` (N, 14) are the final path
-    (smoothed if `smoothed`); `trajectory` is (t, q, dq, ddq) of the retimed motion, or None when retiming failed
-    (then `notes` says why). `timings`: seconds per stage (plan, postprocess, smooth, retime, first_solution)."""
-
-    outcome: Any
-    path: np.ndarray
-    q: np.ndarray
-    lengths: dict[str, float]
-    timings: dict[str, float]
-    smoothed: bool = False
-    trajectory: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
-    notes: list[str] = field(default_factory=list)
-
-
-def run_pipeline(request, smooth: bool, progress=None, cancel=None, ws=None) -> PipelineOutput:
-    """Plan `request`; if it succeeded: optionally smooth, then retime. In-process (the worker calls this)."""
-    from workbench.errors import WorkbenchError
-    from workbench.motion import configurations, dense_configurations
-    from workbench.planning.pipeline import plan
-    from workbench.planning.postprocess import measure_lengths
-    from workbench.planning.verify import verify_path
-    from workbench.timing import retime
-    from workbench.workspace import Workspace
-
-    from . import smoothing
-
-    ws = ws or Workspace.load(request.scene_path)
-    outcome = plan(request, ws=ws, progress=progress, cancel=cancel)
-    first = outcome.first_solution_time
-    timings = {"plan": float(outcome.planning_time), "postprocess": float(outcome.postprocess_time),
-               **({"first_solution": float(first)} if np.isfinite(first) else {})}
-    out = PipelineOutput(outcome, outcome.path, outcome.configurations, dict(outcome.lengths), timings)
-    if not outcome.success or (cancel and cancel()):
-        return out
-    if smooth:
-        if progress:
-            progress({"stage": "smoothing", "best_cost": outcome.cost, "iterations": outcome.iterations,
-                      "elapsed": outcome.planning_time})
-        t0 = time.perf_counter()
-        try:
-            path = smoothing.smooth_path(ws, request.representation, request.metric, outcome.path)
-            check = verify_path(ws, request.representation, path)
-            if not check.valid:
-                out.notes.append(f"smoothed path rejected ({check.failure}); kept the planner's path")
-            else:
-                out.path, out.q, out.smoothed = path, configurations(ws, request.representation, path), True
-                out.lengths = measure_lengths(ws, request.representation, path)
-        except ImportError:
-            out.notes.append(f"{smoothing.UNAVAILABLE}; planned without smoothing")
-        except (WorkbenchError, ValueError, ArithmeticError) as exc:
-            out.notes.append(f"smoothing failed ({exc}); kept the planner's path")
-        out.timings["smooth"] = time.perf_counter() - t0
-    if progress:
-        progress({"stage": "retiming", "best_cost": outcome.cost, "iterations": outcome.iterations,
-                  "elapsed": outcome.planning_time})
-    t0 = time.perf_counter()
-    try:
-        traj = retime(dense_configurations(ws, request.representation, out.path), ws.robot.limits)
-        out.trajectory = (traj.t, traj.q, traj.dq, traj.ddq)
-    except WorkbenchError as exc:
-        out.notes.append(f"retiming failed ({exc}); playback uses the geometric path")
-    out.timings["retime"] = time.perf_counter() - t0
-    return out
-
-
-def pipeline_task(request, smooth: bool, progress=None, cancel=None, ws=None) -> PipelineOutput:
-    """The pipeline job's task: `run_pipeline`, reusing a prepared workspace only when it is the request's scene."""
-    same = ws is not None and request.scene_path is not None and \
-        os.path.realpath(request.scene_path) == os.path.realpath(str(ws.scene.path))
-    return run_pipeline(request, smooth, progress=progress, cancel=cancel, ws=ws if same else None)
-
+from workbench.geometry.names import REPRESENTATIONS
+from workbench.jobs import Job, pipeline_task
 
 WARMUP_ITERATIONS = 30  # a capped plan per representation loads the compiled kernels (~1.5 s on the first call)
 
@@ -107,7 +26,7 @@ def prepare_workspace(scene_path) -> dict:
     ws = Workspace.load(scene_path)
     ws.collision, ws.explicit, ws.implicit  # noqa: B018 - build the cached models now, not on the clock
     a, b = list(ws.scene.compartments)[:2]
-    for representation in ("explicit", "implicit"):
+    for representation in REPRESENTATIONS:
         with contextlib.suppress(Exception):  # a warm-up only: the request reports its own errors
             plan(PlanRequest(a, b, representation, "euclidean", 60.0, 0, postprocess=False,
                              max_iterations=WARMUP_ITERATIONS, restarts=1, scene_path=str(ws.scene.path)), ws=ws)
@@ -115,10 +34,10 @@ def prepare_workspace(scene_path) -> dict:
 
 
 class PipelineJob(Job):
-    """A `Job` whose worker runs plan -> (smooth) -> retime; `poll()` results carry a PipelineOutput."""
+    """A `Job` whose worker runs plan -> (smooth) -> retime; `poll()` results carry the Motion."""
 
     def __init__(self, request, smooth: bool = False) -> None:
-        super().__init__(request, task=pipeline_task, args=(request, smooth))
+        super().__init__(request, task=pipeline_task, args=(request, smooth, True))
         self.smooth = smooth
 
 
@@ -132,7 +51,7 @@ class WarmPipelineJob(Job):
 
     def assign(self, request, smooth: bool = False) -> WarmPipelineJob:
         self.smooth = smooth
-        return super().assign(request, smooth)
+        return super().assign(request, smooth, True)
 
 
 class WorkerPool:

@@ -13,16 +13,18 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from workbench.bench.sweep import SINGLE_THREAD_BLAS, read_done, run_sweep
+from workbench.geometry.names import METRICS, metrics_for
 from workbench.scene import PROBLEMS
 
 PLANNERS = ("implicit-euclidean", "implicit-kinetic", "explicit-flat", "explicit-euclidean", "explicit-kinetic")
-OBJECTIVES = ("flat", "euclidean", "kinetic")
+TABLE_I_PLANNERS = tuple(f"explicit-{m}" for m in metrics_for("explicit"))  # Table I measures their paths
+OBJECTIVES = METRICS
 PROBLEM_NAMES = tuple(f"{a}->{b}" for a, b in PROBLEMS)
 
 
@@ -57,20 +59,22 @@ def _num(x) -> float | None:
 
 
 def run_trial(t: PaperTrial) -> dict:
-    """Everything for one (problem, seed); JSON-able. Failures are recorded, never raised."""
+    """Everything for one (problem, seed); JSON-able. Failures are recorded, never raised. Each planner runs the
+    pipeline's planning stage (`workbench.motion.plan`); every successful motion that lies on the chart's branch
+    seeds the SCP smoother in the chart's parameters under each objective (`smooth_motion`), and the smoothed
+    motions seeded from the explicit Euclidean planner are retimed (`retime_motion`) for Table IV."""
     os.environ.update(SINGLE_THREAD_BLAS)
     from workbench.bench.equivalence import measure_levels
     from workbench.errors import WorkbenchError
-    from workbench.planning.pipeline import PlanRequest, plan
-    from workbench.planning.postprocess import measure_lengths
-    from workbench.timing import retime
+    from workbench.motion import plan, retime_motion, smooth_motion
+    from workbench.planning.request import PlanRequest
     from workbench.workspace import Workspace
 
     ws = Workspace.load(t.scene_path)
     start, goal = t.problem.split("->")
     out: dict = {"problem": t.problem, "trial": t.trial, "seed": t.seed, "planners": {}, "equivalence": {},
                  "smoothing": {}, "execution": {}}
-    seeds_u: dict[str, np.ndarray] = {}
+    seeds = {}  # planner name -> its motion in the chart's parameters
     for name in t.planners:
         rep, metric = name.split("-")
         rec: dict = {"success": False}
@@ -82,51 +86,45 @@ def run_trial(t: PaperTrial) -> dict:
                    "length_kinetic": _num(o.lengths.get("kinetic")),
                    "history": [[_num(a), _num(b)] for a, b in o.history], "message": o.message}
             if o.success:
-                if rep == "explicit":
-                    seeds_u[name] = o.path
+                try:  # the motion in the chart's coordinates, if it stays on the chart's branch
+                    U = np.array([ws.explicit.chart(q) for q in o.q])
+                    if all(ws.explicit.is_valid(u) for u in U):
+                        seeds[name] = replace(o, request=replace(o.request, representation="explicit"), path=U)
+                except WorkbenchError:
+                    pass
+                if name in TABLE_I_PLANNERS:
                     try:  # joint steps <= 1e-3 rad, so it may meet a point inside the chart's margin
                         levels, _ = measure_levels(ws, o.path, step=1e-3)
                         out["equivalence"][metric] = levels[-1]["lengths"]  # {measure: {explicit, joint, implicit}}
                     except WorkbenchError as exc:
                         rec["equivalence_error"] = str(exc)
-                else:
-                    try:  # the implicit motion in the chart's coordinates, if it stays on the chart's branch
-                        U = np.array([ws.explicit.chart(q) for q in o.configurations])
-                        if all(ws.explicit.is_valid(u) for u in U):
-                            seeds_u[name] = U
-                    except WorkbenchError:
-                        pass
         except WorkbenchError as exc:
             rec = {"success": False, "message": str(exc)}
         out["planners"][name] = rec
-    if t.smooth:
-        from workbench.smoothing.scp import smooth_explicit
-    for seed_name, U in (seeds_u if t.smooth else {}).items():
-        objectives = OBJECTIVES if seed_name.startswith("explicit") else OBJECTIVES[1:]
+    for seed_name, seed in (seeds if t.smooth else {}).items():
+        objectives = OBJECTIVES if seed_name in TABLE_I_PLANNERS else OBJECTIVES[1:]
         for objective in objectives:
             key = f"{seed_name}>{objective}"
             try:
-                res = smooth_explicit(ws, U, objective)
+                smoothed = smooth_motion(ws, seed, objective)
             except WorkbenchError as exc:
                 out["smoothing"][key] = {"success": False, "message": str(exc)}
                 continue
-            lengths = measure_lengths(ws, "explicit", res.path)
-            rec = {"success": bool(res.verified), "solve_s": res.solve_time, "status": res.status,
-                   "iterations": res.iterations, "objective": _num(res.objective),
-                   "length_euclidean": lengths["euclidean"], "length_kinetic": lengths["kinetic"]}
+            rec = {"success": True, "solve_s": smoothed.timings["smooth"], "status": smoothed.smoothing["status"],
+                   "iterations": smoothed.smoothing["iterations"], "objective": _num(smoothed.smoothing["objective"]),
+                   "length_euclidean": smoothed.lengths["euclidean"], "length_kinetic": smoothed.lengths["kinetic"]}
             out["smoothing"][key] = rec
-            if seed_name == "explicit-euclidean" and res.verified:
-                out["execution"][objective] = _execute(ws, res.path, retime)
+            if seed_name == "explicit-euclidean":
+                out["execution"][objective] = _execute(ws, smoothed, retime_motion)
     return out
 
 
-def _execute(ws, U: np.ndarray, retime) -> dict:
-    """Retime a smoothed chart path; the paper's Table IV figures from the 1 kHz trajectory."""
+def _execute(ws, motion, retime_motion) -> dict:
+    """Retime a smoothed chart motion; the paper's Table IV figures from the 1 kHz trajectory."""
     from workbench.errors import WorkbenchError
-    from workbench.motion import dense_configurations
 
     try:
-        traj = retime(dense_configurations(ws, "explicit", U), ws.robot.limits)
+        traj = retime_motion(ws, motion).trajectory
     except WorkbenchError as exc:
         return {"success": False, "message": str(exc)}
     dq = np.diff(traj.q, axis=0)

@@ -59,7 +59,8 @@ def run_trial(trial: Trial) -> dict:
             _, space, name = trial.variant.split("-", 2)
             record.update(_run_peer(ws, name, space, start, goal, trial))
         else:
-            from workbench.planning.pipeline import PlanRequest, plan
+            from workbench.motion import plan
+            from workbench.planning.request import PlanRequest
 
             representation, metric = trial.variant.split("-")
             out = plan(PlanRequest(start, goal, representation, metric, trial.budget, trial.seed), ws)
@@ -74,8 +75,9 @@ def run_trial(trial: Trial) -> dict:
 
 
 def _run_peer(ws, name: str, space_name: str, start: str, goal: str, trial: Trial) -> dict:
+    from workbench.geometry.paths import induced_lengths
     from workbench.planning.ompl_bridge import run_peer
-    from workbench.planning.postprocess import measure_lengths, postprocess
+    from workbench.planning.postprocess import postprocess
     from workbench.planning.space import make_space
     from workbench.planning.verify import verify_path
 
@@ -86,8 +88,8 @@ def _run_peer(ws, name: str, space_name: str, start: str, goal: str, trial: Tria
     representation = "implicit" if space_name == "projected" else "explicit"
     space = make_space(ws.geometry(representation, "euclidean"), ws.collision, seed=trial.seed)
     path = postprocess(space, [peer.path], np.random.default_rng(trial.seed))
-    check = verify_path(ws, representation, path)
-    lengths = measure_lengths(ws, representation, path)
+    check = verify_path(ws.manifold(representation), ws.collision, path)
+    lengths = induced_lengths(ws.manifold(representation), path)
     return {"success": bool(check.valid), "first_solution_s": _num(peer.first_solution_time),
             "length_euclidean": lengths["euclidean"], "length_kinetic": lengths["kinetic"],
             "message": "solved" if check.valid else check.failure}

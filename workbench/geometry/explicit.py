@@ -235,6 +235,63 @@ class ExplicitManifold:
                              f"{(self.shoulder, self.wrist)}")
         return np.concatenate([q[:7], q[13:14]])
 
+    # ------------------------------------------------------------------------------------------ points and curves
+    # What callers ask the manifold instead of branching on its representation (the implicit manifold answers the
+    # same questions). A planning point x is u (8,); its local curve to y is the chord in u, mapped through phi.
+    point_dim = 8
+
+    def configuration(self, x: np.ndarray) -> np.ndarray:
+        """q (14,) of the planning point x = u; ChartError outside the chart."""
+        return self.phi(np.asarray(x, dtype=float))
+
+    def configurations(self, X: np.ndarray) -> np.ndarray:
+        """q (N, 14) of planning points X (N, 8); ChartError naming the first one outside the chart."""
+        X = np.asarray(X, dtype=float)
+        Q, ok = self.phi_batch(X)
+        if not ok.all():
+            k = int(np.argmin(ok))
+            raise ChartError(f"waypoint {k} of {len(ok)} lies outside the explicit chart (u = "
+                             f"{np.round(X[k], 4).tolist()}): {self.why_invalid(X[k])}")
+        return Q
+
+    def point_of(self, q: np.ndarray) -> np.ndarray:
+        """The planning point u (8,) of a configuration on the chart's branch (`chart`)."""
+        return self.chart(np.asarray(q, dtype=float))
+
+    def stored_parameters(self, path: np.ndarray) -> np.ndarray | None:
+        """What a session stores beside a path's configurations to restore its planning points: u itself."""
+        return np.ascontiguousarray(path, dtype=np.float64)
+
+    def path_from_stored(self, q: np.ndarray, u: np.ndarray | None) -> np.ndarray:
+        """A path's planning points from what a session stored (`stored_parameters`); the chart of q without u."""
+        return np.asarray(u, dtype=float) if u is not None else np.array([self.chart(x) for x in q])
+
+    def curve_points(self, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Planning points (K, 8) of the local curve from a to b at parameters t (K,) in [0, 1], and (K,) bool
+        whether each lies in the manifold's domain (the chord always does; phi may still fail there)."""
+        t = np.asarray(t, dtype=float)[:, None]
+        return a + t * (b - a), np.ones(len(t), dtype=bool)
+
+    def curve_configurations(self, a: np.ndarray, b: np.ndarray, t: np.ndarray,
+                             margin: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """q (K, 14) along the local curve at t (K,) and (K,) bool whether phi exists there (`margin` as in
+        `try_phi`); one compiled call."""
+        return self.phi_batch(self.curve_points(a, b, t)[0], margin)
+
+    def curve_configuration_reference(self, a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray | None:
+        """q (14,) on the local curve at t from the reference implementation (frankik's IK), or None."""
+        return self.try_phi_frankik(a + t * (b - a))
+
+    def step_velocities(self, P0: np.ndarray, P1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For short steps P0 -> P1 (K, 8): the configurations (K, 14) at their chord midpoints and the joint
+        displacements (K, 14) Dphi(mid) (P1 - P0), whose G-norms sum to the steps' induced length. The midpoints
+        are taken on the chart's branch without its singularity margin (they lie between checked states). ChartError
+        when one is outside the branch."""
+        Q, ok = self.phi_batch(0.5 * (P0 + P1), margin=0.0)
+        if not ok.all():
+            raise ChartError("a sub-step midpoint of the path lies outside the explicit chart's branch")
+        return Q, np.einsum("kij,kj->ki", self.dphi_batch(Q), P1 - P0)
+
     # ------------------------------------------------------------------------------------------ differential
     def dphi_at(self, q: np.ndarray) -> np.ndarray:
         """Dphi (14x8) at the configuration q = phi(u), by the inverse function theorem (compiled kernel)."""

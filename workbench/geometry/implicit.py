@@ -206,6 +206,66 @@ class ImplicitManifold:
             )
         return res.q
 
+    # ------------------------------------------------------------------------------------------ points and curves
+    # The questions the explicit manifold answers too. A planning point x is a configuration q (14,); its local curve
+    # to y is the chord in joint space, projected onto Q.
+    point_dim = 14
+
+    def configuration(self, x: np.ndarray) -> np.ndarray:
+        """q (14,) of the planning point x: x itself."""
+        return np.asarray(x, dtype=float)
+
+    def configurations(self, X: np.ndarray) -> np.ndarray:
+        """q (N, 14) of planning points X (N, 14): X itself."""
+        return np.asarray(X, dtype=float)
+
+    def point_of(self, q: np.ndarray) -> np.ndarray:
+        """The planning point of a configuration: q itself."""
+        return np.asarray(q, dtype=float)
+
+    def stored_parameters(self, path: np.ndarray) -> np.ndarray | None:
+        """What a session stores beside a path's configurations: nothing (the planning points are q)."""
+        return None
+
+    def path_from_stored(self, q: np.ndarray, u: np.ndarray | None) -> np.ndarray:
+        """A path's planning points from what a session stored: its configurations."""
+        return np.asarray(q, dtype=float)
+
+    def curve_points(self, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Planning points (K, 14) of the local curve from a to b at t (K,) in [0, 1] (the chord, projected; a and b
+        themselves at t = 0 and 1) and (K,) bool whether each projection converged; one compiled call."""
+        t = np.asarray(t, dtype=float)
+        X = a + t[:, None] * (b - a)
+        inner = (t > 0.0) & (t < 1.0)
+        ok = np.ones(len(t), dtype=bool)
+        if inner.any():
+            X[inner], ok[inner], _ = self.project_batch(X[inner])
+        X[t == 0.0], X[t == 1.0] = a, b
+        return X, ok
+
+    def curve_configurations(self, a: np.ndarray, b: np.ndarray, t: np.ndarray,
+                             margin: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """q (K, 14) along the local curve at t (K,) and whether each projection converged (`margin` is the
+        explicit chart's and does not apply here)."""
+        return self.curve_points(a, b, t)
+
+    def curve_configuration_reference(self, a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray | None:
+        """q (14,) on the local curve at t from the reference projection (numpy, pinocchio's Jacobians), or None."""
+        res = self.project_reference((1 - t) * a + t * b)
+        return res.q if res.converged else None
+
+    def step_velocities(self, P0: np.ndarray, P1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For short steps P0 -> P1 (K, 14) on Q: the projected chord midpoints (K, 14) and the steps' tangent
+        components there (K, 14), P (P1 - P0) with P = I - H^T (H H^T)^-1 H = B B^T, whose G-norms sum to the
+        steps' induced length (the tangent part of G_Q). ProjectionError when a midpoint does not project."""
+        Q, ok, _ = self.project_batch(0.5 * (P0 + P1))
+        if not ok.all():
+            raise ProjectionError("a sub-step midpoint of the path does not project onto the manifold")
+        _, H = self.constraint_batch(Q, jacobian=True)
+        D = P1 - P0
+        HD = np.einsum("kij,kj->ki", H, D)[..., None]
+        return Q, D - np.einsum("kji,kj->ki", H, np.linalg.solve(np.einsum("kij,klj->kil", H, H), HD)[..., 0])
+
     # ------------------------------------------------------------------------------------------ tangent space
     def tangent_basis(self, q: np.ndarray) -> np.ndarray:
         """B (14x8): orthonormal basis of ker H(q) from the SVD of H (sign and rotation within ker H arbitrary)."""

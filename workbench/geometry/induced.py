@@ -40,16 +40,11 @@ class InducedGeometry:
     # ------------------------------------------------------------------------------------------ points
     def configuration(self, x: np.ndarray) -> np.ndarray:
         """Joint configuration q (14,) of a point x (u for explicit, q for implicit)."""
-        return self.manifold.phi(x) if self.explicit else np.asarray(x, dtype=float)
+        return self.manifold.configuration(x)
 
     def configurations(self, X: np.ndarray) -> np.ndarray:
-        """Joint configurations (N, 14) of points X (N, dim)."""
-        if not self.explicit:
-            return np.asarray(X, dtype=float)
-        Q, ok = self.manifold.phi_batch(X)
-        if not ok.all():
-            raise WorkbenchError(f"{int((~ok).sum())} path points lie outside the explicit chart")
-        return Q
+        """Joint configurations (N, 14) of points X (N, dim); WorkbenchError when one is outside the chart."""
+        return self.manifold.configurations(X)
 
     # ------------------------------------------------------------------------------------------ metric
     def metric_matrix(self, x: np.ndarray) -> np.ndarray:
@@ -139,13 +134,10 @@ class InducedGeometry:
     # ------------------------------------------------------------------------------------------ paths
     def interpolate(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray:
         """The local planner's point at t in [0, 1]: the chord in u (explicit) or the projected chord (implicit)."""
-        p = (1.0 - t) * x + t * y
-        if self.explicit:
-            return p
-        res = self.manifold.project(p)
-        if not res.converged:
+        p, ok = self.manifold.curve_points(x, y, np.array([t]))
+        if not ok[0]:
             raise WorkbenchError("the projected chord left the manifold's projection basin")
-        return res.q
+        return p[0]
 
     def reparameterize(self, path: np.ndarray, n: int) -> np.ndarray:
         """Resample a path (N, dim) at n points uniformly spaced in induced arclength (along its local chords)."""

@@ -60,9 +60,6 @@ class Flat:
     name = "flat"
 
 
-METRIC_NAMES = ("flat", "euclidean", "kinetic")
-
-
 def make_metric(name: str, robot: BimanualPanda) -> Euclidean | KineticEnergy | Flat:
     """The metric called `name` ('flat', 'euclidean' or 'kinetic')."""
     if name == "euclidean":
@@ -72,5 +69,6 @@ def make_metric(name: str, robot: BimanualPanda) -> Euclidean | KineticEnergy | 
     if name == "flat":
         return Flat()
     from workbench.errors import WorkbenchError
+    from workbench.geometry.names import METRICS
 
-    raise WorkbenchError(f"unknown metric {name!r}: choose one of {', '.join(METRIC_NAMES)}")
+    raise WorkbenchError(f"unknown metric {name!r}: choose one of {', '.join(METRICS)}")

@@ -1,9 +1,7 @@
 """Post-processing of planner paths under the induced cost: randomized shortcutting, L-BFGS smoothing of the
 discrete induced energy (whose minimizers are the paths of least discrete induced length, at constant speed) with
-validity kept, and arclength reparameterization under the planning metric.
-
-Also `measure_lengths`: a path's induced length under the Euclidean and the kinetic-energy metric, each measured in
-the path's own representation on its local curves densified to at most 0.02 rad of joint motion per step.
+validity kept, and arclength reparameterization under the planning metric. (A path's induced lengths under the
+reporting measures are `workbench.geometry.paths.induced_lengths`.)
 """
 
 from __future__ import annotations
@@ -18,7 +16,6 @@ from workbench.clearance import ClearanceModel
 from workbench.errors import WorkbenchError
 from workbench.planning.path_objective import PathObjective, Whitening
 from workbench.planning.space import PlanningSpace
-from workbench.workspace import Workspace
 
 SUBSTEP = 0.1  # rad: longest parameter step over which one midpoint distance measures a post-processing edge
 
@@ -218,48 +215,3 @@ def postprocess(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np.
     except WorkbenchError:
         return out
     return final if _path_valid(space, final) else out
-
-
-def measure_lengths(ws: Workspace, representation: str, path: np.ndarray) -> dict[str, float]:
-    """Induced Euclidean and kinetic-energy lengths of a path (N, dim) in its representation, on its local curves
-    densified to <= 0.02 rad of joint motion per step (explicit: sum |du|_g(mid); implicit: the tangent
-    component of each joint step at the projected midpoint under G_Q). The explicit sub-step midpoints are taken
-    on the chart's branch without its singularity margin: the path was checked at discrete states only, and a
-    point between two of them may lie inside the margin. All sub-steps of the path are evaluated in one batch."""
-    from workbench.errors import ChartError, ProjectionError
-    from workbench.geometry.metrics import Euclidean, KineticEnergy
-
-    metrics = {"euclidean": Euclidean(), "kinetic": KineticEnergy(ws.robot)}
-    path = np.asarray(path, dtype=float)
-    explicit = representation == "explicit"
-    Qv = np.array([ws.explicit.phi(x) for x in path]) if explicit else path
-    starts, ends = [], []  # sub-step end points in planning coordinates
-    for a, b, qa, qb in zip(path[:-1], path[1:], Qv[:-1], Qv[1:], strict=True):
-        m = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / 0.02)))
-        t = np.linspace(0.0, 1.0, m + 1)[:, None]
-        pts = a + t * (b - a)
-        if not explicit and m > 1:
-            inner, ok, _ = ws.implicit.project_batch(pts[1:-1])
-            if not ok.all():
-                raise ProjectionError("a projected chord of the path left the manifold's projection basin")
-            pts[1:-1] = inner
-        starts.append(pts[:-1])
-        ends.append(pts[1:])
-    if not starts:
-        return dict.fromkeys(metrics, 0.0)
-    P0, P1 = np.concatenate(starts), np.concatenate(ends)
-    if explicit:
-        Q, ok = ws.explicit.phi_batch(0.5 * (P0 + P1), margin=0.0)  # between checked states
-        if not ok.all():
-            raise ChartError("a sub-step midpoint of the path lies outside the explicit chart's branch")
-        V = np.einsum("kij,kj->ki", ws.explicit.dphi_batch(Q), P1 - P0)
-    else:
-        Q, ok, _ = ws.implicit.project_batch(0.5 * (P0 + P1))
-        if not ok.all():
-            raise ProjectionError("a sub-step midpoint of the path does not project onto the manifold")
-        _, H = ws.implicit.constraint_batch(Q, jacobian=True)
-        D = P1 - P0  # its tangent component at the midpoint: P D with P = I - H^T (H H^T)^-1 H = B B^T
-        V = D - np.einsum("kji,kj->ki", H, np.linalg.solve(np.einsum("kij,klj->kil", H, H),
-                                                             np.einsum("kij,kj->ki", H, D)[..., None])[..., 0])
-    return {name: float(np.sum(np.sqrt(np.einsum("ki,kij,kj->k", V, metric.matrix_batch(Q), V))))
-            for name, metric in metrics.items()}

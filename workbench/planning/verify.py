@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from workbench.workspace import Workspace
+from workbench.collision import CollisionChecker
 
 H_TOLERANCE = 1e-8
 
@@ -34,13 +34,10 @@ class PathCheck:
     failure: str
 
 
-def _segment_states(ws: Workspace, representation: str, a: np.ndarray, b: np.ndarray, resolution: float,
+def _segment_states(manifold, a: np.ndarray, b: np.ndarray, resolution: float,
                     max_states: int = 20_000) -> np.ndarray | None:
     def point(t: float) -> np.ndarray | None:
-        if representation == "explicit":
-            return ws.explicit.try_phi_frankik(a + t * (b - a))
-        res = ws.implicit.project_reference((1 - t) * a + t * b)
-        return res.q if res.converged else None
+        return manifold.curve_configuration_reference(a, b, t)
 
     qa, qb = point(0.0), point(1.0)
     if qa is None or qb is None:
@@ -60,21 +57,30 @@ def _segment_states(ws: Workspace, representation: str, a: np.ndarray, b: np.nda
     return None
 
 
-def verify_path(ws: Workspace, representation: str, path: np.ndarray, resolution: float = 0.02) -> PathCheck:
-    """Re-check every state of a path (N, 8) of chart parameters or (N, 14) of configurations."""
-    robot = ws.robot
-    gm = ws.collision.geom_model
+def grasp_error(robot, grasp_inv: pin.SE3, q: np.ndarray) -> np.ndarray:
+    """h(q) (6,) from pinocchio's kinematics and log6 with `grasp_inv` = X_grasp^-1: the grasp's relative pose
+    error, computed from the scene's grasp and nothing of the planner's."""
+    XL, XR = robot.tcp_placements(q)
+    return pin.log6(grasp_inv * XL.actInv(XR)).vector
+
+
+def verify_path(manifold, collision: CollisionChecker, path: np.ndarray, resolution: float = 0.02) -> PathCheck:
+    """Re-check every state of a path (N, manifold.point_dim) of planning points on `manifold` (explicit or
+    implicit), against the geometry model of `collision` (its margin included) with data of its own."""
+    robot = manifold.robot
+    gm = collision.geom_model
     gd = pin.GeometryData(gm)
     data = robot.model.createData()
+    grasp_inv = pin.SE3(robot.scene.grasp).inverse()
     total, worst_h, worst_gap = 0, 0.0, 0.0
     for i, (a, b) in enumerate(itertools.pairwise(path)):
-        Q = _segment_states(ws, representation, a, b, resolution)
+        Q = _segment_states(manifold, a, b, resolution)
         if Q is None:
             return PathCheck(False, total, worst_h, worst_gap, f"segment {i} leaves the manifold's chart or basin")
         worst_gap = max(worst_gap, float(np.max(np.abs(np.diff(Q, axis=0)))))
         for q in Q:
             total += 1
-            h = float(np.max(np.abs(ws.implicit.constraint_pinocchio(q))))
+            h = float(np.max(np.abs(grasp_error(robot, grasp_inv, q))))
             worst_h = max(worst_h, h)
             if h > H_TOLERANCE:
                 return PathCheck(False, total, worst_h, worst_gap, f"segment {i}: grasp constraint |h| = {h:.2e}")

@@ -23,6 +23,7 @@ import numpy as np
 import pinocchio as pin
 
 from workbench.clearance import ClearanceModel
+from workbench.errors import ChartError
 from workbench.geometry.explicit import A4, BETA, D3
 from workbench.smoothing.evaluation import Evaluation, Rows
 from workbench.smoothing.settings import SCPSettings
@@ -133,7 +134,7 @@ class ExplicitProblem(Problem):
 
     def __init__(self, ws: Workspace, objective: str, settings: SCPSettings) -> None:
         super().__init__(ws, objective, settings)
-        self.chart = ws.explicit
+        self.chart = self.manifold = ws.explicit
         self.lower, self.upper = self.chart.lower, self.chart.upper
         self.metric = None if objective == "flat" else ws.geometry("explicit", objective).metric
         margin = self.chart.singularity_margin
@@ -313,21 +314,22 @@ class ImplicitProblem(Problem):
 
 
 def lifted_energy(ws: Workspace, representation: str, objective: str, P: np.ndarray) -> float:
-    """The paper's lifted energy (unscaled) of control points P (n, 8 | 14), evaluated directly from phi and the
-    metric (an evaluation independent of the optimizer's residuals). Raises ChartError outside the chart."""
+    """The paper's lifted energy (unscaled) of control points P (n, 8 | 14), evaluated directly from the manifold's
+    configurations and the metric (an evaluation independent of the optimizer's residuals): sum over consecutive
+    control points of dq^T G(q_mid) dq, q_mid the configuration of their midpoint (the average of their
+    configurations where it has none). Raises ChartError when a control point is outside the chart."""
     P = np.asarray(P, dtype=float)
-    if representation == "explicit" and objective == "flat":
+    geometry = ws.geometry(representation, objective)
+    if geometry.flat:
         return float(np.sum(np.diff(P, axis=0) ** 2))
-    metric = ws.geometry(representation, objective).metric
+    manifold, metric = geometry.manifold, geometry.metric
     total = 0.0
     for a, b in itertools.pairwise(P):
-        if representation == "explicit":
-            qa, qb = ws.explicit.phi(a), ws.explicit.phi(b)
-            qm = ws.explicit.try_phi(0.5 * (a + b))
-            if qm is None:
-                qm = 0.5 * (qa + qb)
-        else:
-            qa, qb, qm = a, b, 0.5 * (a + b)
+        qa, qb = manifold.configuration(a), manifold.configuration(b)
+        try:
+            qm = manifold.configuration(0.5 * (a + b))
+        except ChartError:
+            qm = 0.5 * (qa + qb)
         d = qb - qa
         total += float(d @ metric.matrix(qm) @ d)
     return total

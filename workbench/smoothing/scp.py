@@ -59,6 +59,7 @@ import time
 import numpy as np
 
 from workbench.errors import WorkbenchError
+from workbench.geometry.names import check_pair, metrics_for
 from workbench.smoothing.bspline import arclength_parameter, basis_matrix
 from workbench.smoothing.loop import Counters, SCPLoop
 from workbench.smoothing.problems import ExplicitProblem, ImplicitProblem, Problem
@@ -66,15 +67,26 @@ from workbench.smoothing.selection import Choice, select
 from workbench.smoothing.settings import SCPResult, SCPSettings
 from workbench.workspace import Workspace
 
-EXPLICIT_OBJECTIVES = ("flat", "euclidean", "kinetic")
-IMPLICIT_OBJECTIVES = ("euclidean", "kinetic")
+EXPLICIT_OBJECTIVES = metrics_for("explicit")
+IMPLICIT_OBJECTIVES = metrics_for("implicit")
+SMOOTHING_PROBLEMS = {"explicit": ExplicitProblem, "implicit": ImplicitProblem}  # the problem of each representation
+
+
+def smooth(ws: Workspace, representation: str, path: np.ndarray, objective: str = "euclidean",
+           settings: SCPSettings | None = None) -> SCPResult:
+    """Smooth a valid path (N, point_dim) in `representation`'s planning coordinates under `objective` (a metric
+    of that representation): `smooth_explicit` or `smooth_implicit`. The returned path is in the same coordinates."""
+    check_pair(representation, objective)
+    settings = settings or SCPSettings()
+    problem = SMOOTHING_PROBLEMS[representation](ws, objective, settings)
+    return _smooth(problem, np.asarray(path, dtype=float), settings)
 
 
 def smooth_explicit(ws: Workspace, U_seed: np.ndarray, objective: str = "euclidean",
                     settings: SCPSettings | None = None) -> SCPResult:
     """Smooth a valid explicit path U_seed (N, 8) of chart parameters (rad) under `objective` ('flat' |
-    'euclidean' | 'kinetic'). Returns an SCPResult whose `path` (n_output, 8) passes `verify_path(ws, 'explicit',
-    path)`, or the seed itself (status 'seed') when no valid spline was found."""
+    'euclidean' | 'kinetic'). Returns an SCPResult whose `path` (n_output, 8) passes `verify_path(ws.explicit,
+    ws.collision, path)`, or the seed itself (status 'seed') when no valid spline was found."""
     if objective not in EXPLICIT_OBJECTIVES:
         raise WorkbenchError(f"objective must be one of {', '.join(EXPLICIT_OBJECTIVES)}, got {objective!r}")
     settings = settings or SCPSettings()
@@ -85,8 +97,8 @@ def smooth_implicit(ws: Workspace, Q_seed: np.ndarray, objective: str = "euclide
                     settings: SCPSettings | None = None) -> SCPResult:
     """Smooth a valid implicit path Q_seed (N, 14) of configurations (rad) on the grasp manifold under `objective`
     ('euclidean' | 'kinetic'). The spline lives in joint space; its returned samples (n_output, 14) are projected
-    onto the manifold (|h| <= 1e-12) and pass `verify_path(ws, 'implicit', path)`, or the seed itself is returned
-    (status 'seed')."""
+    onto the manifold (|h| <= 1e-12) and pass `verify_path(ws.implicit, ws.collision, path)`, or the seed itself is
+    returned (status 'seed')."""
     if objective not in IMPLICIT_OBJECTIVES:
         raise WorkbenchError(f"objective must be one of {', '.join(IMPLICIT_OBJECTIVES)} for the implicit "
                              f"representation, got {objective!r}")

@@ -71,7 +71,7 @@ def select(loop: SCPLoop, solved: Solved, seed_energy: float) -> Choice:
         path = problem.output(np.asarray(B_out @ cand.P))
         if path is None:
             continue
-        if s.verify and not verify_path(problem.ws, problem.representation, path).valid:
+        if s.verify and not verify_path(problem.manifold, problem.ws.collision, path).valid:
             continue
         if is_seed:
             status, msg = "seed_spline", "no cheaper valid iterate was found; returned the seed's spline"

@@ -1,24 +1,19 @@
-"""One planning problem end to end: G-RRT* on a compartment pair, post-processing, independent verification, and
-the path's induced lengths under both measures. Pure data in, pure data out, so it runs in worker processes."""
+"""What to plan: `PlanRequest` (start, goal, representation, metric, budget, seed) and the resolution of its start
+and goal (a compartment's name, a configuration or a book pose) to configurations on the grasp manifold."""
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from workbench.errors import WorkbenchError
 from workbench.geometry.explicit import branch_label
-from workbench.planning.grrt import GRRTStar, PlannerSettings, PlanningError, solve_with_restarts
-from workbench.planning.postprocess import measure_lengths, postprocess
-from workbench.planning.space import make_space
-from workbench.planning.verify import verify_path
+from workbench.geometry.names import check_pair
+from workbench.planning.grrt import PlanningError
 from workbench.resolve import configuration_for_book_pose
 from workbench.workspace import Workspace
 
-REPRESENTATIONS = ("explicit", "implicit")
 GRASP_TOLERANCE = 1e-8  # max |h(q)| of a given start or goal configuration
 
 Endpoint = str | np.ndarray  # a compartment's name, a configuration q (14,) rad, or a book pose (4, 4) in the world
@@ -61,40 +56,11 @@ class PlanRequest:
         if kinds[0] == kinds[1] != "compartment" and np.array_equal(np.asarray(self.start, dtype=float),
                                                                      np.asarray(self.goal, dtype=float)):
             raise WorkbenchError(f"start and goal are the same {kinds[0]}")
-        if self.representation not in REPRESENTATIONS:
-            raise WorkbenchError(f"representation must be explicit or implicit, got {self.representation!r}")
-        if self.metric not in ("flat", "euclidean", "kinetic"):
-            raise WorkbenchError(f"metric must be flat, euclidean or kinetic, got {self.metric!r}")
-        if self.metric == "flat" and self.representation != "explicit":
-            raise WorkbenchError("the flat metric lives in the explicit chart's parameters: use --repr explicit")
+        check_pair(self.representation, self.metric)
         if not 1 <= self.restarts <= 20:
             raise WorkbenchError(f"restarts must be between 1 and 20, got {self.restarts}")
         if not 0 < self.budget <= 3600:
             raise WorkbenchError(f"budget must be in (0, 3600] seconds, got {self.budget}")
-
-
-@dataclass
-class PlanOutcome:
-    """A finished problem. `path` (N, dim) in planning coordinates, `configurations` (N, 14); `raw_*` before
-    post-processing; `lengths` maps 'euclidean'/'kinetic' to induced lengths of the final path; `postprocess_time`
-    (s) covers everything after planning: post-processing, the independent verification and the lengths."""
-
-    request: PlanRequest
-    success: bool
-    message: str
-    path: np.ndarray
-    configurations: np.ndarray
-    raw_path: np.ndarray
-    raw_cost: float
-    cost: float
-    lengths: dict[str, float]
-    first_solution_time: float
-    iterations: int
-    planning_time: float
-    postprocess_time: float
-    history: list[tuple[float, float]] = field(default_factory=list)
-    verified: bool = False
-    verification: str = ""
 
 
 def endpoint_configuration(ws: Workspace, endpoint: Endpoint, what: str = "endpoint") -> np.ndarray:
@@ -140,38 +106,3 @@ def endpoint_point(ws: Workspace, space, endpoint: Endpoint, what: str = "endpoi
         raise PlanningError(f"{what} is outside the chart: {exc}") from exc
 
 
-def plan(request: PlanRequest, ws: Workspace | None = None, progress: Callable[[dict], None] | None = None,
-         cancel: Callable[[], bool] | None = None) -> PlanOutcome:
-    """Plan, post-process, verify and measure one problem. PlanningError for an invalid start or goal."""
-    request.validate()
-    ws = ws or Workspace.load(request.scene_path)
-    geo = ws.geometry(request.representation, request.metric)
-    space = make_space(geo, ws.collision, seed=request.seed)
-    start = endpoint_point(ws, space, request.start, "start")
-    goal = endpoint_point(ws, space, request.goal, "goal")
-    rng = np.random.default_rng(request.seed)
-    planner = GRRTStar(space, PlannerSettings(budget=request.budget))
-    result = solve_with_restarts(planner, start, goal, rng, request.restarts, progress=progress, cancel=cancel,
-                                 max_iterations=request.max_iterations)
-    empty = np.empty((0, space.dim))
-    if not result.success:
-        return PlanOutcome(request, False, result.message, empty, np.empty((0, 14)), empty, np.inf, np.inf, {},
-                           np.nan, result.iterations, result.elapsed, 0.0, result.history)
-    t0 = time.perf_counter()
-    path = result.path
-    if request.postprocess and not (cancel and cancel()):
-        if progress:
-            progress({"stage": "postprocess", "best_cost": result.cost, "iterations": result.iterations,
-                      "elapsed": result.elapsed, "raw_q": result.configurations.tolist()})
-        path = postprocess(space, result.candidates, rng)
-    check = verify_path(ws, request.representation, path)
-    Q = np.array([space.configuration(x) for x in path])
-    lengths = measure_lengths(ws, request.representation, path)
-    post_time = time.perf_counter() - t0
-    return PlanOutcome(
-        request=request, success=check.valid, message="solved" if check.valid else f"invalid: {check.failure}",
-        path=path, configurations=Q, raw_path=result.path, raw_cost=result.cost, cost=geo.length(path),
-        lengths=lengths, first_solution_time=result.first_solution_time,
-        iterations=result.iterations, planning_time=result.elapsed, postprocess_time=post_time,
-        history=result.history, verified=check.valid, verification=check.failure or f"{check.states} states ok",
-    )
