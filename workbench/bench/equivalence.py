@@ -31,9 +31,10 @@ import numpy as np
 from workbench.errors import ChartError
 from workbench.geometry.induced import InducedGeometry
 from workbench.geometry.metrics import Euclidean, KineticEnergy
+from workbench.geometry.names import MEASURES
 from workbench.workspace import Workspace
 
-METRICS = ("euclidean", "kinetic")
+METRICS = MEASURES  # Table I is measured under the two ambient metrics
 MEASURES = ("explicit", "joint", "implicit")
 # max-abs residual (rad) of the implicit inverse retractions inside eq. 12. The iteration stops with a one-signed
 # residual, a bias of about tolerance / step relative per step: the planner's 1e-8 (one correction at these steps)

@@ -24,6 +24,7 @@ from collections.abc import Callable
 import numpy as np
 
 from workbench.collision import CollisionChecker
+from workbench.geometry.names import MEASURES, REPRESENTATIONS
 from workbench.kernels import spheres as sphere_kernels
 from workbench.workspace import Workspace
 
@@ -60,7 +61,7 @@ def run(ws: Workspace, repeats: int = 2000, seed: int = 0, planner_edges: int = 
     noisy = Qa + 1e-2 * rng.standard_normal(Qa.shape)
     edges = [np.linspace(qa, qb, 32) for qa, qb in zip(Qa, Qb, strict=True)]
     m = len(pairs)
-    geo = {(r, g): ws.geometry(r, g) for r in ("explicit", "implicit") for g in ("euclidean", "kinetic")}
+    geo = {(r, g): ws.geometry(r, g) for r in REPRESENTATIONS for g in MEASURES}
     checker = ws.collision
     Qfree = np.concatenate([e for e in edges if checker.valid_batch(e).all()])  # states of collision-free edges
     _ = checker.fast_model
@@ -127,7 +128,7 @@ def edge_rates(ws: Workspace, edges: int = 300, seed: int = 0) -> dict[str, floa
     from workbench.planning.space import make_space
 
     out: dict[str, float] = {}
-    for representation in ("explicit", "implicit"):
+    for representation in REPRESENTATIONS:
         geometry = ws.geometry(representation, "euclidean")
         rng = np.random.default_rng(seed)
         space = make_space(geometry, ws.collision, seed=seed, bound_samples=30)

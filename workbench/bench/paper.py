@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench.bench.sweep import SINGLE_THREAD_BLAS, read_done, run_sweep
-from workbench.geometry.names import METRICS, metrics_for
+from workbench.geometry.names import MEASURES, METRICS, REPRESENTATIONS, metrics_for
 from workbench.scene import PROBLEMS
 
 PLANNERS = ("implicit-euclidean", "implicit-kinetic", "explicit-flat", "explicit-euclidean", "explicit-kinetic")
@@ -166,7 +166,7 @@ def aggregate(records: list[dict]) -> dict:
     table_i = {}
     for metric in OBJECTIVES:
         table_i[metric] = {}
-        for measure in ("euclidean", "kinetic"):
+        for measure in MEASURES:
             for rep in TABLE_I_MEASURES:
                 meds = [_median(r["equivalence"].get(metric, {}).get(measure, {}).get(rep) for r in rs)
                         for rs in by_problem.values()]
@@ -177,13 +177,13 @@ def aggregate(records: list[dict]) -> dict:
     for name in PLANNERS:
         rows[f"planner:{name}"] = {p: {m: _median(r["planners"].get(name, {}).get(f"length_{m}")
                                                   for r in rs if r["planners"].get(name, {}).get("success"))
-                                       for m in ("euclidean", "kinetic")} for p, rs in by_problem.items()}
-    for seed_rep in ("explicit", "implicit"):
+                                       for m in MEASURES} for p, rs in by_problem.items()}
+    for seed_rep in REPRESENTATIONS:
         for objective in OBJECTIVES:
             seed_name = f"{seed_rep}-{objective}"
             rows[f"smoothed:{seed_rep}:{objective}"] = {
                 p: {m: _median(r["smoothing"].get(f"{seed_name}>{objective}", {}).get(f"length_{m}") for r in rs)
-                    for m in ("euclidean", "kinetic")} for p, rs in by_problem.items()}
+                    for m in MEASURES} for p, rs in by_problem.items()}
     table_iii = {s: {o: _median(r["smoothing"].get(f"explicit-{s}>{o}", {}).get("solve_s") for r in records)
                      for o in OBJECTIVES} for s in OBJECTIVES}
     table_iv = {o: {p: {k: _median(r["execution"].get(o, {}).get(k) for r in rs)
@@ -208,7 +208,7 @@ def table_i_agreement(table_i: dict) -> dict[str, float | None]:
     out: dict[str, float | None] = {}
     for k in ("joint", "implicit"):
         rel = [abs(r[f"{m}_{k}"] - r[f"{m}_explicit"]) / r[f"{m}_explicit"] for r in table_i.values()
-               for m in ("euclidean", "kinetic") if r.get(f"{m}_{k}") is not None and r.get(f"{m}_explicit")]
+               for m in MEASURES if r.get(f"{m}_{k}") is not None and r.get(f"{m}_explicit")]
         out[k] = max(rel) if rel else None
     return out
 
@@ -220,8 +220,8 @@ def ordering_checks(rows: dict[str, dict[str, float | None] | None]) -> dict[str
     the flat row (if the block has one) is highest under both measures. None when a row or a length is missing."""
     if any(r is None or r.get("euclidean") is None or r.get("kinetic") is None for r in rows.values()):
         return {"own": None, "flat": None}
-    own = all(rows[m][m] <= min(r[m] for r in rows.values()) for m in ("euclidean", "kinetic") if m in rows)
-    flat = all(rows["flat"][m] >= max(r[m] for r in rows.values()) for m in ("euclidean", "kinetic")) \
+    own = all(rows[m][m] <= min(r[m] for r in rows.values()) for m in MEASURES if m in rows)
+    flat = all(rows["flat"][m] >= max(r[m] for r in rows.values()) for m in MEASURES) \
         if "flat" in rows else True
     return {"own": own, "flat": flat}
 
@@ -233,10 +233,10 @@ def ordering_holds(rows: dict[str, dict[str, float | None] | None]) -> bool | No
 
 
 TABLE_II_BLOCKS = {
-    "planner:implicit": ("planner:implicit-", ("euclidean", "kinetic")),
+    "planner:implicit": ("planner:implicit-", metrics_for("implicit")),
     "planner:explicit": ("planner:explicit-", OBJECTIVES),
     "smoothed:explicit": ("smoothed:explicit:", OBJECTIVES),
-    "smoothed:implicit": ("smoothed:implicit:", ("euclidean", "kinetic")),
+    "smoothed:implicit": ("smoothed:implicit:", metrics_for("implicit")),
 }
 
 
@@ -267,7 +267,7 @@ def format_markdown(s: dict) -> str:
              "|---|---:|---:|---:|---:|---:|---:|"]
     for m in OBJECTIVES:
         r = s["table_i"][m]
-        lines.append(f"| {m} | " + " | ".join(_fmt(r[f"{x}_{k}"], "{:.4f}") for x in ("euclidean", "kinetic")
+        lines.append(f"| {m} | " + " | ".join(_fmt(r[f"{x}_{k}"], "{:.4f}") for x in MEASURES
                                              for k in TABLE_I_MEASURES) + " |")
     agree = s.get("table_i_agreement", {})
     lines += ["", "explicit = chart measure (Dphi); joint = the lifted path's joint-space length; implicit = eq. 12 "
@@ -342,7 +342,7 @@ def plot(records: list[dict], out_dir: Path) -> list[Path]:
         axes[0, 0].legend(fontsize=7)
     written += _save(fig, out_dir, "anytime")
     fig, axes = plt.subplots(2, 1, figsize=(13, 7))
-    for ax, measure in zip(axes, ("euclidean", "kinetic"), strict=True):
+    for ax, measure in zip(axes, MEASURES, strict=True):
         data, labels = [], []
         for problem in PROBLEM_NAMES:
             for name in PLANNERS:
