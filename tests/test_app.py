@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import viser
 
+from workbench.app.overlays import ghost_indices
 from workbench.app.replay import replay
 from workbench.app.server import build_app
 from workbench.app.worker import PipelineJob
@@ -118,10 +119,19 @@ def test_playback_moves_the_arms(planned):
     time.sleep(0.3)
     assert (pb.frames, pb.time) == (frames, t)  # ... and stop when paused
     p.show_ghosts.value = True
-    ghosts = [f for f, _, _ in planned.overlays._ghosts]
-    assert len(ghosts) == 4 and all(f.visible for f in ghosts) and planned.overlays.layers["ghosts"].visible
+    ghosts = planned.overlays._ghosts
+    assert len(ghosts) == 4 and all(g.frame.visible for g in ghosts) and planned.overlays.layers["ghosts"].visible
+    # the ghosts carry the book: each ghost's book is where the book is at that ghost's time
+    timeline = planned.drawings[planned.selected].timeline
+    for g, i in zip(ghosts, ghost_indices(timeline, 4), strict=True):
+        assert np.allclose(g.book.position, timeline.book[i][:3, 3])
+    # ... and fade along time: the earliest ghost is the faintest, the arms' meshes carry that opacity
+    opacities = [g.opacity for g in ghosts]
+    assert opacities == sorted(opacities) and opacities[0] < opacities[-1]
+    assert all(m.opacity == pytest.approx(g.opacity) for g in ghosts for m in g.left._meshes)
+    assert [g.book.position[2] for g in ghosts] != [ghosts[0].book.position[2]] * 4  # the book moves between them
     p.ghost_count.value = 2
-    assert sum(f.visible for f, _, _ in planned.overlays._ghosts) == 2
+    assert sum(g.frame.visible for g in planned.overlays._ghosts) == 2
     p.show_ghosts.value = False
     assert not planned.overlays.layers["ghosts"].visible
 

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import viser
 
+from workbench.app import plots
 from workbench.app.live import MAX_POINTS, AnytimeTracker, sparkline
 from workbench.app.motions import METRIC_COLORS, shade_color, table_html
 from workbench.app.server import build_app
@@ -245,6 +246,42 @@ def test_plots_tab_shows_velocities_against_limits_with_the_bottleneck(planned, 
         assert f"J{joint + 1}" in plot.title
         assert np.max(np.array(series)) == pytest.approx(ratios.max(), rel=0.05)
     assert "bottleneck" in app.panel.plot_note.content
+
+
+def test_plots_tab_shows_positions_and_accelerations_against_limits_and_the_book(planned, ws):
+    app = planned
+    app.select_playback(app.motions[0].label)
+    m = app.motions[0]
+    lim = ws.robot.limits
+    traj = m.trajectory
+    for side, arm in (("Left", slice(0, 7)), ("Right", slice(7, 14))):
+        plot = app.panel.limit_plots["position"][side]
+        t, *series, upper, lower = plot.data
+        assert len(series) == 7 and np.all(upper == 1.0) and np.all(lower == -1.0)
+        ratios = (traj.q[:, arm] - 0.5 * (lim.q_hi[arm] + lim.q_lo[arm])) / (0.5 * (lim.q_hi[arm] - lim.q_lo[arm]))
+        assert np.all(np.abs(ratios) <= 1.0)  # within the joint ranges
+        joint = int(np.argmax(np.abs(ratios).max(axis=0)))
+        assert [k for k, s in enumerate(plot.series[1:8]) if "bottleneck" in s["label"]] == [joint]
+        assert np.max(np.abs(np.array(series))) == pytest.approx(np.abs(ratios).max(), rel=0.05)
+
+        plot = app.panel.limit_plots["acceleration"][side]
+        t, *series, limit = plot.data
+        assert len(series) == 7 and np.all(limit == 1.0) and t[-1] == pytest.approx(m.duration)
+        ratios = np.abs(traj.ddq[:, arm]) / lim.ddq_max[arm]
+        assert 0.05 < ratios.max() <= 1.0 + 1e-6
+        marked = [k for k, s in enumerate(plot.series[1:8]) if "bottleneck" in s["label"]]
+        assert len(marked) == 1 and f"J{marked[0] + 1}" in plot.title
+    timeline = app.drawings[m.label].timeline
+    t, z = app.panel.book_plots["height"].data
+    assert z[0] == pytest.approx(ws.scene.compartments[m.start].book_pose[2, 3], abs=1e-6)
+    assert z[-1] == pytest.approx(ws.scene.compartments[m.goal].book_pose[2, 3], abs=1e-6)
+    assert t[-1] == pytest.approx(timeline.duration)
+    t, tilt = app.panel.book_plots["tilt"].data
+    assert tilt[0] == pytest.approx(0.0, abs=1e-3) and np.all(tilt >= 0.0) and np.all(tilt < 90.0)
+    assert "book height" in app.panel.plot_note.content and "acceleration bottleneck" in app.panel.plot_note.content
+    for kind in plots.KINDS:  # a blank chart has one column per series
+        assert len(plots.empty_limit_data(kind)) == len(plots.empty_limit_series(kind)) == len(
+            app.panel.limit_plots[kind]["Left"].series)
 
 
 def test_csv_download_is_the_retimed_trajectory(planned):

@@ -1,8 +1,15 @@
-"""The App: what the panel's buttons do. Owns the motions, the job runner, playback and the overlays.
+"""The App: what the panel's buttons do. Owns the motions, the job runner, playback, the overlays and the custom
+endpoints (a book pose dragged with the gizmo, a configuration taken from playback).
 
 Threads: panel callbacks (viser's pool, or the caller's thread when a handle is set from Python), the runner's
-monitor thread (progress and results) and the playback thread. `_lock` guards the motion list; `robot_lock`
-guards pinocchio's shared scratch data (FK for timelines, ellipsoids), which is not thread-safe.
+monitor thread (progress and results), the playback thread and the pose resolver's thread. `_lock` guards the motion
+list and the custom endpoints; `robot_lock` guards pinocchio's and coal's shared scratch data (FK for timelines,
+ellipsoids, resolving a dragged pose), which is not thread-safe.
+
+Many tabs, one workspace: every browser tab sees and drives the same state (viser's `server.gui` and
+`server.scene` are shared by all clients): one problem, one result list, one playback, one gizmo, one job at a time
+(a second tab's Plan while a job runs is refused with a notification to that tab). A tab that closes mid-plan
+leaves its job running to its end (its result is shown to the other tabs); nothing is tied to a client.
 """
 
 from __future__ import annotations
@@ -23,13 +30,22 @@ from workbench.planning.request import PlanRequest
 from workbench.session import MAX_RESULTS, check_name, result_of
 
 from . import plots, sessions
+from .goals import CUSTOM, HERE, PoseCheck, PoseResolver, check_pose, configuration_on_q, describe_pose, pose_matrix
 from .live import AnytimeTracker, sparkline
-from .motions import METRIC_COLORS, View, book_points, free_shade, make_label, table_html, title
+from .motions import METRIC_COLORS, View, book_points, free_shade, make_label, problem_name, table_html, title
 from .overlays import Drawing, Overlays, prepare_drawing
-from .panel import NO_MOTION, Panel, legend_html
+from .panel import NO_MOTION, Panel, legend_html, show_pose_status
 from .playback import Playback
 from .runner import JobRunner, Task
-from .scene_view import CAMERA_PRESETS, SceneView, UrdfModel
+from .scene_view import (
+    BOOK_COLOR,
+    CAMERA_PRESETS,
+    REACHABLE_COLOR,
+    RESOLVING_COLOR,
+    UNREACHABLE_COLOR,
+    SceneView,
+    UrdfModel,
+)
 
 STAGE_PROGRESS = {"postprocess": 0.88, "smoothing": 0.92, "retiming": 0.97}
 
@@ -70,6 +86,15 @@ class App:
         self.last_download: tuple[str, bytes] | None = None
         self.camera: str | None = None
         self.last_export: sessions.ExportResult | None = None
+        # custom endpoints: the dragged book pose (4x4 world) of 'start' / 'goal' and its verdict (None: resolving),
+        # the configuration (14,) 'Plan from here' took, and the compartment each dropdown showed last
+        self.custom_pose: dict[str, np.ndarray | None] = {"start": None, "goal": None}
+        self.pose_checks: dict[str, PoseCheck | None] = {"start": None, "goal": None}
+        self.here_q: np.ndarray | None = None
+        self.here_source = ""
+        names = list(scene.compartments)
+        self._last_compartment = {"start": names[0], "goal": names[-1]}
+        self.resolver = PoseResolver(self._resolve_pose, self._on_pose_checked, lambda msg: self.error(msg))
         self.runner = JobRunner(self._on_progress, self._on_finish, lambda msg: self.error(msg),
                                 self._on_idle, job_factory=job_factory, warm_scene=str(scene.path))
         self.panel = Panel(server, self)
@@ -113,7 +138,8 @@ class App:
         metric = metric or p["metric"]
         if p["start"] == p["goal"]:
             raise WorkbenchError("start and goal are the same compartment: pick two different ones")
-        request = PlanRequest(p["start"], p["goal"], p["representation"], metric, p["budget"], p["seed"],
+        start, goal = self.endpoint("start", p["start"]), self.endpoint("goal", p["goal"])
+        request = PlanRequest(start, goal, p["representation"], metric, p["budget"], p["seed"],
                               postprocess=True, scene_path=str(self.ws.scene.path))
         request.validate()
         smooth = p["smooth"]
@@ -145,7 +171,7 @@ class App:
         self.panel.set_busy(True)
         self.panel.progress.value = 0.0
         r = tasks[0].request
-        self.set_status(f"Starting {r.start}→{r.goal} {r.representation}/{r.metric} "
+        self.set_status(f"Starting {problem_name(r.start, r.goal)} {r.representation}/{r.metric} "
                         f"({'1 job' if len(tasks) == 1 else f'{len(tasks)} jobs, one after the other'})…")
         return True
 
@@ -188,7 +214,7 @@ class App:
         what = {"starting": "starting worker", "planning": "planning", "postprocess": "post-processing",
                 "smoothing": "smoothing", "retiming": "retiming"}.get(stage, stage)
         batch = f" ({task.position + 1}/{task.count})" if task.count > 1 else ""
-        self.set_status(f"**{what}**{batch} {r.start}→{r.goal} {r.representation}/{r.metric}: "
+        self.set_status(f"**{what}**{batch} {problem_name(r.start, r.goal)} {r.representation}/{r.metric}: "
                         f"{progress.elapsed:.1f}/{r.budget:.1f} s, {best}, {progress.iterations} iterations")
 
     def _start_curve(self, task: Task) -> None:
@@ -200,7 +226,8 @@ class App:
                                                    "stroke": f"rgb({red},{green},{blue})", "width": 2,
                                                    "spanGaps": True})
             plot.data = self.tracker.curve()
-        self.panel.anytime_note.content = f"{r.start}→{r.goal} {r.representation}/{r.metric}: no solution yet."
+        self.panel.anytime_note.content = (f"{problem_name(r.start, r.goal)} {r.representation}/{r.metric}: no "
+                                           "solution yet.")
 
     def _update_curve(self, task: Task, stage: str) -> None:
         with self._lock:
@@ -211,9 +238,10 @@ class App:
         self.panel.anytime.data = (t, c)
         r = task.request
         if n == 0:
-            text = f"{r.start}→{r.goal} {r.representation}/{r.metric}: no solution yet."
+            text = f"{problem_name(r.start, r.goal)} {r.representation}/{r.metric}: no solution yet."
         else:
-            text = (f"{r.start}→{r.goal} {r.representation}/{r.metric}: first solution at {first:.2f} s; best "
+            text = (f"{problem_name(r.start, r.goal)} {r.representation}/{r.metric}: first solution at {first:.2f} s; "
+                    f"best "
                     f"{float(c[-1]):.3f} at {float(t[-1]):.2f} s"
                     + (f"; path on screen {shown:.3f}" if drawn else "") + f" `{spark}`")
         if self.panel.anytime_note.content != text:
@@ -221,7 +249,7 @@ class App:
 
     def _on_finish(self, task: Task, result) -> None:
         r = task.request
-        name = f"{r.start}→{r.goal} {r.representation}/{r.metric}"
+        name = f"{problem_name(r.start, r.goal)} {r.representation}/{r.metric}"
         if result.cancelled:
             self.set_status(f"Cancelled {name}.")
             return
@@ -316,7 +344,7 @@ class App:
         self.panel.set_motion_options([], None)
         self.update_plots()
         self.overlays.show_ghosts(None, 0)
-        self.show_start()
+        self.show_endpoints()
 
     def set_visible(self, label: str, visible: bool) -> None:
         with self._lock:
@@ -351,7 +379,8 @@ class App:
 
     # ---------------------------------------------------------------------------------------------- plots
     def update_plots(self) -> None:
-        """The Plots tab for the selected motion: joint velocities against their limits per arm."""
+        """The Plots tab for the selected motion: joint positions, velocities and accelerations against their limits
+        per arm (bottleneck marked), and the book's height and tilt over time."""
         motion = self.motion(self.selected)
         panel = self.panel
         if motion is None or motion.trajectory is None:
@@ -359,16 +388,29 @@ class App:
                                        if motion is None
                                        else f"{motion.label} has no retimed trajectory (retiming failed): "
                                             "nothing to plot.")
-            for plot in panel.velocity_plots.values():
-                plot.data = (np.array([0.0, 1.0]), *(np.array([np.nan, np.nan]) for _ in range(8)))
+            with self.server.atomic():
+                for kind, side_plots in panel.limit_plots.items():
+                    for plot in side_plots.values():
+                        plot.data = plots.empty_limit_data(kind)
+                for plot in panel.book_plots.values():
+                    plot.data = (np.array([0.0, 1.0]), np.array([np.nan, np.nan]))
             return
-        figures = plots.velocity_figures(motion, self.ws.robot.limits)
+        figures = {kind: plots.limit_figures(motion, self.ws.robot.limits, kind) for kind in plots.KINDS}
+        book = plots.book_figures(self.drawings[motion.label].timeline)
         with self.server.atomic():
-            for fig, plot in zip(figures, panel.velocity_plots.values(), strict=True):
+            for kind, figs in figures.items():
+                for fig, plot in zip(figs, panel.limit_plots[kind].values(), strict=True):
+                    plot.series = fig.series
+                    plot.data = fig.data
+                    plot.title = fig.title
+            for fig, plot in zip(book, panel.book_plots.values(), strict=True):
                 plot.series = fig.series
                 plot.data = fig.data
                 plot.title = fig.title
-        panel.plot_note.content = f"**{motion.label}** ({title(motion)}): " + "; ".join(f.summary for f in figures)
+        lines = [f"**{motion.label}** ({title(motion)})"]
+        lines += ["; ".join(f.summary for f in figs) for figs in figures.values()]
+        lines.append("; ".join(f.summary for f in book))
+        panel.plot_note.content = "  \n".join(lines)
 
     def download_csv(self, client: viser.ClientHandle | None = None) -> tuple[str, bytes] | None:
         """Offer the selected motion's retimed trajectory as CSV (to `client`; kept in `last_download`)."""
@@ -404,7 +446,8 @@ class App:
         on = self.panel.show_ghosts.value and motion is not None
         self.overlays.set_layer("ghosts", on)
         if on:
-            self.overlays.show_ghosts(motion, int(self.panel.ghost_count.value), self.views[motion.label].color)
+            self.overlays.show_ghosts(self.drawings[motion.label].timeline, int(self.panel.ghost_count.value),
+                                      self.views[motion.label].color, self.ws.scene.book_size)
 
     def _on_playback_time(self, t: float) -> None:
         self.panel.time.value = round(t, 2)
@@ -420,18 +463,176 @@ class App:
         self.panel.play_status.content = (f"{title(motion)}: t = {pb.time:.2f} / {pb.timeline.duration:.2f} s, "
                                           f"{state} ({kind})")
 
+    def toggle_playback(self) -> None:
+        """Play when paused, pause when playing (the Play / Pause button; Space while it has the focus)."""
+        if self.playback.playing:
+            self.playback.pause()
+        else:
+            self.playback.play()
+        self.update_play_status()
+
     def problem_changed(self, client: viser.ClientHandle | None = None) -> None:
+        """Start or Goal changed: a compartment is remembered as the place a new dragged pose starts from; choosing
+        the dragged pose shows the gizmo there and resolves it."""
         start, goal = self.panel.start.value, self.panel.goal.value
+        for what, value in (("start", start), ("goal", goal)):
+            if value in self.ws.scene.compartments:
+                self._last_compartment[what] = value
+            elif value == CUSTOM and self.custom_pose[what] is None:
+                pose = self.ws.scene.compartments[self._last_compartment[what]].book_pose
+                self._submit_pose(what, np.array(pose, dtype=float))
         self.view.mark_problem(start, goal)
+        dragged = self.dragged_endpoint()
+        self.view.place_gizmo(None if dragged is None else self.custom_pose[dragged])
         self.panel.show_refusals()
         if start == goal:
-            self.set_status("Start and goal are the same compartment: pick two different ones.")
+            self.set_status("Start and goal are the same compartment: pick two different ones."
+                            if start in self.ws.scene.compartments else
+                            f"Start and goal cannot both be {start!r}: pick a compartment for one of them.")
         self.playback.pause()
-        self.show_start()
+        self.show_endpoints()
 
-    def show_start(self) -> None:
-        """Pose the arms at the chosen start compartment's configuration."""
+    # ------------------------------------------------------------------------------------- custom endpoints
+    def dragged_endpoint(self) -> str | None:
+        """Which endpoint the gizmo drags: 'goal' when Goal is the dragged pose, else 'start' when Start is, else
+        None (the gizmo is hidden)."""
+        if self.panel.goal.value == CUSTOM:
+            return "goal"
+        return "start" if self.panel.start.value == CUSTOM else None
+
+    def drag_pose(self, position: np.ndarray, wxyz: np.ndarray) -> None:
+        """The gizmo moved (any drag phase): the book follows it, amber while the pose is resolved off this thread
+        (only the latest pose of a drag is resolved)."""
+        what = self.dragged_endpoint()
+        if what is not None:
+            self._submit_pose(what, pose_matrix(position, wxyz))
+
+    def set_custom_pose(self, what: str, pose: np.ndarray) -> None:
+        """Set the dragged pose (4x4 world) of `what` ('start' or 'goal') from Python, as a drag would, and move the
+        gizmo there."""
+        if what not in ("start", "goal"):
+            raise WorkbenchError(f"a custom endpoint is 'start' or 'goal', not {what!r}")
+        self._submit_pose(what, np.array(pose, dtype=float))
+        if self.dragged_endpoint() == what:
+            self.view.place_gizmo(self.custom_pose[what])
+
+    def _submit_pose(self, what: str, pose: np.ndarray) -> None:
+        with self._lock:
+            self.custom_pose[what] = pose
+            self.pose_checks[what] = None
+        if self.dragged_endpoint() == what:
+            self.view.show_book(pose, RESOLVING_COLOR)
+            show_pose_status(self.panel.pose_status, f"{what} pose {describe_pose(pose)}: resolving…", None)
+        self.resolver.submit(what, pose)
+
+    def _resolve_pose(self, what: str, pose: np.ndarray) -> PoseCheck:
+        with self.robot_lock:
+            return check_pose(self.ws, pose, what)
+
+    def _on_pose_checked(self, check: PoseCheck) -> None:
+        """The resolver's verdict on the latest pose of `check.what` (the resolver's thread)."""
+        with self._lock:
+            current = self.custom_pose[check.what]
+            if current is None or not np.array_equal(current, check.pose):
+                return  # the endpoint moved on (a newer pose, or set back to a compartment)
+            self.pose_checks[check.what] = check
+        if self.dragged_endpoint() == check.what:
+            self._show_custom(check)
+        self.panel.show_refusals()
+
+    def _show_custom(self, check: PoseCheck) -> None:
+        where = describe_pose(check.pose)
+        if check.ok:
+            rep = self.panel.representation.value
+            onto = ("on the explicit chart's branch" if rep == "explicit"
+                    else "on Q (the chart's configuration; it satisfies h(q) = 0)")
+            self.view.show(check.q, check.pose, REACHABLE_COLOR)
+            show_pose_status(self.panel.pose_status, f"{check.what} pose {where}: reachable and collision-free, "
+                                                     f"resolved {onto}", True)
+        else:
+            self.view.show_book(check.pose, UNREACHABLE_COLOR)
+            show_pose_status(self.panel.pose_status, f"{check.what} pose {where}: {check.reason}", False)
+
+    def wait_resolved(self, timeout: float | None = None) -> bool:
+        """Block until the dragged poses submitted so far are resolved and shown; False on timeout."""
+        return self.resolver.wait_idle(timeout)
+
+    def endpoint_refusals(self) -> dict[str, str]:
+        """Refusals of the custom endpoints, keyed 'start' / 'goal': a dragged pose without a configuration (its
+        reason), 'here' before 'Plan from here' took a configuration."""
+        out = {}
+        with self._lock:
+            for what in ("start", "goal"):
+                value = self.panel.start.value if what == "start" else self.panel.goal.value
+                check = self.pose_checks[what]
+                if value == CUSTOM and check is not None and not check.ok:
+                    out[what] = f"the dragged {what} pose has no configuration: {check.reason}"
+            if self.panel.start.value == HERE and self.here_q is None:
+                out["start"] = ("no configuration taken from playback yet: pick a motion, move the time slider and "
+                                "press 'Plan from here' (Playback tab)")
+        return out
+
+    def endpoint(self, what: str, value: str) -> str | np.ndarray:
+        """The PlanRequest endpoint of a Start/Goal choice: a compartment's name, the dragged book pose (4, 4) or
+        the configuration taken from playback (14,)."""
+        with self._lock:
+            if value == CUSTOM:
+                pose = self.custom_pose[what]
+                if pose is None:
+                    raise WorkbenchError(f"no {what} pose dragged yet: move the book's gizmo")
+                return pose.copy()
+            if value == HERE:
+                if self.here_q is None:
+                    raise WorkbenchError("no configuration taken from playback yet: press 'Plan from here'")
+                return self.here_q.copy()
+        return value
+
+    def plan_from_here(self, client: viser.ClientHandle | None = None) -> np.ndarray:
+        """Take the configuration at the playback time slider as the next start (Start becomes 'here'); return it
+        (14,). The retimed trajectory interpolates between waypoints, so its sample is put back on Q
+        (`goals.configuration_on_q`); WorkbenchError when no motion is selected or that configuration is not a
+        valid start (in collision within the planning margin)."""
+        motion = self.motion(self.selected)
+        timeline = self.playback.timeline
+        if motion is None or timeline is None:
+            raise WorkbenchError("no motion to take a configuration from: plan one and select it in the Playback tab")
+        self.playback.pause()
+        t = float(self.playback.time)
+        with self.robot_lock:
+            q = configuration_on_q(self.ws, timeline.q[timeline.index(t)])
+        with self._lock:
+            self.here_q = q
+            self.here_source = f"t = {t:.2f} s of {motion.label}"
+        if self.panel.start.value != HERE:
+            self.panel.start.value = HERE  # runs problem_changed: the arms show the new start
+        else:
+            self.problem_changed(client)
+        self.set_status(f"Start: the configuration at {self.here_source} ('{HERE}'); pick a goal and press **Plan**.")
+        return q
+
+    def show_endpoints(self) -> None:
+        """Pose the arms at the chosen start (a compartment's configuration, the configuration from playback), or
+        at the dragged pose when Start or Goal is one (green when it resolved, red with the book alone when not)."""
+        dragged = self.dragged_endpoint()
+        if dragged is not None:
+            with self._lock:
+                pose, check = self.custom_pose[dragged], self.pose_checks[dragged]
+            if check is not None:
+                self._show_custom(check)
+                return
+            if pose is not None:
+                self.view.show_book(pose, RESOLVING_COLOR)
+            return
+        show_pose_status(self.panel.pose_status, None, None)
         start = self.panel.start.value
+        if start == HERE:
+            with self._lock:
+                q = self.here_q
+            if q is not None:
+                with self.robot_lock:
+                    pose = self.ws.robot.book_pose(q)
+                self.view.show(q, pose, BOOK_COLOR)
+            return
         compartment = self.ws.scene.compartments.get(start)
         if compartment is None:
             raise WorkbenchError(f"no compartment {str(start)[:20]!r}: pick one of "
@@ -442,7 +643,7 @@ class App:
                                  "`workbench scene resolve`")
         with self.robot_lock:
             pose = self.ws.robot.book_pose(q)
-        self.view.show(q, pose)
+        self.view.show(q, pose, BOOK_COLOR)
 
     # ------------------------------------------------------------------------------------------- sessions
     def saved_sessions(self) -> list[str]:
@@ -455,7 +656,11 @@ class App:
     def export(self, client: viser.ClientHandle | None = None) -> sessions.ExportResult | None:
         """Save the session (files, recording, HTML replay) and offer it as a download."""
         name = self.panel.session_name.value.strip()
-        check_name(name)
+        try:
+            check_name(name)
+        except SessionError as exc:
+            self.panel.show_export_refusal(str(exc))
+            raise
         if not self._export_lock.acquire(blocking=False):
             self.notify("Export", "an export is already running", "yellow", client)
             return None
@@ -463,10 +668,16 @@ class App:
             with self._lock:
                 motions, drawings, views = list(self.motions), dict(self.drawings), dict(self.views)
             if not motions:
+                self.panel.show_export_refusal("nothing to export: plan a motion first")
                 raise SessionError("nothing to export: plan a motion first")
             self.set_status(f"Exporting {name}…")
-            result = sessions.export_session(self.ws, self.model, motions, drawings, views, self.sessions_dir, name,
-                                             test_lighting=self.test_lighting)
+            try:
+                result = sessions.export_session(self.ws, self.model, motions, drawings, views, self.sessions_dir,
+                                                 name, test_lighting=self.test_lighting)
+            except SessionError as exc:  # e.g. a motion to or from a dragged pose: sessions hold compartments only
+                self.panel.show_export_refusal(str(exc))
+                raise
+            self.panel.show_export_refusal(None)
             self.last_export = result
             self.panel.refresh_sessions(select=name)
             self.set_status(f"Exported **{name}** to `{result.json_path.parent}` ({len(motions)} motions, "
@@ -524,4 +735,5 @@ class App:
     # ---------------------------------------------------------------------------------------------- close
     def close(self) -> None:
         self.runner.close()
+        self.resolver.close()
         self.playback.close()

@@ -70,27 +70,32 @@ def parse_seed(value: object) -> int:
 
 
 def problem_refusals(start: object, goal: object, representation: object, metric: object,
-                     compartments: tuple[str, ...]) -> dict[str, str]:
+                     compartments: tuple[str, ...], start_extra: tuple[str, ...] = (),
+                     goal_extra: tuple[str, ...] = ()) -> dict[str, str]:
     """Refusals of the problem's choices, keyed by the control they belong next to ('goal', 'metric', ...);
-    `compartments` are the scene's."""
+    `compartments` are the scene's, `start_extra` / `goal_extra` further choices of Start / Goal (a dragged pose,
+    the configuration from playback), which are never the same endpoint as each other."""
     out: dict[str, str] = {}
-    for key, value, choices in (("start", start, compartments), ("goal", goal, compartments),
+    for key, value, choices in (("start", start, compartments + tuple(start_extra)),
+                                ("goal", goal, compartments + tuple(goal_extra)),
                                 ("representation", representation, REPRESENTATIONS), ("metric", metric, METRICS)):
         if value not in choices:
             out[key] = f"{key} {str(value)[:20]!r} is not one of {', '.join(choices)}"
     if "start" not in out and "goal" not in out and start == goal:
-        out["goal"] = "start and goal are the same compartment: pick two different ones"
+        out["goal"] = ("start and goal are the same compartment: pick two different ones" if start in compartments
+                       else f"start and goal cannot both be {start!r}: one gizmo drags one of them")
     if "metric" not in out and "representation" not in out and metric not in metrics_for(str(representation)):
         out["metric"] = ("the flat metric needs the explicit representation (it is the identity in the chart's "
                          "parameters u): pick Euclidean or kinetic, or the explicit representation")
     return out
 
 
-def field_refusals(fields: dict[str, object], compartments: tuple[str, ...]) -> dict[str, str]:
+def field_refusals(fields: dict[str, object], compartments: tuple[str, ...], start_extra: tuple[str, ...] = (),
+                   goal_extra: tuple[str, ...] = ()) -> dict[str, str]:
     """Every refusal of the panel's fields (start, goal, representation, metric, budget, seed), keyed by field;
-    `compartments` are the scene's."""
+    `compartments` are the scene's, the extras as in `problem_refusals`."""
     out = problem_refusals(fields.get("start"), fields.get("goal"), fields.get("representation"),
-                           fields.get("metric"), compartments)
+                           fields.get("metric"), compartments, start_extra, goal_extra)
     for key, parse in (("budget", parse_budget), ("seed", parse_seed)):
         try:
             parse(fields.get(key))

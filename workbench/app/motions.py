@@ -32,9 +32,33 @@ class View:
         return shade_color(METRIC_COLORS[self.metric], self.shade)
 
 
+POSE_NAME, CONFIGURATION_NAME = "pose", "here"  # a book-pose endpoint, a configuration endpoint (plan from here)
+
+
+def endpoint_name(endpoint: object) -> str:
+    """How a start or goal is named in labels, titles and the table: a compartment by its name, a book pose (4, 4)
+    as 'pose', a configuration (14,) as 'here' (the app's configurations come from playback: plan from here)."""
+    if isinstance(endpoint, str):
+        return endpoint
+    return POSE_NAME if np.shape(endpoint) == (4, 4) else CONFIGURATION_NAME
+
+
+def endpoint_key(endpoint: object) -> tuple:
+    """A hashable key of a start or goal (motions of one problem share it): the name, or the rounded values."""
+    if isinstance(endpoint, str):
+        return (endpoint,)
+    return (endpoint_name(endpoint), *np.round(np.asarray(endpoint, dtype=float).ravel(), 6).tolist())
+
+
+def problem_name(start: object, goal: object) -> str:
+    """'B→T', 'M→pose', 'here→T'."""
+    return f"{endpoint_name(start)}→{endpoint_name(goal)}"
+
+
 def title(motion: Motion) -> str:
-    """'B→T explicit/euclidean' (with ' +s' when smoothed)."""
-    return f"{motion.start}→{motion.goal} {motion.representation}/{motion.metric}" + (" +s" if motion.smoothed else "")
+    """'B→T explicit/euclidean' (with ' +s' when smoothed); 'pose' or 'here' for a custom endpoint."""
+    return (f"{problem_name(motion.start, motion.goal)} {motion.representation}/{motion.metric}"
+            + (" +s" if motion.smoothed else ""))
 
 
 SHADE_FACTORS = (0.0, -0.45, 0.45, -0.7, 0.7, -0.25, 0.25, -0.85, 0.85, -0.6)  # <0 towards black, >0 white
@@ -53,8 +77,12 @@ def free_shade(views: list[View], metric: str) -> int:
     return next(k for k in range(len(taken) + 1) if k not in taken)
 
 
-def make_label(index: int, start: str, goal: str, representation: str, metric: str) -> str:
-    return check_name(f"m{index}_{start}{goal}_{representation[:3]}_{metric}", "label")
+def make_label(index: int, start: object, goal: object, representation: str, metric: str) -> str:
+    """'m3_BT_exp_kinetic' between compartments; 'm4_M-pose_exp_euclidean', 'm5_here-T_imp_kinetic' when an
+    endpoint is a book pose or a configuration (`endpoint_name`); always a valid session name part."""
+    a, b = endpoint_name(start), endpoint_name(goal)
+    problem = f"{a}{b}" if isinstance(start, str) and isinstance(goal, str) else f"{a}-{b}"
+    return check_name(f"m{index}_{problem}_{representation[:3]}_{metric}", "label")
 
 
 # ------------------------------------------------------------------------------------------------- timeline
@@ -110,7 +138,7 @@ def table_rows(motions: list[Motion]) -> list[tuple[str, ...]]:
     for i, m in enumerate(motions, 1):
         smooth = m.timings.get("smooth")
         rep = {"explicit": "exp", "implicit": "imp"}[m.representation]
-        rows.append((str(i), f"{m.start}→{m.goal} {rep}", m.metric + (" +s" if m.smoothed else ""),
+        rows.append((str(i), f"{problem_name(m.start, m.goal)} {rep}", m.metric + (" +s" if m.smoothed else ""),
                      f"{m.lengths['euclidean']:.3f}", f"{m.lengths['kinetic']:.3f}",
                      "—" if m.duration is None else f"{m.duration:.2f}",
                      f"{m.timings.get('plan', 0.0) + m.timings.get('postprocess', 0.0):.2f}",
@@ -126,9 +154,9 @@ def best_cells(motions: list[Motion], rows: list[tuple[str, ...]]) -> set[tuple[
     """(row, column) of the best value of each column among the motions of the same problem (start, goal), when
     that problem has at least two motions with a value there; ties are all marked."""
     out: set[tuple[int, int]] = set()
-    groups: dict[tuple[str, str], list[int]] = {}
+    groups: dict[tuple, list[int]] = {}
     for i, m in enumerate(motions):
-        groups.setdefault((m.start, m.goal), []).append(i)
+        groups.setdefault((endpoint_key(m.start), endpoint_key(m.goal)), []).append(i)
     for members in groups.values():
         for col in BEST_COLUMNS:
             values = [(float(rows[i][col]), i) for i in members if rows[i][col] != "—"]

@@ -1,6 +1,7 @@
 """Overlays of finished motions: the book's path as a line, the book's velocity ellipsoids under the motion's
 induced metric at points along it (one batched mesh per motion), and optional ghost arms at intermediate
-configurations. Everything lives under /overlays/{paths,ellipsoids,ghosts} so one flag hides a layer.
+configurations of the selected motion, which carry the book and fade along time (the earliest the faintest).
+Everything lives under /overlays/{paths,ellipsoids,ghosts} so one flag hides a layer.
 
 `ellipsoid_instances` is pure numpy: E = J_Q G_Q^-1 J_Q^T (m^2 per unit induced length^2) gives per-instance
 rotations (eigenvectors, right-handed) and semi-axes sqrt(eigvals), scaled so the largest semi-axis of a motion
@@ -27,7 +28,9 @@ ELLIPSOID_MAX = 0.05  # m: largest semi-axis drawn for a motion
 ELLIPSOID_MIN = 0.002  # m: thinnest semi-axis drawn, so a flat ellipsoid stays visible
 ELLIPSOID_OPACITY = 0.6
 PATH_THICKNESS = 0.006  # m
-GHOST_OPACITY = 0.28
+GHOST_OPACITY = 0.28  # a new ghost's arms, before `show_ghosts` sets its place in time
+GHOST_OPACITY_FIRST, GHOST_OPACITY_LAST = 0.08, 0.45  # ghosts fade along time: the earliest is the faintest
+GHOST_BOOK_EXTRA = 0.25  # the carried book is drawn this much more opaque than its ghost's arms
 MAX_GHOSTS = 8
 
 
@@ -93,7 +96,7 @@ class Overlays:
                        for name in ("paths", "ellipsoids", "ghosts")}
         self.layers["ghosts"].visible = False
         self._ghost_model = ghost_model
-        self._ghosts: list[tuple[viser.FrameHandle, ViserUrdf, ViserUrdf]] = []
+        self._ghosts: list[Ghost] = []
         self._handles: dict[str, list] = {}
         self.labels: dict[str, viser.LabelHandle] = {}
         sphere = trimesh.creation.icosphere(subdivisions=2)
@@ -175,32 +178,40 @@ class Overlays:
         self.layers[name].visible = visible
 
     # --------------------------------------------------------------------------------------------- ghosts
-    def show_ghosts(self, motion: Motion | None, count: int, color: tuple[int, int, int] = (128, 128, 128)) -> None:
-        """Ghost arms at `count` intermediate configurations of `motion` (None hides them), in `color`."""
-        if motion is None or count <= 0 or self._ghost_model is None or self._base is None:
-            for frame, _, _ in self._ghosts:
-                frame.visible = False
+    def show_ghosts(self, timeline: Timeline | None, count: int, color: tuple[int, int, int] = (128, 128, 128),
+                    book_size: tuple[float, float, float] | None = None) -> None:
+        """Ghost arms carrying the book at `count` times evenly spread over `timeline` (None hides them), in
+        `color`, fading along time: the earliest ghost is the faintest (`ghost_opacities`)."""
+        if timeline is None or count <= 0 or self._ghost_model is None or self._base is None:
+            for ghost in self._ghosts:
+                ghost.frame.visible = False
             return
         count = min(count, MAX_GHOSTS)
         while len(self._ghosts) < count:
-            self._ghosts.append(self._new_ghost(len(self._ghosts)))
-        fractions = np.arange(1, count + 1) / (count + 1)
-        idx = (fractions * (len(motion.q) - 1)).round().astype(int)
+            self._ghosts.append(self._new_ghost(len(self._ghosts), book_size))
+        idx = ghost_indices(timeline, count)
+        opacities = ghost_opacities(count)
         model = self._ghost_model
         with model.lock, self.server.atomic():
-            for k, (frame, left, right) in enumerate(self._ghosts):
-                frame.visible = k < count
+            for k, ghost in enumerate(self._ghosts):
+                ghost.frame.visible = k < count
                 if k >= count:
                     continue
-                q = motion.q[idx[k]]
-                left.update_cfg(model.cfg(q[:7]))
-                right.update_cfg(model.cfg(q[7:]))
-                for robot in (left, right):
+                q, book = timeline.q[idx[k]], timeline.book[idx[k]]
+                ghost.left.update_cfg(model.cfg(q[:7]))
+                ghost.right.update_cfg(model.cfg(q[7:]))
+                for robot in (ghost.left, ghost.right):
                     for mesh in robot._meshes:
                         if hasattr(mesh, "color"):
                             mesh.color = color
+                            mesh.opacity = float(opacities[k])
+                ghost.book.position = book[:3, 3]
+                ghost.book.wxyz = wxyz_of(book[:3, :3])
+                ghost.book.color = color
+                ghost.book.opacity = float(min(1.0, opacities[k] + GHOST_BOOK_EXTRA))
+                ghost.opacity = float(opacities[k])
 
-    def _new_ghost(self, k: int):
+    def _new_ghost(self, k: int, book_size) -> Ghost:
         api, model = self.server.scene, self._ghost_model
         frame = api.add_frame(f"/overlays/ghosts/g{k}", show_axes=False)
         robots = []
@@ -210,4 +221,34 @@ class Overlays:
             robots.append(ViserUrdf(self.server, model.urdf, root_node_name=name, load_meshes=False,
                                     load_collision_meshes=True,
                                     collision_mesh_color_override=(0.5, 0.5, 0.5, GHOST_OPACITY)))
-        return frame, robots[0], robots[1]
+        book = api.add_box(f"/overlays/ghosts/g{k}/book", color=(128, 128, 128),
+                           dimensions=tuple(book_size) if book_size is not None else (0.17, 0.24, 0.03),
+                           opacity=GHOST_OPACITY, cast_shadow=False, receive_shadow=False)
+        return Ghost(frame, robots[0], robots[1], book, GHOST_OPACITY)
+
+
+@dataclass
+class Ghost:
+    """One ghost: its frame (visibility), both arms (collision meshes) and the book it carries; `opacity` of its
+    arms now."""
+
+    frame: viser.FrameHandle
+    left: ViserUrdf
+    right: ViserUrdf
+    book: viser.BoxHandle
+    opacity: float
+
+
+def ghost_indices(timeline: Timeline, count: int) -> np.ndarray:
+    """Timeline sample indices (count,) of ghosts at times evenly spread inside the motion (ends excluded: the
+    solid arms show those)."""
+    times = timeline.duration * np.arange(1, count + 1) / (count + 1)
+    return np.array([timeline.index(t) for t in times], dtype=int)
+
+
+def ghost_opacities(count: int) -> np.ndarray:
+    """Opacity (count,) of each ghost in time order, rising linearly from GHOST_OPACITY_FIRST to GHOST_OPACITY_LAST
+    (a single ghost gets the last)."""
+    if count <= 1:
+        return np.full(max(count, 0), GHOST_OPACITY_LAST)
+    return np.linspace(GHOST_OPACITY_FIRST, GHOST_OPACITY_LAST, count)

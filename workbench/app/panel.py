@@ -18,7 +18,8 @@ import viser
 from workbench.errors import WorkbenchError
 from workbench.geometry.names import METRICS, REPRESENTATIONS
 
-from . import inputs
+from . import inputs, plots
+from .goals import CUSTOM, HERE
 from .motions import METRIC_COLORS, title
 
 NO_MOTION = "(none)"
@@ -37,9 +38,15 @@ class Panel:
         self.tabs = tabs
         with tabs.add_tab("Plan", icon=viser.Icon.ROUTE):
             names = tuple(app.ws.scene.compartments)
-            self.start = gui.add_dropdown("Start", names, initial_value=names[0])
-            self.goal = gui.add_dropdown("Goal", names, initial_value=names[-1])
+            self.compartments = names
+            self.start = gui.add_dropdown("Start", (*names, CUSTOM, HERE), initial_value=names[0],
+                                          hint=f"a compartment; {CUSTOM!r}: drag the book's gizmo; {HERE!r}: the "
+                                               "configuration 'Plan from here' took from playback")
+            self.start_refusal = _refusal_box(gui)
+            self.goal = gui.add_dropdown("Goal", (*names, CUSTOM), initial_value=names[-1],
+                                         hint=f"a compartment, or {CUSTOM!r}: drag the book's gizmo")
             self.goal_refusal = _refusal_box(gui)
+            self.pose_status = gui.add_html("", visible=False)
             self.representation = gui.add_dropdown("Representation", REPRESENTATIONS,
                                                    initial_value="explicit")
             self.metric = gui.add_dropdown("Metric", METRICS, initial_value="euclidean",
@@ -84,23 +91,31 @@ class Panel:
         with tabs.add_tab("Playback", icon=viser.Icon.PLAYER_TRACK_NEXT):
             self.play_motion = gui.add_dropdown("Motion", (NO_MOTION,), initial_value=NO_MOTION)
             self.play_controls = gui.add_button_group("Playback", ("Play", "Pause", "Restart"))
+            self.play_toggle = gui.add_button("Play / Pause", icon=viser.Icon.PLAYER_PAUSE,
+                                              hint="Space toggles it while it has the keyboard focus")
             self.time = gui.add_slider("Time (s)", 0.0, 1.0, 0.01, 0.0)
             self.speed = gui.add_slider("Speed", 0.1, 4.0, 0.1, 1.0)
             self.loop = gui.add_checkbox("Loop", True)
             self.play_status = gui.add_markdown("No motion selected.")
+            self.here_button = gui.add_button("Plan from here", icon=viser.Icon.ARROW_FORWARD_UP,
+                                              hint="the configuration at the time slider becomes the next start")
         with tabs.add_tab("Plots", icon=viser.Icon.CHART_LINE):
             self.plot_note = gui.add_markdown("Select a motion (Playback tab) to plot its retimed trajectory.")
-            self.velocity_plots = {side: gui.add_uplot(
-                (np.array([0.0, 1.0]), *(np.array([np.nan, np.nan]) for _ in range(8))),
-                ({"label": "t (s)"}, *({"label": f"J{j + 1}"} for j in range(7)), {"label": "limit"}),
-                title=f"{side} arm: |dq| / velocity limit", aspect=1.6, scales={"x": {"time": False}})
-                for side in ("Left", "Right")}
+            self.limit_plots = {kind: {side: gui.add_uplot(
+                plots.empty_limit_data(kind), plots.empty_limit_series(kind), title=f"{side} arm {kind}",
+                aspect=1.6, scales={"x": {"time": False}}) for side in ("Left", "Right")} for kind in plots.KINDS}
+            self.velocity_plots = self.limit_plots["velocity"]
+            self.book_plots = {what: gui.add_uplot(
+                (np.array([0.0, 1.0]), np.array([np.nan, np.nan])), ({"label": "t (s)"}, {"label": what}),
+                title=f"Book {what}", aspect=2.0, scales={"x": {"time": False}}, legend={"show": False})
+                for what in ("height", "tilt")}
             self.csv_button = gui.add_button("Download trajectory CSV", icon=viser.Icon.DOWNLOAD,
                                              hint="the selected motion's retimed 1 kHz trajectory: t, q, dq, ddq")
         with tabs.add_tab("Session", icon=viser.Icon.DEVICE_FLOPPY):
             self.session_name = gui.add_text("Session name", time.strftime("session-%Y%m%d-%H%M%S"))
             self.export_button = gui.add_button("Export", icon=viser.Icon.DOWNLOAD,
                                                 hint="save under sessions/, record a replay, download a ZIP")
+            self.export_refusal = _refusal_box(gui)
             self.saved = gui.add_dropdown("Saved sessions", (NO_MOTION,), initial_value=NO_MOTION)
             self.refresh_button = gui.add_button("Refresh list", icon=viser.Icon.REFRESH)
             self.load_button = gui.add_button("Load", icon=viser.Icon.FOLDER_OPEN)
@@ -142,6 +157,9 @@ class Panel:
         self.clear_button.on_click(g(lambda e: app.clear(e.client)))
         self.play_motion.on_update(g(lambda e: app.select_playback(self.play_motion.value)))
         self.play_controls.on_click(g(self._on_play_controls))
+        self.play_toggle.on_click(g(lambda e: app.toggle_playback()))
+        self.here_button.on_click(g(lambda e: app.plan_from_here(e.client)))
+        app.view.gizmo.on_update(g(lambda e: app.drag_pose(e.target.position, e.target.wxyz)))
         self.time.on_update(g(self._on_time))
         self.speed.on_update(g(lambda e: setattr(app.playback, "speed", float(self.speed.value))))
         self.loop.on_update(g(lambda e: setattr(app.playback, "loop", bool(self.loop.value))))
@@ -179,10 +197,12 @@ class Panel:
 
     def show_refusals(self) -> dict[str, str]:
         """Show each field's refusal next to its control (hidden when the field is fine); return them."""
-        refusals = inputs.field_refusals(self.fields(), tuple(self.app.ws.scene.compartments))
-        for key, box in (("goal", self.goal_refusal), ("metric", self.metric_refusal),
+        refusals = inputs.field_refusals(self.fields(), self.compartments, (CUSTOM, HERE), (CUSTOM,))
+        for key, reason in self.app.endpoint_refusals().items():
+            refusals.setdefault(key, reason)
+        for key, box in (("start", self.start_refusal), ("goal", self.goal_refusal), ("metric", self.metric_refusal),
                          ("budget", self.budget_refusal), ("seed", self.seed_refusal)):
-            _show_refusal(box, refusals.get(key) or (refusals.get("start") if key == "goal" else None))
+            _show_refusal(box, refusals.get(key))
         return refusals
 
     def problem(self) -> dict:
@@ -203,11 +223,16 @@ class Panel:
         self.representation.value = representation
         self.show_refusals()
 
+    def show_export_refusal(self, reason: str | None) -> None:
+        """Why Export refused (next to its button), or hide it (None)."""
+        _show_refusal(self.export_refusal, reason)
+
     def set_busy(self, busy: bool) -> None:
         self.plan_button.disabled = busy
         self.compare_button.disabled = busy
         self.cancel_button.disabled = not busy
         self.load_button.disabled = busy
+        self.here_button.disabled = busy
 
     def add_motion(self, motion, view) -> None:
         r, g, b = view.color
@@ -248,13 +273,31 @@ def _refusal_box(gui):
     return gui.add_html("", visible=False)
 
 
+def show_pose_status(box, text: str | None, ok: bool | None) -> None:
+    """The dragged pose's verdict under the Goal control: green (reachable and collision-free, `ok` True), red with
+    the reason (False), amber while it is being resolved (None); `text` None hides it."""
+    if text is None:
+        if box.visible:
+            box.visible = False
+        return
+    color = {True: "#2f9e44", False: "#e03131", None: "#e8590c"}[ok]
+    mark = {True: "✓", False: "✗", None: "…"}[ok]
+    role = " role='alert'" if ok is False else " role='status'"
+    content = (f"<div{role} style='color:{color};font-size:0.8em;margin:-4px 0 4px 0'>{mark} "
+               f"{html.escape(text, quote=False)}</div>")
+    if box.content != content:
+        box.content = content
+    if not box.visible:
+        box.visible = True
+
+
 def _show_refusal(box, reason: str | None) -> None:
     if reason is None:
         if box.visible:
             box.visible = False
         return
     content = ("<div role='alert' style='color:#e03131;font-size:0.8em;margin:-4px 0 4px 0'>⚠ "
-               f"{html.escape(reason)}</div>")
+               f"{html.escape(reason, quote=False)}</div>")
     if box.content != content:
         box.content = content
     if not box.visible:

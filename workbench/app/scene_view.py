@@ -1,5 +1,6 @@
 """The 3D scene: both Pandas with their visual meshes (viser's URDF support), the shelf, the book and the
-compartment labels. `show(q, book_pose)` poses robots and book in one browser frame.
+compartment labels, and the transform gizmo that drags a custom start or goal pose of the book. `show(q, book_pose)`
+poses robots and book in one browser frame; `show_book` moves (and colours) the book alone.
 
 One yourdfpy model serves both robots (and any other view built from the same `UrdfModel`, e.g. the recording
 server): its `lock` serializes `update_cfg`, which writes the model's configuration before reading transforms.
@@ -19,7 +20,11 @@ import viser.transforms as vtf
 from viser.extras import ViserUrdf
 
 SHELF_COLOR = (170, 128, 86)
-BOOK_COLOR = (185, 35, 45)
+BOOK_COLOR = (95, 75, 125)  # a muted violet: no metric's colour, and neither the reachable green nor the red
+REACHABLE_COLOR = (40, 190, 75)  # a dragged pose that resolves: reachable and collision-free
+UNREACHABLE_COLOR = (225, 35, 35)  # ... that does not
+RESOLVING_COLOR = (235, 175, 30)  # ... still being resolved
+GIZMO_SCALE = 0.22  # m: length of the gizmo's arrows
 LABEL_OFFSET_Y = 0.02  # m beside the shelf's side
 CAMERA_POSITION = (-0.2, -1.5, 1.2)
 CAMERA_LOOK_AT = (0.55, 0.0, 0.55)
@@ -98,6 +103,10 @@ class SceneView:
         for box in scene.shelf:
             api.add_box(f"/shelf/{box.name}", color=SHELF_COLOR, dimensions=tuple(box.size), position=tuple(box.xyz))
         self.book = api.add_box("/book", color=BOOK_COLOR, dimensions=tuple(scene.book_size))
+        self.book_color = BOOK_COLOR
+        self.q: np.ndarray | None = None  # the configuration the arms show (14,) rad
+        # the custom pose's gizmo (world frame, the book's centre); hidden until Start or Goal is a dragged pose
+        self.gizmo = api.add_transform_controls("/pose_gizmo", scale=GIZMO_SCALE, depth_test=False, visible=False)
         y_side = min(b.xyz[1] - b.size[1] / 2 for b in scene.shelf) - LABEL_OFFSET_Y
         x_back = max(b.xyz[0] + b.size[0] / 2 for b in scene.shelf)
         self.labels = {}
@@ -119,13 +128,30 @@ class SceneView:
         for name, label in self.labels.items():
             label.text = name + (" (start)" if name == start else " (goal)" if name == goal else "")
 
-    def show(self, q: np.ndarray, book_pose: np.ndarray) -> None:
-        """Pose both arms at q (14,) and the book at `book_pose` (4x4 world), atomically."""
+    def show(self, q: np.ndarray, book_pose: np.ndarray, book_color: tuple[int, int, int] = BOOK_COLOR) -> None:
+        """Pose both arms at q (14,) and the book at `book_pose` (4x4 world) in `book_color`, atomically."""
         with self.model.lock, self.server.atomic():
             self.robots["left"].update_cfg(self.model.cfg(q[:7]))
             self.robots["right"].update_cfg(self.model.cfg(q[7:]))
+            self.show_book(book_pose, book_color)
+            self.q = np.array(q, dtype=float)
+
+    def show_book(self, book_pose: np.ndarray, color: tuple[int, int, int]) -> None:
+        """Move the book to `book_pose` (4x4 world) and colour it (the colour is sent only when it changes)."""
+        with self.server.atomic():
             self.book.position = book_pose[:3, 3]
             self.book.wxyz = wxyz_of(book_pose[:3, :3])
+            if tuple(color) != self.book_color:
+                self.book.color = tuple(color)
+                self.book_color = tuple(color)
+
+    def place_gizmo(self, pose: np.ndarray | None) -> None:
+        """Show the gizmo at `pose` (4x4 world), or hide it (None)."""
+        with self.server.atomic():
+            if pose is not None:
+                self.gizmo.position = pose[:3, 3]
+                self.gizmo.wxyz = wxyz_of(pose[:3, :3])
+            self.gizmo.visible = pose is not None
 
 
 TEST_LIGHTING_ENV = "WORKBENCH_TEST_LIGHTING"
