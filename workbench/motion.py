@@ -24,6 +24,7 @@ from workbench.planning.verify import verify_path
 from workbench.timing import Trajectory, retime
 from workbench.workspace import Workspace
 
+TRAJECTORY_CHECK_STEP = 0.01  # rad: the largest joint motion between two trajectory samples the contact check takes
 Progress = Callable[[dict], None]
 Cancel = Callable[[], bool]
 
@@ -161,12 +162,17 @@ def smooth_motion(ws: Workspace, motion: Motion, objective: str | None = None) -
 
 def retime_motion(ws: Workspace, motion: Motion) -> Motion:
     """A copy of a successful motion with its TOPP-RA trajectory under the scene's joint limits, densified along the
-    path's own local curves; WorkbenchError when retiming fails or a trajectory sample is in contact."""
+    path's own local curves; WorkbenchError when retiming fails or the trajectory touches anything. The contact
+    check takes every k-th sample, k as large as keeps every joint within TRAJECTORY_CHECK_STEP rad between checked
+    samples (and the last sample)."""
     t0 = time.perf_counter()
     traj = retime(dense_configurations(ws.manifold(motion.request.representation), motion.path), ws.robot.limits)
-    free = ws.contact.valid_batch(traj.q)
+    step = float(np.max(np.abs(np.diff(traj.q, axis=0)))) if len(traj.q) > 1 else 0.0
+    stride = max(1, int(TRAJECTORY_CHECK_STEP / step)) if step > 0 else len(traj.q)
+    idx = np.unique(np.r_[np.arange(0, len(traj.q), stride), len(traj.q) - 1])
+    free = ws.contact.valid_batch(traj.q[idx])
     if not free.all():
-        k = int(np.argmin(free))
+        k = int(idx[np.argmin(free)])
         raise WorkbenchError(f"the retimed trajectory is in contact or beyond a joint limit at t = {traj.t[k]:.3f} s")
     return replace(motion, trajectory=traj, timings={**motion.timings, "retime": time.perf_counter() - t0,
                                                       "duration": float(traj.duration)})

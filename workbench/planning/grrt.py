@@ -210,7 +210,8 @@ class GRRTStar:
             near = tree.add(step, near, math.nan if greedy else self.space.cost(x, step))
 
     def _nearest_typical(self, tree: _Tree, x: np.ndarray) -> int:
-        return int(self._candidates(tree, x, 1)[0])
+        """The node closest to x under the typical metric (the first of `_candidates(tree, x, 1)`, by argmin)."""
+        return int(np.argmin(self.space.typical_distances(x, tree.X[: tree.n])))
 
     def _fill_costs(self, trees: list[_Tree], bridges: list[tuple[int, int, float]]) -> None:
         """Compute the exact edge costs deferred during the greedy phase (parents precede children)."""
