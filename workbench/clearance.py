@@ -30,6 +30,7 @@ import numpy as np
 import pinocchio as pin
 
 from workbench.collision import CollisionChecker
+from workbench.kernels.kinematics import point_normal_rows
 
 WITNESS, SUPPORT = 0, 1
 _GATES: dict[tuple[int, float], tuple[object, CollisionChecker]] = {}
@@ -72,6 +73,18 @@ class Clearance:
         return Clearance(zi, np.zeros(0, dtype=np.int8), np.zeros(0), np.zeros((0, 14)), z3, z3, z3, zi, zi)
 
 
+@dataclass(frozen=True)
+class WitnessRows:
+    """Witness rows of a batch of configurations (`ClearanceModel.witness_rows_batch`): state (K,) the row's index
+    into the batch, and pairs, value, gradient as in `Clearance` (witness rows only; state i's rows in the order
+    `query(Q[i], support=False)` gives them)."""
+
+    state: np.ndarray
+    pairs: np.ndarray
+    value: np.ndarray
+    gradient: np.ndarray
+
+
 class ClearanceModel:
     """Near-pair clearance rows and their joint-space gradients for the workspace's collision model."""
 
@@ -101,6 +114,7 @@ class ClearanceModel:
         # per pair (joint a, joint b, geometry a, geometry b) as Python ints: the hot loop indexes these
         self._pair_info = [(int(ja), int(jb), int(ga), int(gb))
                            for (ja, jb), (ga, gb) in zip(self.pair_joints, self.pair_geoms, strict=True)]
+        self._placements, self._parents = collision.robot.kinematic_arrays()  # for the batched gradients
         signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
         # local corners (8, 3) of every box geometry that moves, in its geometry frame
         self.box_corners = {i: signs * np.asarray(go.geometry.halfSide, dtype=float)
@@ -185,6 +199,61 @@ class ClearanceModel:
         value[sup] = np.einsum("ki,ki->k", N[sup], PB[sup] - PA[sup])
         grad = self.normal_rows(JB, PB, N) - self.normal_rows(JA, PA, N)
         return Clearance(np.array(pairs, dtype=np.int64), kind, value, grad, N, PA, PB, JA, JB)
+
+    def witness_rows_batch(self, Q: np.ndarray) -> WitnessRows:
+        """The witness rows of every configuration of Q (N, 14) (each state's rows equal `query(q, support=False)`'s),
+        in one batch: the sphere checker's uncertain pairs of all states in one compiled call, coal's margin test and
+        distance on those pairs only, and the gradients from the compiled forward kinematics of the states with rows
+        (`point_rows`) instead of pinocchio's Jacobians per state."""
+        Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, 14)
+        if self._gate is None:  # no sphere checker: the per-state queries (coal's broad phase), concatenated
+            got = [self.query(q, support=False) for q in Q]
+            return WitnessRows(np.repeat(np.arange(len(Q)), [len(c.pairs) for c in got]).astype(np.int64),
+                               np.concatenate([c.pairs for c in got]) if got else np.zeros(0, dtype=np.int64),
+                               np.concatenate([c.value for c in got]) if got else np.zeros(0),
+                               np.concatenate([c.gradient for c in got]) if got else np.zeros((0, 14)))
+        counts, members = self._gate.uncertain_pairs_batch(Q)
+        K = len(members)
+        state = np.empty(K, dtype=np.int64)
+        pairs = np.empty(K, dtype=np.int64)
+        value = np.empty(K)
+        normal, point_a, point_b = np.empty((K, 3)), np.empty((K, 3)), np.empty((K, 3))
+        gm, gd, model, data = self.geom_model, self.geom_data, self.model, self.data
+        collide, distance = pin.computeCollision, pin.computeDistance
+        k, start = 0, 0
+        members = members.tolist()
+        for i, n in enumerate(counts.tolist()):
+            if not n:
+                continue
+            pin.updateGeometryPlacements(model, data, gm, gd, Q[i])
+            for pair in members[start:start + n]:
+                if not collide(gm, gd, pair):  # coal's margin test (the check distance), as near_pairs
+                    continue
+                res = distance(gm, gd, pair)
+                state[k], pairs[k], value[k] = i, pair, res.min_distance
+                normal[k] = res.normal  # copied: the result is overwritten at the next state
+                point_a[k] = res.getNearestPoint1()
+                point_b[k] = res.getNearestPoint2()
+                k += 1
+            start += n
+        if not k:
+            zi = np.zeros(0, dtype=np.int64)
+            return WitnessRows(zi, zi, np.zeros(0), np.zeros((0, 14)))
+        state, pairs, normal = state[:k], pairs[:k], normal[:k]
+        joints = self.pair_joints[pairs]
+        grad = self.point_rows(Q, state, joints[:, 1], point_b[:k], normal) - self.point_rows(
+            Q, state, joints[:, 0], point_a[:k], normal)
+        return WitnessRows(state, pairs, value[:k].copy(), grad)
+
+    def point_rows(self, Q: np.ndarray, state: np.ndarray, joints: np.ndarray, points: np.ndarray,
+                   normals: np.ndarray) -> np.ndarray:
+        """n_k^T J_{p_k} (K, 14) for world points p_k (K, 3) fixed to pinocchio joints (K,) at configurations
+        Q[state_k], along normals n_k (K, 3): column i is a_i . ((p_k - o_i) x n_k) for every joint i that moves
+        joint_k's frame (a_i, o_i: joint i's world z axis and origin), zero otherwise (and for joint 0, the world);
+        one compiled call (`kernels.kinematics.point_normal_rows`). Equals `normal_rows` at each state."""
+        return point_normal_rows(np.ascontiguousarray(Q, dtype=float), np.ascontiguousarray(state, dtype=np.int64),
+                                 np.ascontiguousarray(joints, dtype=np.int64) - 1, np.ascontiguousarray(points),
+                                 np.ascontiguousarray(normals), self._placements, self._parents)
 
     def normal_rows(self, joints: np.ndarray, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
         """n_k^T J_{p_k} (K, 14) for world points p_k (K, 3) fixed to joints (K,), along normals n_k (K, 3), at the

@@ -450,6 +450,15 @@ def build_parser() -> argparse.ArgumentParser:
     bsc.add_argument("--json", help="write the measurement as JSON to this file")
     bsc.set_defaults(func=cmd_bench_scaling)
 
+    bpo = bench.add_parser("postprocess", help="post-processing + verification + lengths per case, CPU split, profile")
+    bpo.add_argument("--json", help="write the result as JSON to this file")
+    bpo.add_argument("--label", help="merge the result into the JSON file under this key (e.g. before, after)")
+    bpo.add_argument("--cases", default=None, help='comma-separated PROBLEM:REPR:METRIC ("M->T:explicit:euclidean")')
+    bpo.add_argument("--seed", type=int, default=0)
+    bpo.add_argument("--max-iterations", type=int, default=6000)
+    bpo.add_argument("--no-profile", action="store_true", help="skip the cProfile replay of each case")
+    bpo.set_defaults(func=lambda args: __import__("workbench.bench.postprocess", fromlist=["command"]).command(args))
+
     sv = sub.add_parser("serve", help="the browser workbench (binds to loopback unless --host says otherwise)")
     sv.add_argument("--host", default="127.0.0.1")
     sv.add_argument("--port", type=int, default=8080)

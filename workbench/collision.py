@@ -99,6 +99,7 @@ class CollisionChecker:
         self._classify_args: tuple = ()
         self._fast_scratch: tuple = ()
         self._uncertain = np.empty(0, dtype=np.int64)
+        self._members_csr: tuple[np.ndarray, np.ndarray] | None = None
         self.fast_stats = {"states": 0, "colliding": 0, "coal": 0}
 
     # ------------------------------------------------------------------------------------------ fast checker
@@ -161,6 +162,18 @@ class CollisionChecker:
         n = fast_kernels.uncertain_pairs(np.ascontiguousarray(q, dtype=float), *self._fast_args, *self._fast_scratch,
                                          self._uncertain)
         return sorted(k for p in self._uncertain[:n] for k in model.pair_members[p])
+
+    def uncertain_pairs_batch(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`uncertain_pairs` of every configuration of Q (N, 14) in one compiled call: (counts (N,), pairs), state i's
+        pairs (ascending) being pairs[start_i:start_i + counts[i]], start_i the sum of the counts before i; count 0
+        for a state the sphere checker proves certainly free. Needs `fast`."""
+        model = self.fast_model
+        if self._members_csr is None:
+            sizes = [len(m) for m in model.pair_members]
+            self._members_csr = (np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+                                 np.array([k for m in model.pair_members for k in m], dtype=np.int64))
+        return fast_kernels.uncertain_members_batch(np.ascontiguousarray(Q, dtype=float).reshape(-1, 14),
+                                                    *self._members_csr, *self._fast_args)
 
     def reset_fast_stats(self) -> None:
         self.fast_stats = dict.fromkeys(self.fast_stats, 0)

@@ -66,3 +66,35 @@ def joint_transforms(q: np.ndarray, placements: np.ndarray, parents: np.ndarray)
     out = np.empty((placements.shape[0], 4, 4))
     joint_transforms_into(np.ascontiguousarray(q, dtype=np.float64), placements, parents, out)
     return out
+
+
+@nb.njit(cache=True)
+def point_normal_rows(Q: np.ndarray, state: np.ndarray, joints: np.ndarray, points: np.ndarray, normals: np.ndarray,
+                      placements: np.ndarray, parents: np.ndarray) -> np.ndarray:
+    """n_k^T dp_k/dq (K, J) for world points p_k = points[k] (K, 3) fixed to joint array index joints[k] (-1: the
+    world, a zero row) at configuration Q[state[k]] (rows of one state consecutive or not), along n_k = normals[k]:
+    column i is z_i . ((p_k - o_i) x n_k) for joint i and each of its ancestors (z_i, o_i: joint i's world z axis
+    and origin), zero for the other joints. The forward kinematics is computed once per run of equal states."""
+    K = state.shape[0]
+    J = placements.shape[0]
+    out = np.zeros((K, J))
+    T = np.empty((J, 4, 4))
+    last = -1
+    for k in range(K):
+        s = state[k]
+        if s != last:
+            joint_transforms_into(Q[s], placements, parents, T)
+            last = s
+        px, py, pz = points[k, 0], points[k, 1], points[k, 2]
+        nx, ny, nz = normals[k, 0], normals[k, 1], normals[k, 2]
+        i = joints[k]
+        while i >= 0:
+            rx = px - T[i, 0, 3]
+            ry = py - T[i, 1, 3]
+            rz = pz - T[i, 2, 3]
+            cx = ry * nz - rz * ny
+            cy = rz * nx - rx * nz
+            cz = rx * ny - ry * nx
+            out[k, i] = T[i, 0, 2] * cx + T[i, 1, 2] * cy + T[i, 2, 2] * cz
+            i = parents[i]
+    return out

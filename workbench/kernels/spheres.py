@@ -39,6 +39,8 @@ Entry points (all take the model arrays above after the configurations; `classif
     certainly_free_batch(Q, ...) -> (N,) bool       first_uncertain(Q, start, ...) -> first index not certainly free
     classify_batch(Q, ..., slack) -> (N,) int8      first_undecided(Q, start, ..., slack) -> (index, class)
     certainly_free_one / classify_one (one state)   uncertain_pairs(q, ..., out) -> pairs an exact check must see
+    uncertain_pairs_batch(Q, ...) -> (counts (N,), pairs): uncertain_pairs of every state, concatenated
+    uncertain_members_batch(Q, member_start, member_list, ...): the same, as the exact checker's pairs
     within_box(q, lo, hi), world_spheres(q, ...), boxes_apart(...) (tests, drawing)
 
 Every kernel is pure: it reads arrays and writes only its scratch and output. The joint frames come from
@@ -560,6 +562,65 @@ def uncertain_pairs(q, placements, parents, sph_parent, sph_local, body_info, bo
             out[n] = p - 1
             n += 1
     return n
+
+
+@nb.njit(cache=True)
+def uncertain_pairs_batch(Q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
+                          pair_ab, pair_margin):
+    """`uncertain_pairs` of every state of Q (N, J) rad in one call: (counts (N,) int, pairs (sum of counts,) int),
+    state i's pairs (indices into pair_ab, ascending) being pairs[start_i:start_i + counts[i]] with start_i the sum
+    of the counts before i. A state with count 0 is certainly free (`certainly_free_batch` says True there)."""
+    N = Q.shape[0]
+    T = np.empty((placements.shape[0], 4, 4))
+    W = np.empty((sph_parent.shape[0], 4))
+    WB = np.empty((box_parent.shape[0], 3, 4))
+    C = np.empty((3, 3))
+    D = np.empty(3)
+    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    buf = np.empty(pair_ab.shape[0], dtype=np.int64)
+    counts = np.zeros(N, dtype=np.int64)
+    out = np.empty(max(16, 4 * N), dtype=np.int64)
+    total = 0
+    for i in range(N):
+        n = uncertain_pairs(Q[i], placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
+                            box_half, pair_ab, pair_margin, T, W, WB, C, D, placed, buf)
+        while total + n > out.shape[0]:
+            grown = np.empty(2 * out.shape[0], dtype=np.int64)
+            grown[:total] = out[:total]
+            out = grown
+        out[total:total + n] = buf[:n]
+        counts[i] = n
+        total += n
+    return counts, out[:total].copy()
+
+
+@nb.njit(cache=True)
+def uncertain_members_batch(Q, member_start, member_list, placements, parents, sph_parent, sph_local, body_info,
+                            box_parent, box_local, box_half, pair_ab, pair_margin):
+    """`uncertain_pairs_batch` mapped to an exact checker's pairs: body pair p stands for the exact pairs
+    member_list[member_start[p]:member_start[p + 1]]. Returns (counts (N,), members): state i's exact pairs,
+    ascending, members[start_i:start_i + counts[i]] (start_i the sum of the counts before i)."""
+    counts, flat = uncertain_pairs_batch(Q, placements, parents, sph_parent, sph_local, body_info, box_parent,
+                                         box_local, box_half, pair_ab, pair_margin)
+    N = Q.shape[0]
+    total = 0
+    for p in flat:
+        total += member_start[p + 1] - member_start[p]
+    out = np.empty(total, dtype=np.int64)
+    out_counts = np.zeros(N, dtype=np.int64)
+    pos = 0
+    start = 0
+    for i in range(N):
+        begin = pos
+        for j in range(start, start + counts[i]):
+            p = flat[j]
+            for m in range(member_start[p], member_start[p + 1]):
+                out[pos] = member_list[m]
+                pos += 1
+        out[begin:pos] = np.sort(out[begin:pos])
+        out_counts[i] = pos - begin
+        start += counts[i]
+    return out_counts, out
 
 
 @nb.njit(cache=True)

@@ -123,41 +123,64 @@ class PathObjective:
         above = np.maximum((Q - self.hi + JOINT_BUFFER) / JOINT_BUFFER, 0.0)
         f += PENALTY * float(np.sum(below * below) + np.sum(above * above))
         grad += np.einsum("nij,ni->nj", JQ, (2.0 * PENALTY / JOINT_BUFFER) * (above - below))
-        for i in np.flatnonzero(self.clearance.maybe_near(Q)):
-            f_i, g_q = self._clearance_penalty(Q[i])
-            if f_i:
-                f += f_i
-                grad[i] += JQ[i].T @ g_q
         # the local curves' midpoints m_k (k = 0..n), with dm_k / d(either end) = Dphi(m_k) / 2 or I / 2
         ends = np.concatenate([self.anchor[:1], X, self.anchor[-1:]])
-        got_m = self._midpoints(ends)
-        if got_m is None:
+        M = self._midpoint_configurations(ends)
+        if M is None:
             return None
-        M, JM = got_m
-        for k in np.flatnonzero(self.clearance.maybe_near(M)):
-            m, Jm = M[k], JM[k]
-            f_k, g_m = self._clearance_penalty(m)
-            if not f_k:
-                continue
-            f += f_k
-            g_end = 0.5 * (Jm.T @ g_m)  # w.r.t. either end's planning point (explicit: u; implicit: q)
-            for j in (k - 1, k):  # interior indices of the two ends
-                if 0 <= j < self.n:
-                    grad[j] += g_end if self.explicit else JQ[j].T @ g_end
+        # clearance penalties of the vertices and the midpoints, in one batch (`ClearanceModel.witness_rows_batch`)
+        f_c, G_c = self._clearance_penalties(np.concatenate([Q, M]))
+        if f_c:
+            f += f_c
+            GQ, GM = G_c[:self.n], G_c[self.n:]
+            near = np.flatnonzero(GQ.any(axis=1))
+            if len(near):
+                grad[near] += np.einsum("nij,ni->nj", JQ[near], GQ[near])
+            near_m = np.flatnonzero(GM.any(axis=1))
+            if len(near_m):
+                # d penalty / d(either end's planning point) (explicit: u; implicit: q) of each near midpoint
+                G_end = np.zeros((self.n + 1, JQ.shape[2] if self.explicit else 14))
+                if self.explicit:
+                    G_end[near_m] = 0.5 * np.einsum("kij,ki->kj", self.space.manifold.dphi_batch(M[near_m]),
+                                                    GM[near_m])
+                else:
+                    G_end[near_m] = 0.5 * GM[near_m]
+                both = G_end[:-1] + G_end[1:]  # interior vertex j is the end of midpoints j - 1 and j (k = j, j+1)
+                grad += both if self.explicit else np.einsum("nij,ni->nj", JQ, both)
         return f, grad
 
-    def _midpoints(self, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """(M (n+1, 14), dM / d(planning point) (n+1, 14, dim)) at the midpoints of the local curves between
-        consecutive planning points `ends` (n+2, dim): phi of the chord midpoints (explicit), or the joint chords'
-        midpoints themselves (implicit: within O(step^2) of the projected chord, ~1e-3 rad, and the edge check that
-        follows is exact). None when a chord midpoint leaves the chart."""
+    def _midpoint_configurations(self, ends: np.ndarray) -> np.ndarray | None:
+        """The configurations M (n+1, 14) at the midpoints of the local curves between consecutive planning points
+        `ends` (n+2, dim): phi of the chord midpoints (explicit), or the joint chords' midpoints themselves
+        (implicit: within O(step^2) of the projected chord, ~1e-3 rad, and the edge check that follows is exact).
+        None when a chord midpoint leaves the chart."""
         mids = 0.5 * (ends[1:] + ends[:-1])
         if not self.explicit:
-            return mids, np.broadcast_to(np.eye(14), (len(mids), 14, 14))
+            return mids
         M, ok = self.space.manifold.phi_batch(mids)
-        if not ok.all():
-            return None
-        return M, self.space.manifold.dphi_batch(M)
+        return M if ok.all() else None
+
+    def _clearance_penalties(self, S: np.ndarray) -> tuple[float, np.ndarray]:
+        """(PENALTY * sum gap^2 over every witness row of the configurations S (K, 14) closer than its pair's margin
+        plus BUFFER, the gradient (K, 14) of each state's share in its q), in one batch: the sum over the states of
+        `_clearance_penalty` (which, substituted on the instance, e.g. to switch clearance off, is used instead)."""
+        G = np.zeros((len(S), 14))
+        if "_clearance_penalty" in vars(self):
+            f = 0.0
+            for i in np.flatnonzero(self.clearance.maybe_near(S)):
+                f_i, G[i] = self._clearance_penalty(S[i])
+                f += f_i
+            return f, G
+        rows = self.clearance.witness_rows_batch(S)
+        if not len(rows.value):
+            return 0.0, G
+        gap = (self.margins[rows.pairs] + BUFFER - rows.value) / BUFFER
+        act = gap > 0
+        if not act.any():
+            return 0.0, G
+        gap = gap[act]
+        np.add.at(G, rows.state[act], ((-2.0 * PENALTY / BUFFER) * gap)[:, None] * rows.gradient[act])
+        return PENALTY * float(gap @ gap), G
 
     def _clearance_penalty(self, q: np.ndarray) -> tuple[float, np.ndarray]:
         """(PENALTY * sum gap^2, its gradient (14,) in q) over the witness rows of q closer than margin + BUFFER."""

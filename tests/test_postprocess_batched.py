@@ -1,0 +1,179 @@
+"""The batched code of post-processing equals the per-state code it replaced, on random and planner inputs.
+
+- the sphere checker's uncertain pairs of a batch (one compiled call) = `uncertain_pairs` state by state;
+- the clearance model's witness rows of a batch (`witness_rows_batch`, gradients from the compiled kinematics) =
+  `query(q, support=False)` state by state (pinocchio's Jacobians), and `point_rows` = `normal_rows`;
+- the path objective's value and gradient (clearance of vertices and midpoints in one batch) = the per-state
+  implementation it replaced (kept below as the reference).
+Tolerances: exact for index sets, 1e-12 for values (coal's GJK is warm-started from the previous query of a pair, so
+witness points agree to ~1e-14, not bit for bit).
+"""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from workbench.clearance import ClearanceModel
+from workbench.motion import plan
+from workbench.planning import path_objective
+from workbench.planning.path_objective import BUFFER, JOINT_BUFFER, PENALTY, PathObjective
+from workbench.planning.postprocess import densify
+from workbench.planning.request import PlanRequest
+from workbench.planning.space import make_space
+
+
+@pytest.fixture(scope="module")
+def raw_paths(ws):
+    """Raw planner paths (no post-processing) of M -> T in both representations."""
+    out = {}
+    for rep in ("explicit", "implicit"):
+        o = plan(PlanRequest("M", "T", rep, "euclidean", budget=600, seed=5, postprocess=False,
+                             max_iterations=3000), ws)
+        assert o.success
+        out[rep] = o.path
+    return out
+
+
+@pytest.fixture(scope="module")
+def near_states(ws, raw_paths):
+    """Configurations along the raw paths and perturbed copies: near the shelf, the book and the other arm."""
+    rng = np.random.default_rng(11)
+    Q = np.concatenate([ws.explicit.configurations(densify(make_space(ws.geometry("explicit", "euclidean"),
+                                                                       ws.collision), raw_paths["explicit"], 0.1)),
+                        raw_paths["implicit"]])
+    return np.concatenate([Q, Q + 0.02 * rng.standard_normal(Q.shape)])
+
+
+def _clearance(ws):
+    space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
+    return ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(space))
+
+
+def test_uncertain_pairs_batch_equals_per_state(ws, near_states):
+    rng = np.random.default_rng(3)
+    lim = ws.robot.limits
+    Q = np.concatenate([near_states, rng.uniform(lim.q_lo, lim.q_hi, size=(300, 14))])
+    for checker in (ws.collision, _clearance(ws)._gate):
+        counts, pairs = checker.uncertain_pairs_batch(Q)
+        assert counts.sum() == len(pairs) > 0
+        starts = np.concatenate([[0], np.cumsum(counts)])
+        free = checker.certainly_free(Q)
+        for i, q in enumerate(Q):
+            assert pairs[starts[i]:starts[i + 1]].tolist() == checker.uncertain_pairs(q)
+            assert free[i] or counts[i] > 0  # no uncertain pair: certainly free (the converse need not hold)
+
+
+def test_witness_rows_batch_equals_queries(ws, near_states):
+    model = _clearance(ws)
+    rows = model.witness_rows_batch(near_states)
+    ref = [model.query(q, support=False) for q in near_states]
+    assert len(rows.value) >= 10  # the states come near something
+    np.testing.assert_array_equal(rows.state, np.repeat(np.arange(len(near_states)), [len(r.pairs) for r in ref]))
+    np.testing.assert_array_equal(rows.pairs, np.concatenate([r.pairs for r in ref]))
+    np.testing.assert_allclose(rows.value, np.concatenate([r.value for r in ref]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rows.gradient, np.concatenate([r.gradient for r in ref]), rtol=0, atol=1e-12)
+
+
+def test_point_rows_equal_pinocchio_normal_rows(ws):
+    model = _clearance(ws)
+    rng = np.random.default_rng(5)
+    lim = ws.robot.limits
+    Q = rng.uniform(lim.q_lo, lim.q_hi, size=(20, 14))
+    K = 30
+    state = np.sort(rng.integers(0, len(Q), size=K))
+    joints = rng.integers(0, ws.robot.model.njoints, size=K)  # 0 is the world
+    points, normals = rng.standard_normal((K, 3)), rng.standard_normal((K, 3))
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    got = model.point_rows(Q, state, joints, points, normals)
+    for k in range(K):
+        pin.computeJointJacobians(model.model, model.data, Q[state[k]])
+        ref = model.normal_rows(joints[k:k + 1], points[k:k + 1], normals[k:k + 1])
+        np.testing.assert_allclose(got[k:k + 1], ref, rtol=0, atol=1e-12)
+    assert not got[joints == 0].any()
+
+
+def _reference_value_and_gradient(obj: PathObjective, z: np.ndarray):
+    """The per-state objective that `PathObjective.value_and_gradient` replaced (one clearance query per near
+    vertex and midpoint, pinocchio's Jacobians): the reference of the batched one."""
+    got = obj.vertices(z)
+    if got is None:
+        return None
+    X, Q, JQ = got
+    if not obj.space.states_valid(Q):
+        return None
+    inner, J = (X, np.broadcast_to(np.eye(8), (obj.n, 8, 8))) if obj.flat else (Q, JQ)
+    P = np.concatenate([obj.lifted[:1], inner, obj.lifted[-1:]])
+    D = np.diff(P, axis=0)
+    GD = D if obj.G is None else np.einsum("kij,kj->ki", obj.G, D)
+    f = float(np.einsum("ki,ki->", D, GD)) / obj.energy0
+    grad = np.einsum("nij,ni->nj", J, (2.0 / obj.energy0) * (GD[:-1] - GD[1:]))
+    below = np.maximum((obj.lo + JOINT_BUFFER - Q) / JOINT_BUFFER, 0.0)
+    above = np.maximum((Q - obj.hi + JOINT_BUFFER) / JOINT_BUFFER, 0.0)
+    f += PENALTY * float(np.sum(below * below) + np.sum(above * above))
+    grad += np.einsum("nij,ni->nj", JQ, (2.0 * PENALTY / JOINT_BUFFER) * (above - below))
+
+    def penalty(q):
+        rows = obj.clearance.query(q, support=False, gate=False)
+        if not len(rows.value):
+            return 0.0, np.zeros(14)
+        gap = (obj.margins[rows.pairs] + BUFFER - rows.value) / BUFFER
+        act = gap > 0
+        if not act.any():
+            return 0.0, np.zeros(14)
+        gap = gap[act]
+        return PENALTY * float(gap @ gap), (-2.0 * PENALTY / BUFFER) * gap @ rows.gradient[act]
+
+    for i in np.flatnonzero(obj.clearance.maybe_near(Q)):
+        f_i, g_q = penalty(Q[i])
+        if f_i:
+            f += f_i
+            grad[i] += JQ[i].T @ g_q
+    ends = np.concatenate([obj.anchor[:1], X, obj.anchor[-1:]])
+    mids = 0.5 * (ends[1:] + ends[:-1])
+    if obj.explicit:
+        M, ok = obj.space.manifold.phi_batch(mids)
+        if not ok.all():
+            return None
+        JM = obj.space.manifold.dphi_batch(M)
+    else:
+        M, JM = mids, np.broadcast_to(np.eye(14), (len(mids), 14, 14))
+    for k in np.flatnonzero(obj.clearance.maybe_near(M)):
+        f_k, g_m = penalty(M[k])
+        if not f_k:
+            continue
+        f += f_k
+        g_end = 0.5 * (JM[k].T @ g_m)
+        for j in (k - 1, k):
+            if 0 <= j < obj.n:
+                grad[j] += g_end if obj.explicit else JQ[j].T @ g_end
+    return f, grad
+
+
+@pytest.mark.parametrize("rep, metric", [("explicit", "euclidean"), ("explicit", "kinetic"), ("explicit", "flat"),
+                                         ("implicit", "euclidean")])
+def test_objective_equals_the_per_state_reference(ws, raw_paths, rep, metric):
+    space = make_space(ws.geometry(rep, metric), ws.collision, seed=0)
+    anchor = space.geometry.reparameterize(densify(space, raw_paths[rep], 0.1), 32)
+    obj = PathObjective(space, anchor, ClearanceModel(ws.collision,
+                                                       check_distance=PathObjective.check_distance(space)))
+    rng = np.random.default_rng(2)
+    compared = penalized = 0
+    for scale in (0.0, 1e-3, 1e-2, 3e-2):
+        for _ in range(4):
+            z = scale * rng.standard_normal(obj.shape)
+            ref = _reference_value_and_gradient(obj, z)
+            got = obj.value_and_gradient(z)
+            assert (ref is None) == (got is None)
+            if ref is None:
+                continue
+            compared += 1
+            assert got[0] == pytest.approx(ref[0], rel=1e-12, abs=1e-12)
+            np.testing.assert_allclose(got[1], ref[1], rtol=0, atol=1e-12 * max(1.0, np.abs(ref[1]).max()))
+            without = dict(vars(obj))
+            obj._clearance_penalty = lambda q: (0.0, np.zeros(14))  # the per-state hook switches clearance off
+            penalized += obj.value_and_gradient(z)[0] < got[0]
+            vars(obj).clear()
+            vars(obj).update(without)
+    assert compared >= 8
+    assert penalized >= 1  # the paths come close enough to the shelf for the clearance rows to matter
+    assert path_objective.PathObjective.check_distance(space) > BUFFER
