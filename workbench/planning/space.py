@@ -47,7 +47,7 @@ class PlanningSpace:
         self.bound_safety = bound_safety
         self.A, typical = self._metric_bounds(np.random.default_rng(seed), bound_samples)
         self.L = np.linalg.cholesky(self.A)  # A = L L^T; whitened coordinates y = L^T x
-        self._typical = np.linalg.cholesky(typical)
+        self._typical = np.linalg.cholesky(typical)  # typical_distances(x, Y) = |(Y - x) @ _typical|^2 per row
         self.stats = {"edges_checked": 0, "states_checked": 0, "cost_evaluations": 0}
 
     def reset(self) -> None:
@@ -59,6 +59,11 @@ class PlanningSpace:
         """Admissible lower bounds |y - x|_A (N,) of the edge costs from x to each row of Y (N, dim)."""
         D = (Y - x) @ self.L
         return np.sqrt(np.einsum("ij,ij->i", D, D))
+
+    @property
+    def typical_factor(self) -> np.ndarray:
+        """T (dim, dim) with `typical_distances(x, Y)` = |(y - x) T|^2 per row: for compiled nearest queries."""
+        return self._typical
 
     def typical_distances(self, x: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """|y - x|_T (N,) under the typical (mean) metric: a cheap proxy that orders nearest-neighbour candidates."""
