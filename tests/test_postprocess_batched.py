@@ -9,6 +9,8 @@ Tolerances: exact for index sets, 1e-12 for values (coal's GJK is warm-started f
 witness points agree to ~1e-14, not bit for bit).
 """
 
+import itertools
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -41,7 +43,7 @@ def near_states(ws, raw_paths):
     Q = np.concatenate([ws.explicit.configurations(densify(make_space(ws.geometry("explicit", "euclidean"),
                                                                        ws.collision), raw_paths["explicit"], 0.1)),
                         raw_paths["implicit"]])
-    return np.concatenate([Q, Q + 0.02 * rng.standard_normal(Q.shape)])
+    return np.concatenate([Q, *(Q + s * rng.standard_normal(Q.shape) for s in (0.01, 0.03, 0.06))])
 
 
 def _clearance(ws):
@@ -67,7 +69,7 @@ def test_witness_rows_batch_equals_queries(ws, near_states):
     model = _clearance(ws)
     rows = model.witness_rows_batch(near_states)
     ref = [model.query(q, support=False) for q in near_states]
-    assert len(rows.value) >= 10  # the states come near something
+    assert len(rows.value) >= 10 and len(set(rows.state.tolist())) >= 5  # the states come near something
     np.testing.assert_array_equal(rows.state, np.repeat(np.arange(len(near_states)), [len(r.pairs) for r in ref]))
     np.testing.assert_array_equal(rows.pairs, np.concatenate([r.pairs for r in ref]))
     np.testing.assert_allclose(rows.value, np.concatenate([r.value for r in ref]), rtol=0, atol=1e-12)
@@ -177,3 +179,125 @@ def test_objective_equals_the_per_state_reference(ws, raw_paths, rep, metric):
     assert compared >= 8
     assert penalized >= 1  # the paths come close enough to the shelf for the clearance rows to matter
     assert path_objective.PathObjective.check_distance(space) > BUFFER
+
+
+# ------------------------------------------------------------------------------------------ shortcuts
+def _reference_edge_length(space, x, y):
+    """`edge_length` one edge at a time (the code `edge_lengths` replaced)."""
+    from workbench.planning.postprocess import SUBSTEP, step_costs
+
+    m = max(1, int(np.ceil(np.max(np.abs(y - x)) / SUBSTEP)))
+    if m == 1:
+        pts = np.stack([x, y])
+    else:
+        P, ok = space.admit_batch(x + (y - x) * (np.arange(1, m) / m)[:, None])
+        if not ok.all():
+            return np.inf
+        pts = np.concatenate([x[None], P, y[None]])
+    return float(np.sum(step_costs(space, pts[:-1], pts[1:])))
+
+
+def _reference_shortcut(space, path, rng, attempts=100):
+    path = [np.asarray(p, dtype=float) for p in path]
+    seg = [_reference_edge_length(space, a, b) for a, b in itertools.pairwise(path)]
+    for _ in range(attempts):
+        if len(path) < 3:
+            break
+        i, j = sorted(rng.choice(len(path), size=2, replace=False))
+        if j - i < 2:
+            continue
+        direct = _reference_edge_length(space, path[i], path[j])
+        if direct < sum(seg[i:j]) - 1e-9 and space.edge_valid(path[i], path[j]):
+            path = path[: i + 1] + path[j:]
+            seg = [*seg[:i], direct, *seg[j:]]
+    return np.array(path)
+
+
+def _reference_partial_shortcut(space, path, rng, attempts=200):
+    path = np.array(path, dtype=float)
+    n, dim = path.shape
+    seg = np.array([_reference_edge_length(space, a, b) for a, b in itertools.pairwise(path)])
+    for _ in range(attempts):
+        if n < 3:
+            break
+        i, j = sorted(rng.choice(n, size=2, replace=False))
+        if j - i < 2:
+            continue
+        mask = rng.uniform(size=dim) < 0.5
+        if not mask.any():
+            continue
+        t = (np.arange(i, j + 1) - i) / (j - i)
+        cand = path[i:j + 1].copy()
+        cand[:, mask] = path[i, mask] + t[:, None] * (path[j, mask] - path[i, mask])
+        inner, ok = space.admit_batch(cand[1:-1])
+        if not ok.all():
+            continue
+        cand[1:-1] = inner
+        new = np.array([_reference_edge_length(space, a, b) for a, b in itertools.pairwise(cand)])
+        if new.sum() >= seg[i:j].sum() - 1e-9:
+            continue
+        if all(space.edge_valid(a, b) for a, b in itertools.pairwise(cand)):
+            path[i:j + 1] = cand
+            seg[i:j] = new
+    return path
+
+
+@pytest.mark.parametrize("rep, metric", [("explicit", "euclidean"), ("explicit", "kinetic"), ("explicit", "flat"),
+                                         ("implicit", "euclidean")])
+def test_edge_lengths_equal_one_edge_at_a_time(ws, raw_paths, rep, metric):
+    from workbench.planning.postprocess import edge_lengths
+
+    space = make_space(ws.geometry(rep, metric), ws.collision, seed=0)
+    path = densify(space, raw_paths[rep], 0.1)
+    rng = np.random.default_rng(4)
+    pairs = rng.integers(0, len(path), size=(60, 2))
+    X, Y = path[pairs[:, 0]], path[pairs[:, 1]]
+    if rep == "explicit":  # some chords leave the chart: inf
+        Y = np.concatenate([Y, Y[:5] + 3.0 * rng.standard_normal((5, 8))])
+        X = np.concatenate([X, X[:5]])
+    got = edge_lengths(space, X, Y)
+    ref = np.array([_reference_edge_length(space, x, y) for x, y in zip(X, Y, strict=True)])
+    np.testing.assert_array_equal(got, ref)
+    assert np.isfinite(got).sum() >= 40
+
+
+@pytest.mark.parametrize("rep, metric", [("explicit", "euclidean"), ("explicit", "kinetic"), ("implicit", "euclidean")])
+def test_batched_shortcuts_equal_one_attempt_at_a_time(ws, raw_paths, rep, metric):
+    from workbench.planning.postprocess import partial_shortcut, shortcut
+
+    space = make_space(ws.geometry(rep, metric), ws.collision, seed=0)
+    dense = densify(space, raw_paths[rep], 0.1)
+    for fn, ref_fn, path, attempts in ((shortcut, _reference_shortcut, raw_paths[rep], 100),
+                                       (shortcut, _reference_shortcut, dense, 300),
+                                       (partial_shortcut, _reference_partial_shortcut, dense, 200)):
+        for seed in (0, 1):
+            r1, r2 = np.random.default_rng(seed), np.random.default_rng(seed)
+            got, ref = fn(space, path, r1, attempts=attempts), ref_fn(space, path, r2, attempts=attempts)
+            np.testing.assert_array_equal(got, ref)
+            assert r1.bit_generator.state == r2.bit_generator.state  # the generator is left where it would be
+            if fn is shortcut:
+                assert len(got) < len(path)
+
+
+@pytest.mark.parametrize("rep", ["explicit", "implicit"])
+def test_verification_checks_every_state_it_checked_before(ws, raw_paths, rep, monkeypatch):
+    """The re-check skips only a segment's first state when it is bit for bit the previous segment's last one:
+    every state of every segment is still checked (collision, limits, grasp)."""
+    from workbench.planning import verify
+
+    manifold = ws.manifold(rep)
+    path = raw_paths[rep]
+    expected = [verify._segment_states(manifold, a, b, 0.02) for a, b in itertools.pairwise(path)]
+    expected = {q.tobytes() for Q in expected for q in Q}
+    seen = []
+    original = verify.pin.computeCollisions
+
+    def spy(model, data, gm, gd, q, stop):
+        seen.append(np.array(q).tobytes())
+        return original(model, data, gm, gd, q, stop)
+
+    monkeypatch.setattr(verify.pin, "computeCollisions", spy)
+    check = verify.verify_path(manifold, ws.collision, path)
+    assert check.valid
+    assert set(seen) == expected and check.states == len(seen)
+    assert len(seen) == len(set(seen))  # no state twice in a row

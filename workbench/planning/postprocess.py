@@ -52,37 +52,130 @@ def edge_length(space: PlanningSpace, x: np.ndarray, y: np.ndarray) -> float:
     return float(np.sum(step_costs(space, pts[:-1], pts[1:])))
 
 
+def edge_lengths(space: PlanningSpace, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """`edge_length` of each pair of rows of X, Y (K, dim), in one batch, with the same sub-steps: every edge's
+    sub-step points admitted in one call and every sub-step measured in one call (`step_costs`); inf for an edge
+    with a point not admitted."""
+    X = np.asarray(X, dtype=float).reshape(len(X), -1)
+    Y = np.asarray(Y, dtype=float).reshape(len(Y), -1)
+    K = len(X)
+    out = np.full(K, np.inf)
+    if not K:
+        return out
+    m = np.maximum(1, np.ceil(np.max(np.abs(Y - X), axis=1) / SUBSTEP).astype(np.int64))
+    ok_edge = np.ones(K, dtype=bool)
+    inner_count = m - 1
+    # every edge's points x, x + (y - x) * (i / m) for i = 1..m-1 (admitted), y, one after the other
+    first = np.concatenate([[0], np.cumsum(m + 1)[:-1]])
+    pts = np.empty((int(np.sum(m + 1)), X.shape[1]))
+    pts[first] = X
+    pts[first + m] = Y
+    if inner_count.any():
+        edge = np.repeat(np.arange(K), inner_count)
+        i = np.arange(len(edge)) - np.repeat(np.cumsum(inner_count) - inner_count, inner_count) + 1
+        P, ok = space.admit_batch(X[edge] + (Y[edge] - X[edge]) * (i / m[edge])[:, None])
+        pts[first[edge] + i] = P
+        ok_edge[edge[~ok]] = False
+    # sub-steps of the admitted edges: point k -> k + 1 within each edge
+    keep = np.repeat(ok_edge, m)
+    starts = (np.repeat(first, m) + np.arange(int(m.sum())) - np.repeat(np.cumsum(m) - m, m))[keep]
+    costs = step_costs(space, pts[starts], pts[starts + 1])
+    bounds = np.concatenate([[0], np.cumsum(m[ok_edge])])
+    for k, lo, hi in zip(np.flatnonzero(ok_edge).tolist(), bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
+        out[k] = float(np.sum(costs[lo:hi]))
+    return out
+
+
 def path_length(space: PlanningSpace, path: np.ndarray) -> float:
-    return float(sum(edge_length(space, a, b) for a, b in itertools.pairwise(path)))
+    path = np.asarray(path, dtype=float)
+    return float(sum(edge_lengths(space, path[:-1], path[1:]).tolist())) if len(path) > 1 else 0.0
 
 
-def shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, attempts: int = 100) -> np.ndarray:
+def chord_bound(space: PlanningSpace) -> bool:
+    """Whether |y - x| (2-norm of the planning points) bounds `edge_length(x, y)` from below, so that an attempt
+    whose bound already exceeds what it must beat can be refused without measuring it: true when every sub-step
+    costs its own chord's 2-norm (the implicit representation under the Euclidean metric: joint chords between the
+    admitted points, and by the triangle inequality their sum is at least |y - x|; the flat metric: steps along the
+    chord itself). Refusals use the bound shrunk by 1e-12 (relative), far beyond rounding."""
+    metric = space.geometry.metric.name
+    return metric == "flat" or (not space.geometry.explicit and metric == "euclidean")
+
+
+def _bound_refuses(bound: float, threshold: float) -> bool:
+    return bound * (1.0 - 1e-12) >= threshold
+
+
+def _copy_generator(rng: np.random.Generator) -> np.random.Generator:
+    spec = np.random.Generator(type(rng.bit_generator)())
+    spec.bit_generator.state = rng.bit_generator.state
+    return spec
+
+
+def shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, attempts: int = 100,
+             batch: int = 8) -> np.ndarray:
     """Randomized shortcutting: replace the sub-path between two random vertices by the direct local curve when it
-    is valid and shorter under the induced cost."""
+    is valid and shorter under the induced cost.
+
+    Evaluated speculatively in batches, with the same result as one attempt at a time: a copy of the generator
+    draws the next attempts' vertex pairs as if none were accepted (the draws depend only on the number of
+    vertices), their direct curves are measured in one batch (`edge_lengths`), and the attempts are then taken in
+    order; at the first one accepted the generator is set to the state after that attempt's draw and the rest of
+    the batch is dropped. The batch doubles (up to 64) while no attempt is accepted. Where `chord_bound` holds, an
+    attempt whose chord is already no shorter than the sub-path is refused unmeasured (it would be refused anyway)."""
     path = [np.asarray(p, dtype=float) for p in path]
-    seg = [edge_length(space, a, b) for a, b in itertools.pairwise(path)]
-    for _ in range(attempts):
-        if len(path) < 3:
-            break
-        i, j = sorted(rng.choice(len(path), size=2, replace=False))
-        if j - i < 2:
-            continue
-        direct = edge_length(space, path[i], path[j])
-        if direct < sum(seg[i:j]) - 1e-9 and space.edge_valid(path[i], path[j]):
-            path = path[: i + 1] + path[j:]
-            seg = [*seg[:i], direct, *seg[j:]]
+    seg = edge_lengths(space, np.array(path[:-1]), np.array(path[1:])).tolist() if len(path) > 1 else []
+    bounded = chord_bound(space)
+    done, size = 0, batch
+    while done < attempts and len(path) >= 3:
+        n = len(path)
+        spec = _copy_generator(rng)
+        draws, states = [], []
+        for _ in range(min(size, attempts - done)):
+            i, j = sorted(spec.choice(n, size=2, replace=False))
+            draws.append((int(i), int(j)))
+            states.append(spec.bit_generator.state)
+        todo = [t for t, (i, j) in enumerate(draws) if j - i >= 2]
+        if bounded:  # refused by the chord bound on the current path (the batch ends at the first change)
+            todo = [t for t in todo if not _bound_refuses(
+                float(np.linalg.norm(path[draws[t][1]] - path[draws[t][0]])), sum(seg[draws[t][0]:draws[t][1]]) - 1e-9)]
+        direct = {}
+        if todo:
+            lengths = edge_lengths(space, np.array([path[draws[t][0]] for t in todo]),
+                                   np.array([path[draws[t][1]] for t in todo]))
+            direct = dict(zip(todo, lengths.tolist(), strict=True))
+        accepted = False
+        for t, (i, j) in enumerate(draws):
+            done += 1
+            if t not in direct:  # j - i < 2, or refused by the chord bound
+                continue
+            d = direct[t]
+            if d < sum(seg[i:j]) - 1e-9 and space.edge_valid(path[i], path[j]):
+                path = path[: i + 1] + path[j:]
+                seg = [*seg[:i], d, *seg[j:]]
+                rng.bit_generator.state = states[t]
+                accepted = True
+                break
+        if not accepted:
+            rng.bit_generator.state = states[-1]
+        size = batch if accepted else min(2 * size, 64)
     return np.array(path)
 
 
 def partial_shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator,
-                     attempts: int = 200) -> np.ndarray:
+                     attempts: int = 200, batch: int = 16) -> np.ndarray:
     """Partial shortcutting (as OMPL's partialShortcutPath): between two random vertices, replace a random subset of
     the coordinates by their straight interpolation (re-admitting each changed point onto the manifold), and keep
     the change when every new edge is valid and the path gets shorter. Removes joint wiggles that a full
-    shortcut cannot, because the full chord collides."""
+    shortcut cannot, because the full chord collides.
+
+    The number of vertices never changes, so every attempt's draws (two vertices, then the coordinate mask) are
+    made first, exactly as one attempt at a time makes them; the candidates are then evaluated in batches against
+    the current path (their points admitted in one call, their edges measured in one call), and after an accepted
+    change the rest of the batch is evaluated again on the changed path: the same result as one at a time."""
     path = np.array(path, dtype=float)
     n, dim = path.shape
-    seg = np.array([edge_length(space, a, b) for a, b in itertools.pairwise(path)])
+    seg = edge_lengths(space, path[:-1], path[1:])
+    plans = []  # (i, j, mask) of the attempts that reach the candidate, in order
     for _ in range(attempts):
         if n < 3:
             break
@@ -92,19 +185,50 @@ def partial_shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Gene
         mask = rng.uniform(size=dim) < 0.5
         if not mask.any():
             continue
-        t = (np.arange(i, j + 1) - i) / (j - i)
-        cand = path[i:j + 1].copy()
-        cand[:, mask] = path[i, mask] + t[:, None] * (path[j, mask] - path[i, mask])
-        inner, ok = space.admit_batch(cand[1:-1])
-        if not ok.all():
-            continue
-        cand[1:-1] = inner
-        new = np.array([edge_length(space, a, b) for a, b in itertools.pairwise(cand)])
-        if new.sum() >= seg[i:j].sum() - 1e-9:
-            continue
-        if all(space.edge_valid(a, b) for a, b in itertools.pairwise(cand)):
-            path[i:j + 1] = cand
-            seg[i:j] = new
+        plans.append((int(i), int(j), mask))
+    t, size = 0, 1
+    while t < len(plans):
+        block = plans[t:t + size]
+        cands = []
+        for i, j, mask in block:
+            s = (np.arange(i, j + 1) - i) / (j - i)
+            cand = path[i:j + 1].copy()
+            cand[:, mask] = path[i, mask] + s[:, None] * (path[j, mask] - path[i, mask])
+            cands.append(cand)
+        inner, ok = space.admit_batch(np.concatenate([c[1:-1] for c in cands]))
+        at, admitted = 0, []
+        for c in cands:
+            m = len(c) - 2
+            if ok[at:at + m].all():
+                c[1:-1] = inner[at:at + m]
+                admitted.append(c)
+            else:
+                admitted.append(None)
+            at += m
+        if chord_bound(space):  # refused by the chord bound: no need to measure the new edges
+            for k, ((i, j, _), c) in enumerate(zip(block, admitted, strict=True)):
+                if c is not None and _bound_refuses(float(np.sum(np.linalg.norm(np.diff(c, axis=0), axis=1))),
+                                                    seg[i:j].sum() - 1e-9):
+                    admitted[k] = None
+        good = [c for c in admitted if c is not None]
+        new_all = edge_lengths(space, np.concatenate([c[:-1] for c in good]), np.concatenate([c[1:] for c in good])
+                               ) if good else np.zeros(0)
+        at = 0
+        changed = False
+        for (i, j, _), cand in zip(block, admitted, strict=True):
+            t += 1
+            if cand is None:
+                continue
+            new = new_all[at:at + j - i]
+            at += j - i
+            if new.sum() >= seg[i:j].sum() - 1e-9:
+                continue
+            if all(space.edge_valid(a, b) for a, b in itertools.pairwise(cand)):
+                path[i:j + 1] = cand
+                seg[i:j] = new
+                changed = True
+                break
+        size = 1 if changed else min(2 * size, batch)  # after a change, candidates far apart are rarely stale
     return path
 
 

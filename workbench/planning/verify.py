@@ -6,7 +6,8 @@ from the reference implementations, not the planner's compiled kernels: phi thro
 (`try_phi_frankik`), the projection in numpy on pinocchio's Jacobians (`project_reference`). Every state must
 satisfy the grasp constraint (|h| <= 1e-8, pinocchio's kinematics and log6, not the chart), lie within the joint
 limits, and be collision-free under coal's exact check of every pair, on a collision model and data of its own
-(never the planner's sphere prefilter).
+(never the planner's sphere prefilter). A segment's first state that is bit for bit the previous segment's last one
+(already checked) is not checked twice.
 """
 
 from __future__ import annotations
@@ -73,11 +74,15 @@ def verify_path(manifold, collision: CollisionChecker, path: np.ndarray, resolut
     data = robot.model.createData()
     grasp_inv = pin.SE3(robot.scene.grasp).inverse()
     total, worst_h, worst_gap = 0, 0.0, 0.0
+    last = None  # the previous segment's last state, passed: a segment starting at the same q need not repeat it
     for i, (a, b) in enumerate(itertools.pairwise(path)):
         Q = _segment_states(manifold, a, b, resolution)
         if Q is None:
             return PathCheck(False, total, worst_h, worst_gap, f"segment {i} leaves the manifold's chart or basin")
         worst_gap = max(worst_gap, float(np.max(np.abs(np.diff(Q, axis=0)))))
+        if last is not None and np.array_equal(Q[0], last):
+            Q = Q[1:]  # bit for bit the state checked last (the implicit curves' shared end points)
+        last = Q[-1]
         for q in Q:
             total += 1
             h = float(np.max(np.abs(grasp_error(robot, grasp_inv, q))))
