@@ -301,3 +301,25 @@ def test_verification_checks_every_state_it_checked_before(ws, raw_paths, rep, m
     assert check.valid
     assert set(seen) == expected and check.states == len(seen)
     assert len(seen) == len(set(seen))  # no state twice in a row
+
+
+def test_uncertain_pairs_cover_every_pair_coal_finds_within_the_margin(ws, near_states):
+    """Conservative: each pair coal finds closer than its margin (every pair, no broad phase) is among the sphere
+    checker's uncertain pairs, for the planner's checker and for the clearance gate (margin: the check distance)."""
+    rng = np.random.default_rng(8)
+    lim = ws.robot.limits
+    Q = np.concatenate([near_states, rng.uniform(lim.q_lo, lim.q_hi, size=(200, 14))])
+    data = ws.robot.model.createData()
+    flagged_total = 0
+    for checker in (ws.collision, _clearance(ws)._gate):
+        counts, pairs = checker.uncertain_pairs_batch(Q)
+        starts = np.concatenate([[0], np.cumsum(counts)])
+        gd = pin.GeometryData(checker.geom_model)
+        for req, ref in zip(gd.collisionRequests, checker.geom_data.collisionRequests, strict=True):
+            req.security_margin = ref.security_margin
+        for i, q in enumerate(Q):
+            pin.computeCollisions(ws.robot.model, data, checker.geom_model, gd, q, False)
+            flagged = {k for k, r in enumerate(gd.collisionResults) if r.isCollision()}
+            assert flagged <= set(pairs[starts[i]:starts[i + 1]].tolist())
+            flagged_total += len(flagged)
+    assert flagged_total > 50

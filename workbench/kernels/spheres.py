@@ -554,6 +554,12 @@ def uncertain_pairs(q, placements, parents, sph_parent, sph_local, body_info, bo
         p += 1
         if _spheres_apart(W, body_info[a, 4], body_info[b, 4], m):
             continue
+        kb = _solid_box(body_info, b)  # the tests of `_state_free` before placing the bodies' own primitives
+        if kb >= 0 and _sphere_box_apart(W, body_info[a, 4], WB, box_half, kb, m):
+            continue
+        ka = _solid_box(body_info, a)
+        if ka >= 0 and _sphere_box_apart(W, body_info[b, 4], WB, box_half, ka, m):
+            continue
         for c in (a, b):
             if not placed[c]:
                 _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, c)
