@@ -79,10 +79,10 @@ def test_restarts_share_the_budget_and_keep_every_runs_best(ws):
     planner = GRRTStar(space, PlannerSettings(budget=SAFETY_BUDGET))
     seen: list[list[dict]] = [[], []]
     runs = [solve_with_restarts(planner, start, goal, np.random.default_rng(7), restarts=3,
-                                progress=seen[i].append, max_iterations=1500) for i in range(2)]
+                                progress=seen[i].append, max_iterations=3000) for i in range(2)]
     result = runs[0]
     assert result.success and len(result.candidates) == 3
-    assert result.iterations <= 1500
+    assert result.iterations <= 3000
     costs = [space.geometry.length(p) for p in result.candidates]
     assert result.cost == pytest.approx(min(costs), rel=1e-9)
     np.testing.assert_array_equal(result.path, result.candidates[int(np.argmin(costs))])

@@ -24,7 +24,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench.errors import WorkbenchError
+from workbench.kernels import greedy as greedy_kernels
 from workbench.planning.space import PlanningSpace
+
+GREEDY_CHUNK = 256  # compiled greedy iterations between budget, cancellation and progress checks
+GREEDY_SAMPLES = 8192  # box samples of u drawn at a time for the compiled greedy phase
 
 
 class PlanningError(WorkbenchError):
@@ -40,7 +44,10 @@ class PlannerSettings:
     k = rewire_factor * 2e(1 + 1/d) log n. `goal_bias`: probability of sampling the other tree's root before a
     solution exists. `stop_at_first`: end the run at the first solution. `improve_for`: once a solution exists,
     end the run at this many seconds (None: run to the budget); `budget` still bounds the search for a first one.
-    `improve_iterations`: the same in iterations (the `max_iterations` of `solve` still bounds the search)."""
+    `improve_iterations`: the same in iterations (the `max_iterations` of `solve` still bounds the search).
+    `compiled_greedy_iterations`: on the explicit chart, run up to this many iterations of the greedy phase in one
+    compiled kernel first (`kernels.greedy`: the same steps and checks, coal called back for the states the sphere
+    checker leaves undecided), then go on in Python if the trees have not met; 0 turns it off."""
 
     budget: float = 10.0
     range: float | None = None
@@ -52,6 +59,7 @@ class PlannerSettings:
     stop_at_first: bool = False
     improve_for: float | None = None
     improve_iterations: int | None = None
+    compiled_greedy_iterations: int = 20_000
 
 
 @dataclass
@@ -209,6 +217,66 @@ class GRRTStar:
                 return None
             near = tree.add(step, near, math.nan if greedy else self.space.cost(x, step))
 
+    def _greedy_kernel_args(self) -> tuple | None:
+        """The compiled greedy phase's arguments after `max_nodes` (chart, joint box, sphere checker), or None when
+        the space has no compiled chart (the implicit representation) or its checker no sphere model."""
+        space = self.space
+        manifold = space.geometry.manifold
+        if not space.checker.fast or not hasattr(manifold, "kernel_args"):
+            return None
+        lim = space.robot.limits
+        return (*manifold.kernel_args, lim.q_lo, lim.q_hi, *space.checker.classify_args)
+
+    def _compiled_greedy(self, trees: list[_Tree], rng: np.random.Generator, t0: float,
+                         progress: Callable[[dict], None] | None, cancel: Callable[[], bool] | None,
+                         max_iterations: int | None) -> tuple[int, tuple[int, int] | None]:
+        """The greedy phase in compiled chunks of GREEDY_CHUNK iterations (`kernels.greedy.greedy_connect`) until
+        the trees meet, `compiled_greedy_iterations` or `max_iterations` pass, the budget ends or `cancel()`; its
+        nodes are added to `trees`. Returns (iterations used, the bridge (node in tree 0, node in tree 1) or None)."""
+        s, space = self.settings, self.space
+        args = self._greedy_kernel_args()
+        cap = min(s.max_nodes, s.compiled_greedy_iterations + 2)
+        X = [np.empty((cap, space.dim)), np.empty((cap, space.dim))]
+        Q = [np.empty((cap, 14)), np.empty((cap, 14))]
+        P = [np.full(cap, -1, dtype=np.int64), np.full(cap, -1, dtype=np.int64)]
+        W = [np.empty((cap, space.dim)), np.empty((cap, space.dim))]
+        typical = np.ascontiguousarray(space.typical_factor)
+        for t, tree in enumerate(trees):
+            X[t][0], Q[t][0], W[t][0] = tree.X[0], space.configuration(tree.X[0]), tree.X[0] @ typical
+        counts = np.ones(2, dtype=np.int64)
+        lower, upper = space.geometry.manifold.lower, space.geometry.manifold.upper
+        total = s.compiled_greedy_iterations if max_iterations is None else min(max_iterations,
+                                                                                s.compiled_greedy_iterations)
+        samples, k = rng.uniform(lower, upper, size=(GREEDY_SAMPLES, space.dim)), 0
+        it, link, last_report = 0, None, 0.0
+        while it < total:
+            elapsed = time.perf_counter() - t0
+            if elapsed >= s.budget or (cancel and cancel()):
+                break
+            if progress and elapsed - last_report >= s.progress_interval:
+                last_report = elapsed
+                progress({"iterations": it, "elapsed": elapsed, "best_cost": math.inf, "nodes": int(counts.sum())})
+            coins = rng.uniform(size=min(GREEDY_CHUNK, total - it))
+            done = 0
+            with greedy_kernels.exact_checker(space.checker.exact_free):
+                while True:
+                    status, done, k, a, b = greedy_kernels.greedy_connect(
+                        X[0], Q[0], P[0], W[0], X[1], Q[1], P[1], W[1], counts, coins, done, len(coins), samples, k,
+                        s.goal_bias, s.range, typical, True, space.resolution, 14, cap, *args)
+                    if status != greedy_kernels.SAMPLES_USED:
+                        break
+                    samples, k = rng.uniform(lower, upper, size=(GREEDY_SAMPLES, space.dim)), 0
+            it += done
+            if status == greedy_kernels.CONNECTED:
+                link = (int(a), int(b))
+                break
+            if status == greedy_kernels.TREE_FULL:
+                break
+        for t, tree in enumerate(trees):
+            for i in range(1, int(counts[t])):
+                tree.add(X[t][i], int(P[t][i]), math.nan)
+        return it, link
+
     def _nearest_typical(self, tree: _Tree, x: np.ndarray) -> int:
         """The node closest to x under the typical metric (the first of `_candidates(tree, x, 1)`, by argmin)."""
         return int(np.argmin(self.space.typical_distances(x, tree.X[: tree.n])))
@@ -251,6 +319,10 @@ class GRRTStar:
         greedy = True  # until the first solution: RRT-Connect growth, edge costs deferred
         if space.edge_valid(start, goal):
             bridges.append((0, 0, space.cost(start, goal)))
+        if not bridges and s.compiled_greedy_iterations > 0 and self._greedy_kernel_args() is not None:
+            it, link = self._compiled_greedy(trees, rng, t0, progress, cancel, max_iterations)
+            if link is not None:
+                bridges.append((*link, math.nan))
         while True:
             elapsed = time.perf_counter() - t0
             if elapsed >= s.budget or (cancel and cancel()) or (max_iterations is not None and it >= max_iterations) \

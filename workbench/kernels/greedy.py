@@ -1,0 +1,214 @@
+"""The greedy phase of G-RRT* on the explicit chart in one compiled call: bidirectional RRT-Connect growth until the
+two trees meet (the planner's loop before its first solution, `workbench.planning.grrt`).
+
+Validity is the planner's: the sphere checker (`kernels.spheres`) decides "certainly free" and "certainly colliding",
+and a state it leaves undecided goes to the exact checker the caller installs with `exact_checker` (coal, called
+back from the compiled loop through numba's object mode, a few microseconds per call), in the order the Python loop
+asks. Without one (`exact=False`) an undecided state counts as invalid: then every node and edge is certainly
+collision-free without any exact check.
+
+The random choices come in as arrays the caller draws from its seeded generator: `coins` (one uniform per
+iteration, for the goal bias) and `samples` (box samples of u, consumed in order, kept when phi exists there).
+Steering, nearest nodes (under the typical metric's factor), the chord's bisection and the growth order are the
+Python loop's. Arguments after the trees are the chart's (`kernels.chart.phi_state`), the joint box and the sphere
+checker's (`kernels.spheres.classify_batch`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from workbench.kernels.chart import phi_state
+from workbench.kernels.edges import COMPUTED, _bisect, _check
+
+CONNECTED, ITERATIONS_DONE, SAMPLES_USED, TREE_FULL = 0, 1, 2, 3
+_EXACT: list = [None]  # the exact checker of undecided states, q (14,) -> bool: see `exact_checker`
+
+
+class exact_checker:  # noqa: N801 - used as a context manager, like a function
+    """`with exact_checker(free):` installs free(q (14,)) -> bool as the answer for undecided states while the
+    compiled greedy phase runs in this thread (the planner runs one at a time per process)."""
+
+    def __init__(self, free) -> None:
+        self.free = free
+
+    def __enter__(self) -> None:
+        self.previous, _EXACT[0] = _EXACT[0], self.free
+
+    def __exit__(self, *exc) -> None:
+        _EXACT[0] = self.previous
+
+
+def _exact_free(q: np.ndarray) -> bool:
+    return bool(_EXACT[0](np.ascontiguousarray(q)))
+
+
+@nb.njit(cache=True)
+def _decided_free(q, c, exact):
+    """A classified state's validity: class 1 free, -1 not, 0 the exact checker's answer (invalid without one)."""
+    if c != 0:
+        return c == 1
+    if not exact:
+        return False
+    with nb.objmode(ok="boolean"):
+        ok = _exact_free(q)
+    return ok
+
+
+@nb.njit(cache=True)
+def whiten(x, typical, out):
+    """out = x typical (row vector times the typical metric's factor)."""
+    dim = x.shape[0]
+    for c in range(dim):
+        acc = 0.0
+        for r in range(dim):
+            acc += x[r] * typical[r, c]
+        out[c] = acc
+    return out
+
+
+@nb.njit(cache=True)
+def nearest(Wt, n, w):
+    """Index of the row of Wt[:n] (whitened tree points X_i typical) closest to w = x typical, i.e. the node
+    nearest to x under |(X_i - x) typical|^2 (the first one on ties)."""
+    best, best_d = 0, math.inf
+    dim = w.shape[0]
+    for i in range(n):
+        s = 0.0
+        for c in range(dim):
+            d = Wt[i, c] - w[c]
+            s += d * d
+        if s < best_d:
+            best, best_d = i, s
+    return best
+
+
+@nb.njit(cache=True)
+def steer(x, y, eta, frames, limits, shoulder, wrist, margin, work, sols, z, qz):
+    """The chord point from x towards y at distance min(eta, |y - x|), halved up to four times until phi exists
+    there (the planning space's `steer`), into z (8,) with its configuration qz (14,). Returns (found, reached y)."""
+    dim = x.shape[0]
+    d = y - x
+    n = 0.0
+    for j in range(dim):
+        n += d[j] * d[j]
+    n = math.sqrt(n)
+    if n <= eta:
+        if phi_state(y, frames, limits, shoulder, wrist, margin, work, sols, qz):
+            z[:] = y
+            return True, True
+        eta = 0.5 * n
+    for _ in range(4):
+        s = eta / n
+        for j in range(dim):
+            z[j] = x[j] + d[j] * s
+        if phi_state(z, frames, limits, shoulder, wrist, margin, work, sols, qz):
+            return True, False
+        eta *= 0.5
+    return False, False
+
+
+@nb.njit(cache=True)
+def edge_free(x, y, qa, qb, exact, resolution, max_depth, frames, limits, shoulder, wrist, margin, q_lo, q_hi,
+              placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
+              pair_margin, slack):
+    """True when every state of the chord x -> y's bisection (`kernels.edges.explicit_edge`), y's included, exists
+    and is free: certainly, or by the exact checker for the undecided ones, coarse to fine (`_decided_free`)."""
+    none = np.empty((1, 4, 4))
+    status, _, Q, cls, k = _bisect(True, x, y, qa, qb, resolution, max_depth, True, frames, limits, shoulder, wrist,
+                                   margin, none, none[0], np.zeros(5), q_lo, q_hi, placements, parents, sph_parent,
+                                   sph_local, body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack)
+    if status != COMPUTED:
+        return False
+    for i in range(1, k):  # noqa: SIM110 - a loop: numba compiles no generator into all()
+        if not _decided_free(Q[i], cls[i], exact):
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def greedy_connect(X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, last, samples, k, goal_bias, eta, typical,
+                   exact, resolution, max_depth, max_nodes, frames, limits, shoulder, wrist, margin, q_lo, q_hi,
+                   placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
+                   pair_margin, slack):
+    """Iterations `first` .. `last - 1` of the greedy phase. Trees t = 0 (start) and 1 (goal): points Xt (cap, 8),
+    configurations Qt (cap, 14), parents Pt (cap,) int64, whitened points Wt = Xt typical (cap, 8), node counts
+    counts (2,) int64, all updated in place.
+    `coins` (>= last,) uniforms, `samples` (S, 8) box samples of u read from index k on. `exact`: ask the installed
+    exact checker (`exact_checker`) about undecided states, else count them invalid.
+
+    Returns (status, iteration reached, next sample index, bridge node in tree 0, bridge node in tree 1):
+    CONNECTED (the bridge joins the trees; its edge is certainly free), ITERATIONS_DONE, SAMPLES_USED (call again
+    with fresh samples from the returned iteration) or TREE_FULL (a tree holds `max_nodes`)."""
+    work = np.empty((4, 4, 4))
+    sols = np.empty((4, 7))
+    Tw = np.empty((placements.shape[0], 4, 4))
+    W = np.empty((sph_parent.shape[0], 4))
+    WB = np.empty((box_parent.shape[0], 3, 4))
+    C = np.empty((3, 3))
+    D = np.empty(3)
+    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    x_rand = np.empty(8)
+    q_rand = np.empty(14)
+    z = np.empty(8)
+    qz = np.empty(14)
+    w = np.empty(8)
+    for it in range(first, last):
+        a = 0 if counts[0] <= counts[1] else 1
+        Xa, Qa, Pa, Wa = (X0, Q0, P0, W0) if a == 0 else (X1, Q1, P1, W1)
+        Xb, Qb, Pb, Wb = (X1, Q1, P1, W1) if a == 0 else (X0, Q0, P0, W0)
+        if coins[it] < goal_bias:
+            x_rand[:] = Xb[0]
+        else:
+            found = False
+            while k < samples.shape[0]:
+                k += 1
+                if phi_state(samples[k - 1], frames, limits, shoulder, wrist, margin, work, sols, q_rand):
+                    x_rand[:] = samples[k - 1]
+                    found = True
+                    break
+            if not found:
+                return SAMPLES_USED, it, k, -1, -1
+        if counts[a] >= max_nodes - 1 or counts[1 - a] >= max_nodes - 1:
+            return TREE_FULL, it, k, -1, -1
+        near = nearest(Wa, counts[a], whiten(x_rand, typical, w))
+        ok, _ = steer(Xa[near], x_rand, eta, frames, limits, shoulder, wrist, margin, work, sols, z, qz)
+        if not ok:
+            continue
+        status, c = _check(qz, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
+                           box_local, box_half, pair_ab, pair_margin, slack, Tw, W, WB, C, D, placed)
+        if status != COMPUTED or not _decided_free(qz, c, exact):
+            continue
+        if not edge_free(Xa[near], z, Qa[near], qz, exact, resolution, max_depth, frames, limits, shoulder, wrist,
+                         margin, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
+                         box_local, box_half, pair_ab, pair_margin, slack):
+            continue
+        i = counts[a]
+        Xa[i] = z
+        Qa[i] = qz
+        Pa[i] = near
+        whiten(z, typical, Wa[i])
+        counts[a] += 1
+        target = Xa[i]
+        nb_ = nearest(Wb, counts[1 - a], Wa[i])
+        while True:  # connect the other tree towards the new node
+            ok, reached = steer(Xb[nb_], target, eta, frames, limits, shoulder, wrist, margin, work, sols, z, qz)
+            if not ok or not edge_free(Xb[nb_], z, Qb[nb_], qz, exact, resolution, max_depth, frames, limits, shoulder,
+                                       wrist, margin, q_lo, q_hi, placements, parents, sph_parent, sph_local,
+                                       body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack):
+                break
+            if reached:
+                return (CONNECTED, it + 1, k, i, nb_) if a == 0 else (CONNECTED, it + 1, k, nb_, i)
+            if counts[1 - a] >= max_nodes:
+                break
+            j = counts[1 - a]
+            Xb[j] = z
+            Qb[j] = qz
+            Pb[j] = nb_
+            whiten(z, typical, Wb[j])
+            counts[1 - a] += 1
+            nb_ = j
+    return ITERATIONS_DONE, last, k, -1, -1
