@@ -13,9 +13,20 @@ from workbench.planning.space import make_space
 from workbench.planning.verify import verify_path
 
 
-@pytest.fixture(scope="module")
-def space(ws):
-    return make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
+@pytest.fixture(scope="module", params=["explicit", "implicit"])
+def space(ws, request):
+    return make_space(ws.geometry(request.param, "euclidean"), ws.collision, seed=0)
+
+
+def _next_sample(space, samples, k):
+    """The first sample from index k on that the space admits (explicit: phi exists; implicit: its projection
+    converges within the joint box), as the space admits it, and the index after it."""
+    while True:
+        X, ok = space.admit_batch(samples[k:k + 64])
+        if ok.any():
+            j = int(np.argmax(ok))
+            return X[j], k + j + 1
+        k += 64
 
 
 def _python_greedy(space, x0, x1, coins, samples, goal_bias, eta, exact):
@@ -35,9 +46,7 @@ def _python_greedy(space, x0, x1, coins, samples, goal_bias, eta, exact):
             if coins[it] < goal_bias:
                 x_rand = Xb[0]
             else:
-                ok = space.geometry.manifold.phi_batch(samples[k:])[1]
-                k += int(np.argmax(ok)) + 1
-                x_rand = samples[k - 1]
+                x_rand, k = _next_sample(space, samples, k)
             near = int(np.argmin(space.typical_distances(x_rand, np.array(Xa))))
             x_new = space.steer(Xa[near], x_rand, eta)
             if x_new is None or not space.point_valid(x_new) or not space.edge_valid(Xa[near], x_new):
@@ -62,12 +71,12 @@ def _python_greedy(space, x0, x1, coins, samples, goal_bias, eta, exact):
 
 def _kernel_greedy(space, x0, x1, coins, samples, goal_bias, eta, exact, cap=5000):
     planner = GRRTStar(space)
-    args = planner._greedy_kernel_args()
+    chart, _, _, *args = planner._greedy_kernel_args()
     typical = np.ascontiguousarray(space.typical_factor)
-    X = [np.empty((cap, 8)), np.empty((cap, 8))]
+    X = [np.empty((cap, space.dim)), np.empty((cap, space.dim))]
     Q = [np.empty((cap, 14)), np.empty((cap, 14))]
     P = [np.full(cap, -1, dtype=np.int64), np.full(cap, -1, dtype=np.int64)]
-    W = [np.empty((cap, 8)), np.empty((cap, 8))]
+    W = [np.empty((cap, space.dim)), np.empty((cap, space.dim))]
     for t, x in enumerate((x0, x1)):
         X[t][0], Q[t][0], W[t][0] = x, space.configuration(x), x @ typical
     counts = np.ones(2, dtype=np.int64)
@@ -79,8 +88,8 @@ def _kernel_greedy(space, x0, x1, coins, samples, goal_bias, eta, exact, cap=500
 
     with greedy_kernels.exact_checker(free):
         status, it, _, a, b = greedy_kernels.greedy_connect(
-            X[0], Q[0], P[0], W[0], X[1], Q[1], P[1], W[1], counts, coins, 0, len(coins), samples, 0, goal_bias, eta,
-            typical, exact, space.resolution, 14, cap, *args)
+            chart, X[0], Q[0], P[0], W[0], X[1], Q[1], P[1], W[1], counts, coins, 0, len(coins), samples, 0, goal_bias,
+            eta, typical, exact, space.resolution, 14, cap, *args)
     assert exact or not asked  # without the exact checker nothing is asked
     trees = [(X[t][: counts[t]], P[t][: counts[t]]) for t in range(2)]
     return trees, ((int(a), int(b)) if status == greedy_kernels.CONNECTED else None), it, Q, counts
@@ -92,7 +101,8 @@ def test_the_kernel_grows_the_python_loops_trees(ws, space, start, goal, seed, e
     rng = np.random.default_rng(seed)
     x0, x1 = (space.point_of(ws.scene.compartments[c].q) for c in (start, goal))
     coins = rng.uniform(size=600)
-    samples = rng.uniform(space.geometry.manifold.lower, space.geometry.manifold.upper, size=(GREEDY_SAMPLES * 4, 8))
+    _, lower, upper, *_ = GRRTStar(space)._greedy_kernel_args()
+    samples = rng.uniform(lower, upper, size=(GREEDY_SAMPLES * 4, space.dim))
     eta = space.default_range
     py_trees, py_bridge, py_it = _python_greedy(space, x0, x1, coins, samples, 0.05, eta, exact)
     k_trees, k_bridge, k_it, Q, counts = _kernel_greedy(space, x0, x1, coins, samples, 0.05, eta, exact)
@@ -102,7 +112,8 @@ def test_the_kernel_grows_the_python_loops_trees(ws, space, start, goal, seed, e
         np.testing.assert_array_equal(np.array(px), kx)
         np.testing.assert_array_equal(np.array(pp), kp)
     for t in range(2):  # every stored configuration is phi of its point, free (certainly, without coal)
-        np.testing.assert_allclose(Q[t][: counts[t]], ws.explicit.configurations(k_trees[t][0]), atol=1e-12)
+        np.testing.assert_allclose(Q[t][: counts[t]], space.geometry.manifold.configurations(k_trees[t][0]),
+                                   atol=1e-12)
         assert ws.collision.valid_batch(Q[t][: counts[t]]).all()
         if not exact:
             assert ws.collision.certainly_free(Q[t][: counts[t]]).all()
@@ -115,7 +126,7 @@ def test_planner_paths_from_the_compiled_phase_pass_the_independent_check(ws, sp
             x0, x1, np.random.default_rng(seed), max_iterations=30_000)
         assert r.success, r.message
         assert math.isfinite(r.cost) and r.iterations < 30_000
-        check = verify_path(ws.explicit, ws.collision, r.path)
+        check = verify_path(space.geometry.manifold, ws.collision, r.path)
         assert check.valid, check.failure
         np.testing.assert_array_equal(r.path[[0, -1]], np.stack([x0, x1]))
 

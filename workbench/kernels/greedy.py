@@ -1,5 +1,6 @@
-"""The greedy phase of G-RRT* on the explicit chart in one compiled call: bidirectional RRT-Connect growth until the
-two trees meet (the planner's loop before its first solution, `workbench.planning.grrt`).
+"""The greedy phase of G-RRT* in one compiled call: bidirectional RRT-Connect growth until the two trees meet (the
+planner's loop before its first solution, `workbench.planning.grrt`), on the explicit chart (`chart` True: points
+u (8,), chords through phi) or on Q (`chart` False: points q (14,), joint-box samples and steps projected onto Q).
 
 Validity is the planner's: the sphere checker (`kernels.spheres`) decides "certainly free" and "certainly colliding",
 and a state it leaves undecided goes to the exact checker the caller installs with `exact_checker` (coal, called
@@ -8,10 +9,13 @@ asks. Without one (`exact=False`) an undecided state counts as invalid: then eve
 collision-free without any exact check.
 
 The random choices come in as arrays the caller draws from its seeded generator: `coins` (one uniform per
-iteration, for the goal bias) and `samples` (box samples of u, consumed in order, kept when phi exists there).
-Steering, nearest nodes (under the typical metric's factor), the chord's bisection and the growth order are the
-Python loop's. Arguments after the trees are the chart's (`kernels.chart.phi_state`), the joint box and the sphere
-checker's (`kernels.spheres.classify_batch`).
+iteration, for the goal bias) and `samples` (box samples of u or q, consumed in order; kept when phi exists there,
+or projected onto Q and kept when the projection converges within the joint box). Steering, nearest nodes (under
+the typical metric's factor), the local curve's bisection and the growth order are the planning space's. The
+arguments after the trees are the chart's (`kernels.chart.phi_state`), the projection's (tcp, grasp_inv, the
+settings of steps and edges and those of samples, each (tolerance, max_iterations, damping, max_step,
+max_displacement), and the largest residual a step may keep), the joint box and the sphere checker's
+(`kernels.spheres.classify_batch`); the representation not planned on gets placeholders.
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ import numpy as np
 
 from workbench.kernels.chart import phi_state
 from workbench.kernels.edges import COMPUTED, _bisect, _check
+from workbench.kernels.projection import _scratch, project_state
+from workbench.kernels.spheres import within_box
 
 CONNECTED, ITERATIONS_DONE, SAMPLES_USED, TREE_FULL = 0, 1, 2, 3
 _EXACT: list = [None]  # the exact checker of undecided states, q (14,) -> bool: see `exact_checker`
@@ -87,6 +93,31 @@ def nearest(Wt, n, w):
 
 
 @nb.njit(cache=True)
+def steer_projected(x, y, eta, placements, parents, tcp, grasp_inv, proj, residual_max, scratch, z, qz):
+    """The implicit planning space's `steer`: y itself when no joint differs by more than eta, else the projection
+    of the chord point x + (y - x) eta / max|y - x| (settings proj), kept when it converges to max |h| <=
+    residual_max; into z = qz (14,). Returns (found, reached y)."""
+    d = y - x
+    n = 0.0
+    for j in range(d.shape[0]):
+        if abs(d[j]) > n:
+            n = abs(d[j])
+    if n <= eta:
+        z[:] = y
+        qz[:] = y
+        return True, True
+    s = eta / n
+    u = x + d * s
+    pT, pX, pJ, pW, pL, pK, pH, ph, pS = scratch
+    ok, _, residual = project_state(u, placements, parents, tcp, grasp_inv, proj[0], int(proj[1]), proj[2], proj[3],
+                                    proj[4], pT, pX, pJ, pW, pL, pK, pH, ph, pS, z)
+    if ok and residual <= residual_max:
+        qz[:] = z
+        return True, False
+    return False, False
+
+
+@nb.njit(cache=True)
 def steer(x, y, eta, frames, limits, shoulder, wrist, margin, work, sols, z, qz):
     """The chord point from x towards y at distance min(eta, |y - x|), halved up to four times until phi exists
     there (the planning space's `steer`), into z (8,) with its configuration qz (14,). Returns (found, reached y)."""
@@ -112,14 +143,14 @@ def steer(x, y, eta, frames, limits, shoulder, wrist, margin, work, sols, z, qz)
 
 
 @nb.njit(cache=True)
-def edge_free(x, y, qa, qb, exact, resolution, max_depth, frames, limits, shoulder, wrist, margin, q_lo, q_hi,
-              placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
-              pair_margin, slack):
-    """True when every state of the chord x -> y's bisection (`kernels.edges.explicit_edge`), y's included, exists
-    and is free: certainly, or by the exact checker for the undecided ones, coarse to fine (`_decided_free`)."""
-    none = np.empty((1, 4, 4))
-    status, _, Q, cls, k = _bisect(True, x, y, qa, qb, resolution, max_depth, True, frames, limits, shoulder, wrist,
-                                   margin, none, none[0], np.zeros(5), q_lo, q_hi, placements, parents, sph_parent,
+def edge_free(chart, x, y, qa, qb, exact, resolution, max_depth, frames, limits, shoulder, wrist, margin, tcp,
+              grasp_inv, proj, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
+              box_local, box_half, pair_ab, pair_margin, slack):
+    """True when every state of the local curve x -> y's bisection (`kernels.edges.explicit_edge` or
+    `implicit_edge`), y's included, exists and is free: certainly, or by the exact checker for the undecided ones,
+    coarse to fine (`_decided_free`)."""
+    status, _, Q, cls, k = _bisect(chart, x, y, qa, qb, resolution, max_depth, True, frames, limits, shoulder, wrist,
+                                   margin, tcp, grasp_inv, proj, q_lo, q_hi, placements, parents, sph_parent,
                                    sph_local, body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack)
     if status != COMPUTED:
         return False
@@ -130,32 +161,35 @@ def edge_free(x, y, qa, qb, exact, resolution, max_depth, frames, limits, should
 
 
 @nb.njit(cache=True)
-def greedy_connect(X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, last, samples, k, goal_bias, eta, typical,
-                   exact, resolution, max_depth, max_nodes, frames, limits, shoulder, wrist, margin, q_lo, q_hi,
-                   placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
-                   pair_margin, slack):
-    """Iterations `first` .. `last - 1` of the greedy phase. Trees t = 0 (start) and 1 (goal): points Xt (cap, 8),
-    configurations Qt (cap, 14), parents Pt (cap,) int64, whitened points Wt = Xt typical (cap, 8), node counts
-    counts (2,) int64, all updated in place.
-    `coins` (>= last,) uniforms, `samples` (S, 8) box samples of u read from index k on. `exact`: ask the installed
-    exact checker (`exact_checker`) about undecided states, else count them invalid.
+def greedy_connect(chart, X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, last, samples, k, goal_bias, eta,
+                   typical, exact, resolution, max_depth, max_nodes, frames, limits, shoulder, wrist, margin, tcp,
+                   grasp_inv, proj, sample_proj, residual_max, q_lo, q_hi, placements, parents, sph_parent, sph_local,
+                   body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack):
+    """Iterations `first` .. `last - 1` of the greedy phase. Trees t = 0 (start) and 1 (goal): points Xt (cap, dim),
+    configurations Qt (cap, 14), parents Pt (cap,) int64, whitened points Wt = Xt typical (cap, dim), node counts
+    counts (2,) int64, all updated in place. `coins` (>= last,) uniforms, `samples` (S, dim) box samples read from
+    index k on. `exact`: ask the installed exact checker (`exact_checker`) about undecided states, else count them
+    invalid.
 
     Returns (status, iteration reached, next sample index, bridge node in tree 0, bridge node in tree 1):
-    CONNECTED (the bridge joins the trees; its edge is certainly free), ITERATIONS_DONE, SAMPLES_USED (call again
-    with fresh samples from the returned iteration) or TREE_FULL (a tree holds `max_nodes`)."""
+    CONNECTED (the bridge joins the trees; its edge is valid), ITERATIONS_DONE, SAMPLES_USED (call again with fresh
+    samples from the returned iteration) or TREE_FULL (a tree holds `max_nodes`)."""
+    dim = X0.shape[1]
     work = np.empty((4, 4, 4))
     sols = np.empty((4, 7))
+    scratch = _scratch()
+    pT, pX, pJ, pW, pL, pK, pH, ph, pS = scratch
     Tw = np.empty((placements.shape[0], 4, 4))
     W = np.empty((sph_parent.shape[0], 4))
     WB = np.empty((box_parent.shape[0], 3, 4))
     C = np.empty((3, 3))
     D = np.empty(3)
     placed = np.empty(body_info.shape[0], dtype=np.bool_)
-    x_rand = np.empty(8)
+    x_rand = np.empty(dim)
     q_rand = np.empty(14)
-    z = np.empty(8)
+    z = np.empty(dim)
     qz = np.empty(14)
-    w = np.empty(8)
+    w = np.empty(dim)
     for it in range(first, last):
         a = 0 if counts[0] <= counts[1] else 1
         Xa, Qa, Pa, Wa = (X0, Q0, P0, W0) if a == 0 else (X1, Q1, P1, W1)
@@ -166,25 +200,37 @@ def greedy_connect(X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, last, s
             found = False
             while k < samples.shape[0]:
                 k += 1
-                if phi_state(samples[k - 1], frames, limits, shoulder, wrist, margin, work, sols, q_rand):
-                    x_rand[:] = samples[k - 1]
-                    found = True
+                if chart:
+                    found = phi_state(samples[k - 1], frames, limits, shoulder, wrist, margin, work, sols, q_rand)
+                    if found:
+                        x_rand[:] = samples[k - 1]
+                else:
+                    found = project_state(samples[k - 1], placements, parents, tcp, grasp_inv, sample_proj[0],
+                                          int(sample_proj[1]), sample_proj[2], sample_proj[3], sample_proj[4], pT, pX,
+                                          pJ, pW, pL, pK, pH, ph, pS, q_rand)[0] and within_box(q_rand, q_lo, q_hi)
+                    if found:
+                        x_rand[:] = q_rand
+                if found:
                     break
             if not found:
                 return SAMPLES_USED, it, k, -1, -1
         if counts[a] >= max_nodes - 1 or counts[1 - a] >= max_nodes - 1:
             return TREE_FULL, it, k, -1, -1
         near = nearest(Wa, counts[a], whiten(x_rand, typical, w))
-        ok, _ = steer(Xa[near], x_rand, eta, frames, limits, shoulder, wrist, margin, work, sols, z, qz)
+        if chart:
+            ok, _ = steer(Xa[near], x_rand, eta, frames, limits, shoulder, wrist, margin, work, sols, z, qz)
+        else:
+            ok, _ = steer_projected(Xa[near], x_rand, eta, placements, parents, tcp, grasp_inv, proj, residual_max,
+                                    scratch, z, qz)
         if not ok:
             continue
         status, c = _check(qz, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
                            box_local, box_half, pair_ab, pair_margin, slack, Tw, W, WB, C, D, placed)
         if status != COMPUTED or not _decided_free(qz, c, exact):
             continue
-        if not edge_free(Xa[near], z, Qa[near], qz, exact, resolution, max_depth, frames, limits, shoulder, wrist,
-                         margin, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
-                         box_local, box_half, pair_ab, pair_margin, slack):
+        if not edge_free(chart, Xa[near], z, Qa[near], qz, exact, resolution, max_depth, frames, limits, shoulder,
+                         wrist, margin, tcp, grasp_inv, proj, q_lo, q_hi, placements, parents, sph_parent, sph_local,
+                         body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack):
             continue
         i = counts[a]
         Xa[i] = z
@@ -195,10 +241,15 @@ def greedy_connect(X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, last, s
         target = Xa[i]
         nb_ = nearest(Wb, counts[1 - a], Wa[i])
         while True:  # connect the other tree towards the new node
-            ok, reached = steer(Xb[nb_], target, eta, frames, limits, shoulder, wrist, margin, work, sols, z, qz)
-            if not ok or not edge_free(Xb[nb_], z, Qb[nb_], qz, exact, resolution, max_depth, frames, limits, shoulder,
-                                       wrist, margin, q_lo, q_hi, placements, parents, sph_parent, sph_local,
-                                       body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack):
+            if chart:
+                ok, reached = steer(Xb[nb_], target, eta, frames, limits, shoulder, wrist, margin, work, sols, z, qz)
+            else:
+                ok, reached = steer_projected(Xb[nb_], target, eta, placements, parents, tcp, grasp_inv, proj,
+                                              residual_max, scratch, z, qz)
+            if not ok or not edge_free(chart, Xb[nb_], z, Qb[nb_], qz, exact, resolution, max_depth, frames, limits,
+                                       shoulder, wrist, margin, tcp, grasp_inv, proj, q_lo, q_hi, placements,
+                                       parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
+                                       pair_ab, pair_margin, slack):
                 break
             if reached:
                 return (CONNECTED, it + 1, k, i, nb_) if a == 0 else (CONNECTED, it + 1, k, nb_, i)

@@ -25,7 +25,7 @@ import numpy as np
 
 from workbench.errors import WorkbenchError
 from workbench.kernels import greedy as greedy_kernels
-from workbench.planning.space import PlanningSpace
+from workbench.planning.space import CONSTRAINT_TOLERANCE, PlanningSpace
 
 GREEDY_CHUNK = 256  # compiled greedy iterations between budget, cancellation and progress checks
 GREEDY_SAMPLES = 8192  # box samples of u drawn at a time for the compiled greedy phase
@@ -45,9 +45,9 @@ class PlannerSettings:
     solution exists. `stop_at_first`: end the run at the first solution. `improve_for`: once a solution exists,
     end the run at this many seconds (None: run to the budget); `budget` still bounds the search for a first one.
     `improve_iterations`: the same in iterations (the `max_iterations` of `solve` still bounds the search).
-    `compiled_greedy_iterations`: on the explicit chart, run up to this many iterations of the greedy phase in one
-    compiled kernel first (`kernels.greedy`: the same steps and checks, coal called back for the states the sphere
-    checker leaves undecided), then go on in Python if the trees have not met; 0 turns it off."""
+    `compiled_greedy_iterations`: run up to this many iterations of the greedy phase in one compiled kernel first
+    (`kernels.greedy`: the same steps and checks, coal called back for the states the sphere checker leaves
+    undecided), then go on in Python if the trees have not met; 0 turns it off."""
 
     budget: float = 10.0
     range: float | None = None
@@ -218,23 +218,34 @@ class GRRTStar:
             near = tree.add(step, near, math.nan if greedy else self.space.cost(x, step))
 
     def _greedy_kernel_args(self) -> tuple | None:
-        """The compiled greedy phase's arguments after `max_nodes` (chart, joint box, sphere checker), or None when
-        the space has no compiled chart (the implicit representation) or its checker no sphere model."""
+        """(chart, sample box lower, upper, the compiled greedy phase's arguments after `max_nodes`: chart,
+        projection, joint box, sphere checker), or None when the checker has no sphere model. `chart`: the space
+        plans on the explicit chart (its manifold has the compiled phi), else on Q by projection."""
         space = self.space
-        manifold = space.geometry.manifold
-        if not space.checker.fast or not hasattr(manifold, "kernel_args"):
+        if not space.checker.fast:
             return None
+        manifold = space.geometry.manifold
         lim = space.robot.limits
-        return (*manifold.kernel_args, lim.q_lo, lim.q_hi, *space.checker.classify_args)
+        tail = (lim.q_lo, lim.q_hi, *space.checker.classify_args)
+        if hasattr(manifold, "kernel_args"):
+            none = np.zeros(5)
+            return (True, manifold.lower, manifold.upper, *manifold.kernel_args, np.empty((2, 4, 4)), np.eye(4), none,
+                    none, 0.0, *tail)
+        tcp, grasp_inv, proj = manifold.projection_kernel_args
+        sample_proj = proj.copy()  # the space's admission of samples: 50 Newton steps, its sample displacement
+        sample_proj[1], sample_proj[4] = 50, space.sample_displacement
+        return (False, lim.q_lo, lim.q_hi, np.empty((3, 4, 4)), np.empty((6, 8)), 1, 1, 0.0, tcp, grasp_inv, proj,
+                sample_proj, CONSTRAINT_TOLERANCE, *tail)
 
     def _compiled_greedy(self, trees: list[_Tree], rng: np.random.Generator, t0: float,
                          progress: Callable[[dict], None] | None, cancel: Callable[[], bool] | None,
                          max_iterations: int | None) -> tuple[int, tuple[int, int] | None]:
-        """The greedy phase in compiled chunks of GREEDY_CHUNK iterations (`kernels.greedy.greedy_connect`) until
-        the trees meet, `compiled_greedy_iterations` or `max_iterations` pass, the budget ends or `cancel()`; its
-        nodes are added to `trees`. Returns (iterations used, the bridge (node in tree 0, node in tree 1) or None)."""
+        """The greedy phase (either representation) in compiled chunks of GREEDY_CHUNK iterations
+        (`kernels.greedy.greedy_connect`) until the trees meet, `compiled_greedy_iterations` or `max_iterations`
+        pass, the budget ends or `cancel()`; its nodes are added to `trees`. Returns (iterations used, the bridge
+        (node in tree 0, node in tree 1) or None)."""
         s, space = self.settings, self.space
-        args = self._greedy_kernel_args()
+        chart, lower, upper, *args = self._greedy_kernel_args()
         cap = min(s.max_nodes, s.compiled_greedy_iterations + 2)
         X = [np.empty((cap, space.dim)), np.empty((cap, space.dim))]
         Q = [np.empty((cap, 14)), np.empty((cap, 14))]
@@ -244,7 +255,6 @@ class GRRTStar:
         for t, tree in enumerate(trees):
             X[t][0], Q[t][0], W[t][0] = tree.X[0], space.configuration(tree.X[0]), tree.X[0] @ typical
         counts = np.ones(2, dtype=np.int64)
-        lower, upper = space.geometry.manifold.lower, space.geometry.manifold.upper
         total = s.compiled_greedy_iterations if max_iterations is None else min(max_iterations,
                                                                                 s.compiled_greedy_iterations)
         samples, k = rng.uniform(lower, upper, size=(GREEDY_SAMPLES, space.dim)), 0
@@ -261,8 +271,8 @@ class GRRTStar:
             with greedy_kernels.exact_checker(space.checker.exact_free):
                 while True:
                     status, done, k, a, b = greedy_kernels.greedy_connect(
-                        X[0], Q[0], P[0], W[0], X[1], Q[1], P[1], W[1], counts, coins, done, len(coins), samples, k,
-                        s.goal_bias, s.range, typical, True, space.resolution, 14, cap, *args)
+                        chart, X[0], Q[0], P[0], W[0], X[1], Q[1], P[1], W[1], counts, coins, done, len(coins),
+                        samples, k, s.goal_bias, s.range, typical, True, space.resolution, 14, cap, *args)
                     if status != greedy_kernels.SAMPLES_USED:
                         break
                     samples, k = rng.uniform(lower, upper, size=(GREEDY_SAMPLES, space.dim)), 0
