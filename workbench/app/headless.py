@@ -15,10 +15,56 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ("--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                  "--ignore-gpu-blocklist", "--disable-dev-shm-usage")
 REPO = Path(__file__).resolve().parents[2]
+
+
+DEFAULT_FOV = 1.3089969389957472  # rad (75 deg): the vertical field of view of viser's camera unless changed
+# `python -m workbench.app.server` with every plan request capped at {max_iterations} (the panel has no such
+# field), so that a plan's outcome does not depend on how busy the machine is; with a gate file, a finished job's
+# result is held back while the file is missing, so a test decides when a plan ends ("mid-plan" is then certain)
+CAPPED_SERVER = """
+import functools, os, sys
+from pathlib import Path
+import workbench.app.controller as controller
+import workbench.app.worker as worker
+controller.PlanRequest = functools.partial(controller.PlanRequest, max_iterations={max_iterations})
+GATE = os.environ.get("WORKBENCH_TEST_GATE")
+if GATE:
+    class Gated:
+        def __init__(self, job):
+            self.job, self.result = job, None
+        def __getattr__(self, name):
+            return getattr(self.job, name)
+        def poll(self):
+            if self.result is None:
+                self.result = self.job.poll()
+            return self.result if Path(GATE).exists() else None
+    take = worker.WorkerPool.take
+    worker.WorkerPool.take = lambda pool, request, smooth=False: Gated(take(pool, request, smooth))
+from workbench.app.server import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def start_capped_server(port: int, sessions: Path, max_iterations: int, timeout: float = 300.0,
+                        gate: Path | None = None) -> subprocess.Popen:
+    """The workbench server in a subprocess (low graphics) whose plans stop at `max_iterations`; its output goes to
+    `sessions/server.log`. With `gate`, a plan's result is held back while that file does not exist. Returns once
+    it printed its URL."""
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", WORKBENCH_TEST_LIGHTING="1")
+    if gate is not None:
+        env["WORKBENCH_TEST_GATE"] = str(gate)
+    log = open(Path(sessions) / "server.log", "w+b")  # noqa: SIM115 - lives as long as the server
+    code = CAPPED_SERVER.format(max_iterations=int(max_iterations))
+    proc = subprocess.Popen([sys.executable, "-c", code, "--port", str(port), "--sessions", str(sessions)],
+                            cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
+    return wait_ready(proc, log, timeout)
 
 
 def free_port() -> int:
@@ -112,3 +158,50 @@ def dismiss_toasts(page) -> None:
     """Hide the client's notifications (e.g. 'Software WebGL rendering detected') so screenshots show the scene.
     A style rule, not clicks: with software WebGL a click on a close button can take seconds."""
     page.add_style_tag(content=".mantine-Notifications-root, .mantine-Notification-root { display: none !important; }")
+
+
+def project(point: np.ndarray, position: np.ndarray, look_at: np.ndarray, box: dict, fov: float = DEFAULT_FOV,
+            up: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> tuple[float, float]:
+    """Page pixel (x, y) of a world point (3,) m seen by a perspective camera at `position` looking at `look_at`
+    with vertical field of view `fov` (rad), on a canvas whose page box is `box` (x, y, width, height in px)."""
+    pos = np.asarray(position, dtype=float)
+    f = np.asarray(look_at, dtype=float) - pos
+    f /= np.linalg.norm(f)
+    r = np.cross(f, up)
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    d = np.asarray(point, dtype=float) - pos
+    x, y, z = d @ r, d @ u, d @ f
+    t = np.tan(fov / 2)
+    nx, ny = x / (z * t * box["width"] / box["height"]), y / (z * t)
+    return float(box["x"] + (nx + 1) / 2 * box["width"]), float(box["y"] + (1 - ny) / 2 * box["height"])
+
+
+def camera_preset(page, name: str) -> None:
+    """Press a camera preset (Show tab) and give the view a moment to move there."""
+    page.get_by_role("tab", name="Show").click()
+    page.get_by_role("button", name=name, exact=True).first.click()
+    page.wait_for_timeout(1500)
+
+
+def drag_gizmo_arrow(page, origin: np.ndarray, axis: np.ndarray, pixels: float, scale: float, preset: str = "Front",
+                     steps: int = 10) -> None:
+    """Drag the transform gizmo at world `origin` (3,) by the arrow along world `axis` (3,) (the gizmo's own axes
+    are the book's, here aligned with the world's) over `pixels` px on screen in the arrow's direction; the camera
+    must be at `preset` (`scene_view.CAMERA_PRESETS`, viser's default field of view). `scale` is the gizmo's."""
+    from .scene_view import CAMERA_PRESETS
+
+    position, look_at = (np.array(v, dtype=float) for v in CAMERA_PRESETS[preset])
+    box = page.locator("canvas").first.bounding_box()
+    axis = np.asarray(axis, dtype=float)
+    grab = project(origin + 0.7 * scale * axis, position, look_at, box)
+    tip = project(origin + scale * axis, position, look_at, box)
+    base = project(origin, position, look_at, box)
+    direction = np.subtract(tip, base)
+    direction = direction / max(float(np.linalg.norm(direction)), 1e-9)
+    page.mouse.move(*grab)
+    page.mouse.down()
+    for k in range(1, steps + 1):
+        page.mouse.move(grab[0] + direction[0] * pixels * k / steps, grab[1] + direction[1] * pixels * k / steps)
+        page.wait_for_timeout(40)
+    page.mouse.up()
