@@ -323,3 +323,20 @@ def test_uncertain_pairs_cover_every_pair_coal_finds_within_the_margin(ws, near_
             assert flagged <= set(pairs[starts[i]:starts[i + 1]].tolist())
             flagged_total += len(flagged)
     assert flagged_total > 50
+
+
+def test_bench_postprocess_cli_smallest(tmp_path, capsys):
+    import json
+
+    from workbench.cli import main
+
+    out = tmp_path / "pp.json"
+    assert main(["bench", "postprocess", "--cases", "M->T:explicit:euclidean", "--max-iterations", "1500",
+                 "--json", str(out), "--label", "after"]) == 0
+    data = json.loads(out.read_text())["after"]
+    (record,) = data["records"]
+    assert record["success"] and record["verification"].endswith("states ok")
+    assert set(record["cpu_s"]) == {"postprocess", "verify_path", "induced_lengths"}
+    assert set(record["profile"]["cumulative_s"]) == {"postprocess", "verify_path", "induced_lengths"}
+    assert record["lengths"]["euclidean"] > 0 and data["median_postprocess_s_explicit"] == record["postprocess_s"]
+    assert "median explicit" in capsys.readouterr().out
