@@ -7,6 +7,7 @@ Every wait is a safety net, not a performance bound."""
 from __future__ import annotations
 
 import asyncio
+import json
 import os
 import re
 import signal
@@ -66,3 +67,16 @@ def test_serve_with_a_bad_scene_is_a_clean_error(tmp_path):
                           env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
     assert done.returncode == 2, done.stderr
     assert done.stderr.startswith("error: ") and str(bad) in done.stderr and "Traceback" not in done.stderr
+
+
+def test_bench_first_solutions_reports_both_modes(tmp_path):
+    out = tmp_path / "first.json"
+    done = subprocess.run([sys.executable, "-m", "workbench.cli", "bench", "first-solutions", "--seeds", "1", "--json",
+                           str(out)], capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(out.read_text())
+    for rep in ("explicit", "implicit"):
+        for mode in ("compiled", "python"):
+            r = result[rep][mode]
+            assert r["cases"] == 6 and r["solved"] == 6 and r["median_iterations"] > 0
+            assert f"| {rep} | {mode} | 6/6 |" in done.stdout

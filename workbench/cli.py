@@ -53,6 +53,16 @@ def cmd_check_equivalence(args: argparse.Namespace) -> int:
     return 0 if result["max_relative_difference"] <= 1e-6 else 1
 
 
+def cmd_bench_first_solutions(args: argparse.Namespace) -> int:
+    from workbench.bench import first_solutions
+    from workbench.workspace import Workspace
+
+    result = first_solutions.run(Workspace.load(args.scene), args.seeds)
+    print(first_solutions.format_table(result))
+    _write_json(args.json, result)
+    return 0
+
+
 def cmd_bench_kernels(args: argparse.Namespace) -> int:
     from workbench.bench import kernels
     from workbench.workspace import Workspace
@@ -379,6 +389,10 @@ def build_parser() -> argparse.ArgumentParser:
     kern.add_argument("--repeats", type=int, default=2000)
     kern.add_argument("--seed", type=int, default=0)
     kern.set_defaults(func=cmd_bench_kernels)
+    bfs = bench.add_parser("first-solutions", help="G-RRT* to its first solution: compiled greedy phase vs Python")
+    bfs.add_argument("--seeds", type=int, default=30, help="seeds per problem")
+    bfs.add_argument("--json", help="write the result as JSON to this file")
+    bfs.set_defaults(func=cmd_bench_first_solutions)
 
     plan = sub.add_parser("plan", help="plan one problem with G-RRT* (in a worker process)")
     plan.add_argument("--start", required=True, help="a compartment of the scene (B, M, T in the shipped one)")
