@@ -192,3 +192,21 @@ def test_result_files_hold_finite_numbers(name):
             assert math.isfinite(x)
 
     walk(_load(name))
+
+
+def test_first_solution_figures_equal_first_solutions_json():
+    text, d = _bullet("First solutions"), _load("first_solutions.json")
+    assert "docs/results/first_solutions.json" in text and f"× {d['seeds']} seeds" in text
+    e, i = d["explicit"], d["implicit"]
+    expect(text, rf"explicit ({NUMBER}) s median \(p95 ({NUMBER})\) with the compiled greedy phase against "
+                 rf"({NUMBER}) s \(p95 ({NUMBER})\)", e["compiled"]["median_cpu_s"], e["compiled"]["p95_cpu_s"],
+           e["python"]["median_cpu_s"], e["python"]["p95_cpu_s"])
+    expect(text, rf"\(({NUMBER}) against ({NUMBER}) median\)", e["compiled"]["median_iterations"],
+           e["python"]["median_iterations"])
+    expect(text, rf"implicit ({NUMBER}) s \(p95 ({NUMBER})\) against ({NUMBER}) s \(p95 ({NUMBER})\), "
+                 rf"({NUMBER}) against ({NUMBER}) iterations", i["compiled"]["median_cpu_s"], i["compiled"]["p95_cpu_s"],
+           i["python"]["median_cpu_s"], i["python"]["p95_cpu_s"], i["compiled"]["median_iterations"],
+           i["python"]["median_iterations"])
+    runs = sum(r[m]["solved"] for r in (e, i) for m in ("compiled", "python"))
+    expect(text, rf"All ({NUMBER}) runs solved", runs)
+    assert runs == sum(r[m]["cases"] for r in (e, i) for m in ("compiled", "python"))
