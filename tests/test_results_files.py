@@ -205,8 +205,8 @@ def test_first_solution_figures_equal_first_solutions_json():
            e["python"]["median_iterations"])
     expect(text, rf"implicit ({NUMBER}) s \(p95 ({NUMBER})\) against ({NUMBER}) s \(p95 ({NUMBER})\), "
                  rf"({NUMBER}) against ({NUMBER}) iterations", i["compiled"]["median_cpu_s"],
-           i["compiled"]["p95_cpu_s"], i["python"]["median_cpu_s"], i["python"]["p95_cpu_s"], i["compiled"]["median_iterations"],
-           i["python"]["median_iterations"])
+           i["compiled"]["p95_cpu_s"], i["python"]["median_cpu_s"], i["python"]["p95_cpu_s"],
+           i["compiled"]["median_iterations"], i["python"]["median_iterations"])
     runs = sum(r[m]["solved"] for r in (e, i) for m in ("compiled", "python"))
     expect(text, rf"All ({NUMBER}) runs solved", runs)
     assert runs == sum(r[m]["cases"] for r in (e, i) for m in ("compiled", "python"))
