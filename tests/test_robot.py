@@ -33,6 +33,8 @@ def test_mass_matrix_block_diagonal_spd(ws, chart_points):
         q = ws.explicit.phi(u)
         M = ws.robot.mass_matrix(q)
         np.testing.assert_array_equal(M, M.T)
+        crba = pin.crba(ws.robot.model, ws.robot.model.createData(), q)  # pinocchio fills the upper triangle
+        np.testing.assert_array_equal(np.triu(M), np.triu(crba))
         assert np.all(M[:7, 7:] == 0)
         assert np.linalg.eigvalsh(M)[0] > 0
 

@@ -20,6 +20,7 @@ from workbench.scene import Scene, robots_dir
 
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 SIDES = ("left", "right")
+_LOWER_14 = np.tril_indices(14, -1)  # strictly lower triangle of a 14x14 matrix
 
 
 @dataclass(frozen=True)
@@ -269,8 +270,9 @@ class BimanualPanda:
     # ----------------------------------------------------------------------------------------------- dynamics
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space mass matrix M(q) (14x14, kg m^2), block diagonal over the two arms (CRBA)."""
-        M = pin.crba(self.model, self.data, q)
-        return np.triu(M) + np.triu(M, 1).T
+        M = np.array(pin.crba(self.model, self.data, q))  # CRBA fills the upper triangle
+        M[_LOWER_14] = M.T[_LOWER_14]
+        return M
 
     # ----------------------------------------------------------------------------------------------- limits
     def within_limits(self, q: np.ndarray, margin: float = 0.0) -> bool:
