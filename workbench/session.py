@@ -572,7 +572,9 @@ def result_of(motion: Motion) -> MotionResult:
 
 def with_motion(session: Session, motion: Motion) -> Session:
     """`session` with `motion` added as a result, replacing the result of the same label (and its problem row)."""
-    rows = [r for r in session.settings.get("motions", []) if isinstance(r, list) and r and r[0] != motion.label]
+    existing = session.settings.get("motions")
+    rows = [r for r in existing if isinstance(r, list) and r and r[0] != motion.label] \
+        if isinstance(existing, list) else []
     if "motions" in session.settings:
         rows.append([motion.label, motion.request.start, motion.request.goal, motion.representation, motion.metric,
                      bool(motion.smoothed), float(motion.request.budget), int(motion.request.seed)])
