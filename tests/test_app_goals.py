@@ -148,7 +148,7 @@ def test_dragged_goal_is_resolved_coloured_and_explained(app, ws):
     assert not app.pose_checks["goal"].ok
     assert app.view.book.color == UNREACHABLE_COLOR and np.allclose(app.view.book.position, far[:3, 3])
     assert "out of the left arm's reach" in p.pose_status.content and "role='alert'" in p.pose_status.content
-    assert p.goal_refusal.visible and "out of the left arm's reach" in p.goal_refusal.content
+    assert not p.goal_refusal.visible  # the verdict above says it once
     assert np.allclose(app.view.q, q_before)  # the arms stay where they were
     p.plan_button.value = True  # refused with the reason, nothing started
     assert app.runner.jobs_started == 0 and "out of the left arm's reach" in p.status.content

@@ -186,18 +186,19 @@ def camera_preset(page, name: str) -> None:
 
 def drag_gizmo_arrow(page, origin: np.ndarray, axis: np.ndarray, pixels: float, scale: float, preset: str = "Front",
                      steps: int = 10) -> None:
-    """Drag the transform gizmo at world `origin` (3,) by the arrow along world `axis` (3,) (the gizmo's own axes
-    are the book's, here aligned with the world's) over `pixels` px on screen in the arrow's direction; the camera
+    """Drag the transform gizmo at world `origin` (3,) by its arrow along world `axis` (3,), a signed unit axis (the
+    gizmo's own axes are the book's, here aligned with the world's), over `pixels` px on screen; the camera
     must be at `preset` (`scene_view.CAMERA_PRESETS`, viser's default field of view). `scale` is the gizmo's."""
     from .scene_view import CAMERA_PRESETS
 
     position, look_at = (np.array(v, dtype=float) for v in CAMERA_PRESETS[preset])
     box = page.locator("canvas").first.bounding_box()
     axis = np.asarray(axis, dtype=float)
-    grab = project(origin + 0.7 * scale * axis, position, look_at, box)
-    tip = project(origin + scale * axis, position, look_at, box)
+    arrow = np.abs(axis)  # the gizmo draws arrows along its positive axes only: grab that one ...
+    grab = project(origin + 0.7 * scale * arrow, position, look_at, box)
+    tip = project(origin + scale * arrow, position, look_at, box)
     base = project(origin, position, look_at, box)
-    direction = np.subtract(tip, base)
+    direction = np.subtract(tip, base) * np.sign(axis.sum())  # ... and move along or against it
     direction = direction / max(float(np.linalg.norm(direction)), 1e-9)
     page.mouse.move(*grab)
     page.mouse.down()

@@ -198,11 +198,14 @@ class Panel:
     def show_refusals(self) -> dict[str, str]:
         """Show each field's refusal next to its control (hidden when the field is fine); return them."""
         refusals = inputs.field_refusals(self.fields(), self.compartments, (CUSTOM, HERE), (CUSTOM,))
-        for key, reason in self.app.endpoint_refusals().items():
+        endpoints = self.app.endpoint_refusals()
+        for key, reason in endpoints.items():
             refusals.setdefault(key, reason)
         for key, box in (("start", self.start_refusal), ("goal", self.goal_refusal), ("metric", self.metric_refusal),
                          ("budget", self.budget_refusal), ("seed", self.seed_refusal)):
-            _show_refusal(box, refusals.get(key))
+            reason = refusals.get(key)
+            dragged = key in endpoints and reason == endpoints[key] and self.fields()[key] == CUSTOM
+            _show_refusal(box, None if dragged else reason)  # a dragged pose's verdict is shown under Goal
         return refusals
 
     def problem(self) -> dict:
