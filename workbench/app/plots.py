@@ -84,17 +84,13 @@ def limit_figures(motion, limits, kind: str) -> list[Figure]:
     return out
 
 
-def velocity_figures(motion, limits) -> list[Figure]:
-    """Left and right arm: |dq_j| / dq_max_j against time (`limit_figures` of 'velocity')."""
-    return limit_figures(motion, limits, "velocity")
-
-
 def empty_limit_data(kind: str) -> tuple[np.ndarray, ...]:
     """A blank chart's data for `limit_figures` of `kind` (time, seven joints, its limit lines)."""
     return (np.array([0.0, 1.0]), *(np.array([np.nan, np.nan]) for _ in range(9 if kind == "position" else 8)))
 
 
 def empty_limit_series(kind: str) -> tuple[dict, ...]:
+    """The series of a blank chart for `limit_figures` of `kind` (matching `empty_limit_data`)."""
     lines = ({"label": "limit"}, {"label": "lower limit"}) if kind == "position" else ({"label": "limit"},)
     return ({"label": "t (s)"}, *({"label": f"J{j + 1}"} for j in range(7)), *lines)
 
