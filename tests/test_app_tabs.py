@@ -97,7 +97,8 @@ def test_two_tabs_share_one_workspace_and_survive_a_close_mid_plan(tmp_path):
                 assert finished.inner_text().startswith("Done"), finished.inner_text()
                 rows = second.locator("table tbody tr")
                 assert rows.filter(has_text="B→T exp").count() == 1 and rows.filter(has_text="M→T exp").count() == 1
-                assert second.get_by_role("button", name="Plan", exact=True).is_enabled()
+                # the runner goes idle after showing the result: Plan is enabled again
+                expect(second.get_by_role("button", name="Plan", exact=True)).to_be_enabled(timeout=SAFETY_MS)
             finally:
                 browser.close()
     finally:
