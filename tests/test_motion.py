@@ -97,3 +97,21 @@ def test_sessions_refuse_motions_between_poses(ws, smoothed):
         session_from_motions([custom], ws.scene, "custom")
     with pytest.raises(SessionError, match="labels must be unique"):
         session_from_motions([smoothed, smoothed], ws.scene, "twice")
+
+
+def test_warm_up_plans_once_per_representation(ws, monkeypatch):
+    from workbench import motion
+
+    seen = []
+    real = motion.plan
+
+    def counting(request, ws=None, progress=None, cancel=None):
+        out = real(request, ws, progress, cancel)
+        seen.append((request.representation, request.max_iterations, out.iterations))
+        return out
+
+    monkeypatch.setattr(motion, "plan", counting)
+    motion.warm_up(ws)
+    assert [(r, m) for r, m, _ in seen] == [("explicit", motion.WARMUP_ITERATIONS),
+                                            ("implicit", motion.WARMUP_ITERATIONS)]
+    assert all(0 < it <= motion.WARMUP_ITERATIONS for _, _, it in seen)  # each really ran the planner

@@ -8,6 +8,7 @@ Every function asks the request's manifold, never branches on the representation
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -176,6 +177,23 @@ def retime_motion(ws: Workspace, motion: Motion) -> Motion:
         raise WorkbenchError(f"the retimed trajectory is in contact or beyond a joint limit at t = {traj.t[k]:.3f} s")
     return replace(motion, trajectory=traj, timings={**motion.timings, "retime": time.perf_counter() - t0,
                                                       "duration": float(traj.duration)})
+
+
+WARMUP_ITERATIONS = 30  # a capped plan per representation loads every compiled kernel the planner calls
+
+
+def warm_up(ws: Workspace) -> None:
+    """Load the compiled kernels and the workspace's cached models in this process, off the clock of the first real
+    request: one tiny capped plan per representation between the scene's first two compartments, its result
+    dropped. The first plan call in a process otherwise spends ~0.3-0.6 s loading numba's cache inside its budget."""
+    from workbench.geometry.names import REPRESENTATIONS
+
+    ws.collision, ws.explicit, ws.implicit  # noqa: B018 - build the cached models now
+    a, b = list(ws.scene.compartments)[:2]
+    for representation in REPRESENTATIONS:
+        with contextlib.suppress(WorkbenchError):  # a warm-up only: the real request reports its own errors
+            plan(PlanRequest(a, b, representation, "euclidean", 60.0, 0, postprocess=False,
+                             max_iterations=WARMUP_ITERATIONS, restarts=1, scene_path=str(ws.scene.path)), ws)
 
 
 def run(request: PlanRequest, ws: Workspace | None = None, smooth: bool = False, retime: bool = True,

@@ -6,30 +6,20 @@ The server never runs planning, smoothing or retiming itself: a `PipelineJob` re
 
 from __future__ import annotations
 
-import contextlib
 import functools
 
-from workbench.geometry.names import REPRESENTATIONS
 from workbench.jobs import Job, pipeline_task
-
-WARMUP_ITERATIONS = 30  # a capped plan per representation loads the compiled kernels (~1.5 s on the first call)
 
 
 def prepare_workspace(scene_path) -> dict:
-    """Import everything, load the workspace with its cached models and run one tiny capped plan per
-    representation (its result is dropped), before a request arrives: the first plan call in a process loads the
-    compiled kernels, which would otherwise be on the clock of the user's first plan."""
+    """Import everything, load the workspace with its cached models and warm the compiled kernels
+    (`workbench.motion.warm_up`) before a request arrives."""
     import workbench.timing  # noqa: F401 - toppra's import, for retiming
-    from workbench.planning.pipeline import PlanRequest, plan
+    from workbench.motion import warm_up
     from workbench.workspace import Workspace
 
     ws = Workspace.load(scene_path)
-    ws.collision, ws.explicit, ws.implicit  # noqa: B018 - build the cached models now, not on the clock
-    a, b = list(ws.scene.compartments)[:2]
-    for representation in REPRESENTATIONS:
-        with contextlib.suppress(Exception):  # a warm-up only: the request reports its own errors
-            plan(PlanRequest(a, b, representation, "euclidean", 60.0, 0, postprocess=False,
-                             max_iterations=WARMUP_ITERATIONS, restarts=1, scene_path=str(ws.scene.path)), ws=ws)
+    warm_up(ws)
     return {"ws": ws}
 
 

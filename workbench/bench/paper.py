@@ -66,11 +66,12 @@ def run_trial(t: PaperTrial) -> dict:
     os.environ.update(SINGLE_THREAD_BLAS)
     from workbench.bench.equivalence import measure_levels
     from workbench.errors import WorkbenchError
-    from workbench.motion import plan, retime_motion, smooth_motion
+    from workbench.motion import plan, retime_motion, smooth_motion, warm_up
     from workbench.planning.request import PlanRequest
     from workbench.workspace import Workspace
 
     ws = Workspace.load(t.scene_path)
+    warm_up(ws)  # a fresh process per trial: numba's cache loads here, not on the planners' clocks
     start, goal = t.problem.split("->")
     out: dict = {"problem": t.problem, "trial": t.trial, "seed": t.seed, "planners": {}, "equivalence": {},
                  "smoothing": {}, "execution": {}}

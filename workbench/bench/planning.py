@@ -59,9 +59,10 @@ def run_trial(trial: Trial) -> dict:
             _, space, name = trial.variant.split("-", 2)
             record.update(_run_peer(ws, name, space, start, goal, trial))
         else:
-            from workbench.motion import plan
+            from workbench.motion import plan, warm_up
             from workbench.planning.request import PlanRequest
 
+            warm_up(ws)  # a fresh process per trial: numba's cache loads here, not on the trial's clock
             representation, metric = trial.variant.split("-")
             out = plan(PlanRequest(start, goal, representation, metric, trial.budget, trial.seed), ws)
             record.update(success=bool(out.success), first_solution_s=_num(out.first_solution_time),
