@@ -420,18 +420,19 @@ def test_bad_websocket_value_is_refused_for_its_sender_only(app_server, chart_se
     assert len(app.refusals) == refusals + 1, app.refusals
     # nothing is poisoned: the shared state still works for everyone
     assert app.panel.start.value in ("B", "M", "T")
-    app.show_start()
+    app.show_endpoints()
     assert app.load_path(chart_session["good"]), app.notifications[-1]
 
 
 def test_websocket_may_not_set_other_properties(app_server):
     server, app = app_server
     app.panel.cancel_button.disabled = True
+    options = app.panel.start.options
     _send(server.get_port(), [{"type": "GuiUpdateMessage", "uuid": app.panel.start._impl.uuid,
                                "updates": {"options": ["Z"], "value": "Z"}},
                               {"type": "GuiUpdateMessage", "uuid": app.panel.cancel_button._impl.uuid,
                                "updates": {"disabled": False}}])
-    assert app.panel.start.options == ("B", "M", "T") and app.panel.cancel_button.disabled
+    assert app.panel.start.options == options and "Z" not in options and app.panel.cancel_button.disabled
 
 
 def test_disabled_control_takes_no_input(app_server):

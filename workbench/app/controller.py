@@ -47,6 +47,8 @@ from .scene_view import (
     UrdfModel,
 )
 
+RESOLVED_ON = {"explicit": "on the explicit chart's branch",  # where a dragged pose's configuration lies
+               "implicit": "on Q (the chart's configuration; it satisfies h(q) = 0)"}
 STAGE_PROGRESS = {"postprocess": 0.88, "smoothing": 0.92, "retiming": 0.97}
 
 
@@ -543,9 +545,7 @@ class App:
     def _show_custom(self, check: PoseCheck) -> None:
         where = describe_pose(check.pose)
         if check.ok:
-            rep = self.panel.representation.value
-            onto = ("on the explicit chart's branch" if rep == "explicit"
-                    else "on Q (the chart's configuration; it satisfies h(q) = 0)")
+            onto = RESOLVED_ON[self.panel.representation.value]
             self.view.show(check.q, check.pose, REACHABLE_COLOR)
             show_pose_status(self.panel.pose_status, f"{check.what} pose {where}: reachable and collision-free, "
                                                      f"resolved {onto}", True)

@@ -23,6 +23,8 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from workbench.geometry.names import REPRESENTATIONS
+
 CASES = (("M->T", "explicit", "euclidean"), ("B->T", "explicit", "euclidean"), ("B->M", "explicit", "euclidean"),
          ("M->T", "implicit", "euclidean"), ("B->T", "implicit", "euclidean"), ("B->M", "implicit", "euclidean"),
          ("B->M", "explicit", "kinetic"))
@@ -126,9 +128,9 @@ def run(cases=CASES, seed: int = 0, max_iterations: int = 6000, profile: bool = 
     out = {"commit": _commit(), "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
            "load_average_before": [round(x, 2) for x in load_before],
            "load_average_after": [round(x, 2) for x in load_after], "records": records}
-    for key, sel in (("explicit", lambda r: r["representation"] == "explicit" and r["metric"] == "euclidean"),
-                     ("implicit", lambda r: r["representation"] == "implicit"), ("all", lambda r: True)):
-        chosen = [r for r in records if sel(r)]
+    groups = {rep: [r for r in records if r["representation"] == rep and r["metric"] == "euclidean"]
+              for rep in REPRESENTATIONS}  # each representation's Euclidean cases, then every case
+    for key, chosen in (*groups.items(), ("all", records)):
         if chosen:
             out[f"median_postprocess_s_{key}"] = round(float(np.median([r["postprocess_s"] for r in chosen])), 4)
             out[f"median_cpu_s_{key}"] = round(float(np.median([r["cpu_total_s"] for r in chosen])), 4)
