@@ -40,7 +40,7 @@ class PlannerSettings:
     """G-RRT* settings.
 
     `range`: the steering step (rad; Euclidean norm in u for explicit, max-abs in q for implicit; None takes the
-    space's default, measured best for first solutions: 0.5 and 0.3). `rewire_factor` scales the neighbour count
+    space's default: 1.2 and 0.3, see the spaces). `rewire_factor` scales the neighbour count
     k = rewire_factor * 2e(1 + 1/d) log n. `goal_bias`: probability of sampling the other tree's root before a
     solution exists. `stop_at_first`: end the run at the first solution. `improve_for`: once a solution exists,
     end the run at this many seconds (None: run to the budget); `budget` still bounds the search for a first one.

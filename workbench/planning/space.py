@@ -216,7 +216,12 @@ class PlanningSpace:
 class ExplicitSpace(PlanningSpace):
     """Planning in the chart's parameters u: samples in the domain box, straight chords in u."""
 
-    default_range = 0.5  # rad, Euclidean norm in u
+    # rad, Euclidean norm in u. Measured (2026-12-17, stop at the first solution, then post-processing, Euclidean
+    # metric): against 0.5, fewer greedy iterations to a first solution (median 1,729 against 2,156 over the six
+    # problems x 10 seeds) and the short homotopy class at least as often (B->T 5 of 6 runs against 3 of 6,
+    # B->M 5 of 6 both). The implicit space's 0.3 stays: at 0.5-0.8 its first solutions slow down (p95 4.5x the
+    # median at 0.5, median 1.0 s at 0.8) for at most 4 of 12 runs in B->M's short class.
+    default_range = 1.2
 
     def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, **kw) -> None:
         assert isinstance(geometry.manifold, ExplicitManifold)
