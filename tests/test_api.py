@@ -41,6 +41,12 @@ def test_endpoints_resolve_to_configurations(ws):
     assert np.max(np.abs(ws.implicit.constraint(q))) < 1e-9
     assert np.allclose(ws.robot.book_pose(q), ws.scene.compartments["T"].book_pose, atol=1e-9)
     assert ws.collision.valid(q)
+    for name, c in ws.scene.compartments.items():  # a compartment's own book pose gives its stored configuration
+        assert np.array_equal(wb.endpoint_configuration(ws, ws.robot.book_pose(c.q)), c.q), name
+    nudged = ws.robot.book_pose(q_m)
+    nudged[2, 3] += 1e-4  # 0.1 mm off: resolved, holding the book at the nudged pose
+    q = wb.endpoint_configuration(ws, nudged)
+    assert not np.array_equal(q, q_m) and np.allclose(ws.robot.book_pose(q), nudged, atol=1e-9)
 
 
 def test_bad_endpoints_are_refused_with_the_reason(ws):
@@ -53,7 +59,7 @@ def test_bad_endpoints_are_refused_with_the_reason(ws):
         wb.endpoint_configuration(ws, off)
     far = np.eye(4)
     far[:3, 3] = [3.0, 0.0, 1.0]
-    with pytest.raises(PlanningError, match="no collision-free configuration"):
+    with pytest.raises(PlanningError, match=r"no collision-free configuration .* m: out of the left arm's reach"):
         wb.endpoint_configuration(ws, far)
     with pytest.raises(wb.WorkbenchError, match="compartment name, a configuration"):
         wb.PlanRequest(np.zeros(3), "T").validate()

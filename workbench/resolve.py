@@ -10,6 +10,7 @@ the shipped scene: the arms' base poses, the shelf, the book, the grasp and the 
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -36,12 +37,67 @@ class Resolved:
     constraint_residual: float
 
 
+class UnreachablePoseError(SceneError):
+    """No configuration on the chart's branch holds the book at a pose; `reason` says why in words."""
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+DIAGNOSE_GRID = 12  # seventh-joint samples per arm when `why_unreachable` explains a pose
+
+
+def leader_ik_target(scene: Scene, book_pose: np.ndarray) -> np.ndarray:
+    """The leader (left) arm's IK target (4x4, in its base frame, frankik's flange convention) that puts its hand
+    on the book at `book_pose` (4x4, world)."""
+    return np.linalg.solve(scene.base_left, book_pose @ scene.tcp_left_in_book) @ _TCP_TO_IK
+
+
+def why_unreachable(scene: Scene, explicit: ExplicitManifold, checker: CollisionChecker, book_pose: np.ndarray,
+                    grid: int = DIAGNOSE_GRID) -> str:
+    """Why no configuration on the chart's branch holds the book at `book_pose` (4x4, world), in words: the first of
+    the leader's reach, the follower's grasp on the chart's branch, or the pairs in collision (the three most
+    frequent, on a grid x grid of both arms' seventh joints), else the planner's collision margin or a joint limit."""
+    lim = explicit.robot.limits
+    target = leader_ik_target(scene, book_pose)
+    leaders = []
+    for q7 in np.linspace(lim.q_lo[6] + 0.05, lim.q_hi[6] - 0.05, grid):
+        sols = frankik.ik_full(target, frankik.kQDefault, float(q7), False)
+        leaders += [s for s in sols if np.all(np.isfinite(s))]
+    if not leaders:
+        return "out of the left arm's reach: no joint angles put the left hand on the book there"
+    on_chart = []
+    for qL in leaders:
+        for s in np.linspace(lim.q_lo[13] + 0.05, lim.q_hi[13] - 0.05, grid):
+            q = explicit.try_phi(np.concatenate([qL, [s]]))
+            if q is not None:
+                on_chart.append(q)
+    if not on_chart:
+        why = explicit.why_invalid(np.concatenate([leaders[0], [0.0]]))
+        return f"the right arm cannot hold the book's other end on the chart's IK branch ({why})"
+    counts: dict[tuple[str, str], int] = {}
+    for q in on_chart:
+        for pair in checker.colliding_pairs(q):
+            counts[pair] = counts.get(pair, 0) + 1
+    if counts:
+        worst = sorted(counts, key=lambda p: -counts[p])[:3]
+        return "in collision: " + ", ".join(f"{_part(a)}–{_part(b)}" for a, b in worst)
+    return (f"too close to an obstacle or a joint limit (the planner keeps a {1000 * checker.margin:.0f} mm "
+            "collision margin)")
+
+
+def _part(geometry: str) -> str:
+    """A collision geometry's name without coal's hull index ('left_panda_hand_0' -> 'left_panda_hand')."""
+    return re.sub(r"_\d+$", "", geometry)
+
+
 def candidates(scene: Scene, explicit: ExplicitManifold, checker: CollisionChecker, book_pose: np.ndarray,
                grid: int = 48) -> list[tuple[tuple[int, int], float, np.ndarray]]:
     """(leader branch label, score, q) for every valid configuration that holds the book at `book_pose`."""
     robot = explicit.robot
     lim = robot.limits
-    target = np.linalg.solve(scene.base_left, book_pose @ scene.tcp_left_in_book) @ _TCP_TO_IK
+    target = leader_ik_target(scene, book_pose)
     out = []
     q7s = np.linspace(lim.q_lo[6] + 0.05, lim.q_hi[6] - 0.05, grid)
     s_grid = np.linspace(lim.q_lo[13] + 0.05, lim.q_hi[13] - 0.05, grid)
@@ -77,7 +133,8 @@ def configuration_for_book_pose(scene: Scene, explicit: ExplicitManifold, checke
                                 grid: int = 24) -> np.ndarray:
     """A configuration q (14,) on the chart's branch, collision-free and within limits, that holds the book at
     `book_pose` (4x4, world frame): the best-scored candidate (see `candidates`), on the leader IK branch
-    `leader_label` when one such candidate exists. SceneError when no candidate holds the book there."""
+    `leader_label` when one such candidate exists. `UnreachablePoseError`, with `why_unreachable`'s reason, when no
+    candidate holds the book there."""
     pose = np.asarray(book_pose, dtype=float)
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)) or not np.allclose(pose[3], [0, 0, 0, 1]) or \
             not np.allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-6) or np.linalg.det(pose[:3, :3]) < 0:
@@ -85,9 +142,9 @@ def configuration_for_book_pose(scene: Scene, explicit: ExplicitManifold, checke
                          "0 0 0 1)")
     cands = candidates(scene, explicit, checker, pose, grid)
     if not cands:
-        raise SceneError(f"no collision-free configuration on the chart's branch holds the book at "
-                         f"{np.round(pose[:3, 3], 3).tolist()} m: the pose is out of the arms' reach, in collision, "
-                         f"or off the chart's IK branch")
+        why = why_unreachable(scene, explicit, checker, pose)
+        raise UnreachablePoseError(f"no collision-free configuration on the chart's branch holds the book at "
+                              f"{np.round(pose[:3, 3], 3).tolist()} m: {why}", why)
     preferred = [c for c in cands if c[0] == leader_label]
     return max(preferred or cands, key=lambda c: c[1])[2]
 

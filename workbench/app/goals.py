@@ -4,8 +4,9 @@ gizmo, resolved onto the chart's branch, and a configuration taken from playback
 A dragged pose is resolved by the library's own `workbench.planning.request.endpoint_configuration`, the very
 function the planner's worker calls on the same 4x4 pose, so the arms shown are the configuration the plan will
 start or end at. In the explicit representation that configuration lies on the chart's branch; in the implicit one
-it is the same configuration (it satisfies h(q) = 0, so it is on Q). When it has none, `explain_unreachable` says
-why in words (the leader's reach, the follower's grasp on the chart's branch, the colliding pairs).
+it is the same configuration (it satisfies h(q) = 0, so it is on Q). When it has none, the resolver's own reason
+(`workbench.resolve.why_unreachable`: the leader's reach, the follower's grasp on the chart's branch, the colliding
+pairs) is shown.
 
 `PoseResolver` resolves the latest submitted pose only: a drag emits many updates, each replaces the pending one,
 and a result is reported only when no newer pose arrived while it was being resolved. It runs in its own thread
@@ -14,22 +15,19 @@ under the app's robot lock (pinocchio's and coal's shared data are not thread-sa
 
 from __future__ import annotations
 
-import re
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import frankik
 import numpy as np
 import viser.transforms as vtf
 
 from workbench.errors import WorkbenchError
-from workbench.geometry.explicit import _TCP_TO_IK
 from workbench.planning.request import endpoint_configuration
+from workbench.resolve import UnreachablePoseError
 
 CUSTOM = "pose (drag)"  # the Start/Goal dropdowns' choice for a dragged book pose
 HERE = "here (playback)"  # the Start dropdown's choice for the configuration taken from playback
-DIAGNOSE_GRID = 12  # q7 samples per arm when explaining an unreachable pose
 
 
 def pose_matrix(position: np.ndarray, wxyz: np.ndarray) -> np.ndarray:
@@ -66,51 +64,14 @@ class PoseCheck:
         return self.q is not None
 
 
-def explain_unreachable(ws, pose: np.ndarray) -> str:
-    """Why no configuration on the chart's branch holds the book at `pose` (4x4, world): the first of the leader's
-    reach, the follower's grasp on the chart's branch, the joint limits, or the pairs in collision, on a coarse
-    grid of both arms' seventh joints (call under the app's robot lock)."""
-    scene, explicit, checker = ws.scene, ws.explicit, ws.collision
-    lim = ws.robot.limits
-    target = np.linalg.solve(scene.base_left, pose @ scene.tcp_left_in_book) @ _TCP_TO_IK
-    leaders = []
-    for q7 in np.linspace(lim.q_lo[6] + 0.05, lim.q_hi[6] - 0.05, DIAGNOSE_GRID):
-        sols = frankik.ik_full(target, frankik.kQDefault, float(q7), False)
-        leaders += [s for s in sols if np.all(np.isfinite(s))]
-    if not leaders:
-        return "out of the left arm's reach: no joint angles put the left hand on the book there"
-    on_chart = []
-    for qL in leaders:
-        for s in np.linspace(lim.q_lo[13] + 0.05, lim.q_hi[13] - 0.05, DIAGNOSE_GRID):
-            q = explicit.try_phi(np.concatenate([qL, [s]]))
-            if q is not None:
-                on_chart.append(q)
-    if not on_chart:
-        why = explicit.why_invalid(np.concatenate([leaders[0], [0.0]]))
-        return f"the right arm cannot hold the book's other end on the chart's IK branch ({why})"
-    counts: dict[tuple[str, str], int] = {}
-    for q in on_chart:
-        for pair in checker.colliding_pairs(q):
-            counts[pair] = counts.get(pair, 0) + 1
-    if counts:
-        worst = sorted(counts, key=lambda p: -counts[p])[:3]
-        return "in collision: " + ", ".join(f"{_part(a)}–{_part(b)}" for a, b in worst)
-    return (f"too close to an obstacle or a joint limit (the planner keeps a {1000 * checker.margin:.0f} mm "
-            "collision margin)")
-
-
-def _part(geometry: str) -> str:
-    """A collision geometry's name without coal's hull index ('left_panda_hand_0' -> 'left_panda_hand')."""
-    return re.sub(r"_\d+$", "", geometry)
-
-
 def check_pose(ws, pose: np.ndarray, what: str) -> PoseCheck:
     """Resolve a dragged book pose (4x4, world) for endpoint `what` as the planner will (call under the robot
-    lock)."""
+    lock); when it has no configuration, the resolver's reason in words."""
     try:
         return PoseCheck(what, pose, endpoint_configuration(ws, pose, what))
-    except WorkbenchError:
-        return PoseCheck(what, pose, None, explain_unreachable(ws, pose))
+    except WorkbenchError as exc:
+        cause = exc.__cause__
+        return PoseCheck(what, pose, None, cause.reason if isinstance(cause, UnreachablePoseError) else str(exc))
 
 
 def configuration_on_q(ws, q: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ from workbench.resolve import configuration_for_book_pose
 from workbench.workspace import Workspace
 
 GRASP_TOLERANCE = 1e-8  # max |h(q)| of a given start or goal configuration
+POSE_MATCH = 1e-9  # max-abs difference of 4x4 book poses taken as the same pose
 
 Endpoint = str | np.ndarray  # a compartment's name, a configuration q (14,) rad, or a book pose (4, 4) in the world
 
@@ -66,7 +67,8 @@ class PlanRequest:
 def endpoint_configuration(ws: Workspace, endpoint: Endpoint, what: str = "endpoint") -> np.ndarray:
     """The configuration q (14,) of a start or goal (see `PlanRequest`): a compartment's stored configuration, a
     given configuration (checked to lie on the grasp manifold, within limits and collision-free), or a book pose
-    resolved onto the chart's branch (on the leader branch of the scene's compartments when possible).
+    (4x4, world): a compartment's stored configuration when it holds the book at that very pose (to POSE_MATCH),
+    else the pose resolved onto the chart's branch (on the leader branch of the scene's compartments when possible).
     PlanningError with the reason when it has none."""
     kind = _endpoint_kind(endpoint)
     if kind == "compartment":
@@ -78,6 +80,10 @@ def endpoint_configuration(ws: Workspace, endpoint: Endpoint, what: str = "endpo
         return np.asarray(comps[endpoint].q, dtype=float)
     if kind == "book pose":
         stored = [c.q for c in ws.scene.compartments.values() if c.q is not None]
+        pose = np.asarray(endpoint, dtype=float)
+        for q in stored:  # a compartment's own book pose: its stored configuration, as its name would give
+            if np.allclose(ws.robot.book_pose(q), pose, rtol=0.0, atol=POSE_MATCH):
+                return np.asarray(q, dtype=float)
         label = branch_label(stored[0][:7]) if stored else None
         try:
             return configuration_for_book_pose(ws.scene, ws.explicit, ws.collision, endpoint, label)
