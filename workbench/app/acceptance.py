@@ -74,13 +74,12 @@ def run(out: Path, budget: float = 3.0, safety: float = 900.0) -> dict:
 
     from . import headless
     from .goals import CUSTOM
-    from .measure import start_serve
     from .scene_view import GIZMO_SCALE
 
     out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix="workbench-acceptance-"))
     port = headless.free_port()
-    proc = start_serve(port, work, low_graphics=True)
+    proc = headless.start_serve(port, work, low_graphics=True)
     url = f"http://127.0.0.1:{port}"
     safety_ms = safety * 1000
     shots: list[str] = []

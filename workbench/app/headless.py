@@ -51,20 +51,34 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+def server_env(low_graphics: bool = True, **extra: str) -> dict[str, str]:
+    """The environment of a workbench server subprocess: this repository on PYTHONPATH, unbuffered output,
+    single-threaded BLAS, WORKBENCH_TEST_LIGHTING "1" (low graphics) or "0", and `extra`."""
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
+               WORKBENCH_TEST_LIGHTING="1" if low_graphics else "0")
+    env.update(extra)
+    return env
+
+
+def spawn_server(args: list[str], cwd: Path, env: dict[str, str], log_path: Path,
+                 timeout: float) -> subprocess.Popen:
+    """`python ARGS` (a workbench server) in `cwd` with `env`, its output to `log_path`; returns once it printed its
+    URL (`wait_ready`)."""
+    log = open(log_path, "w+b")  # noqa: SIM115 - lives as long as the server
+    proc = subprocess.Popen([sys.executable, *args], cwd=cwd, env=env, stdout=log, stderr=subprocess.STDOUT)
+    return wait_ready(proc, log, timeout)
+
+
 def start_capped_server(port: int, sessions: Path, max_iterations: int, timeout: float = 300.0,
                         gate: Path | None = None) -> subprocess.Popen:
     """The workbench server in a subprocess (low graphics) whose plans stop at `max_iterations`; its output goes to
     `sessions/server.log`. With `gate`, a plan's result is held back while that file does not exist. Returns once
     it printed its URL."""
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-               PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", WORKBENCH_TEST_LIGHTING="1")
-    if gate is not None:
-        env["WORKBENCH_TEST_GATE"] = str(gate)
-    log = open(Path(sessions) / "server.log", "w+b")  # noqa: SIM115 - lives as long as the server
+    env = server_env(**({"WORKBENCH_TEST_GATE": str(gate)} if gate is not None else {}))
     code = CAPPED_SERVER.format(max_iterations=int(max_iterations))
-    proc = subprocess.Popen([sys.executable, "-c", code, "--port", str(port), "--sessions", str(sessions)],
-                            cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
-    return wait_ready(proc, log, timeout)
+    return spawn_server(["-c", code, "--port", str(port), "--sessions", str(sessions)], REPO, env,
+                        Path(sessions) / "server.log", timeout)
 
 
 def free_port() -> int:
@@ -76,14 +90,16 @@ def free_port() -> int:
 def start_server(port: int, sessions_dir: Path, test_lighting: bool = True, timeout: float = 60.0,
                  log_path: Path | None = None) -> subprocess.Popen:
     """`python -m workbench.app.server --port PORT` in a subprocess; returns once it printed its URL."""
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-               PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-    if test_lighting:
-        env["WORKBENCH_TEST_LIGHTING"] = "1"
-    log = open(log_path or (Path(sessions_dir) / "server.log"), "w+b")  # noqa: SIM115 - lives as long as the server
-    proc = subprocess.Popen([sys.executable, "-m", "workbench.app.server", "--port", str(port), "--sessions",
-                             str(sessions_dir)], cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
-    return wait_ready(proc, log, timeout)
+    return spawn_server(["-m", "workbench.app.server", "--port", str(port), "--sessions", str(sessions_dir)], REPO,
+                        server_env(test_lighting), log_path or (Path(sessions_dir) / "server.log"), timeout)
+
+
+def start_serve(port: int, workdir: Path, low_graphics: bool = True, timeout: float = 300.0) -> subprocess.Popen:
+    """`workbench serve --port PORT` (the CLI, through `python -m workbench.cli`) on the shipped scene in `workdir`
+    (its sessions/ and serve.log go there); returns once it printed its URL."""
+    scene = REPO / "scenes" / "bimanual_shelf.toml"
+    return spawn_server(["-m", "workbench.cli", "--scene", str(scene), "serve", "--port", str(port)], workdir,
+                        server_env(low_graphics), workdir / "serve.log", timeout)
 
 
 def wait_ready(proc: subprocess.Popen, log, timeout: float) -> subprocess.Popen:
@@ -115,12 +131,12 @@ def stop_server(proc: subprocess.Popen) -> None:
         proc.log.close()
 
 
-def launch(playwright):
-    """Debian's Chromium, headless, with software WebGL."""
+def launch(playwright, args: tuple[str, ...] = CHROMIUM_ARGS):
+    """Debian's Chromium, headless, with software WebGL (`args`: its command-line switches)."""
     if not Path(CHROMIUM).exists():
         raise FileNotFoundError(f"{CHROMIUM} not found: install Debian's chromium (apt-get install -y chromium); "
                                 "the browser tests use it instead of `playwright install`")
-    return playwright.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS), headless=True)
+    return playwright.chromium.launch(executable_path=CHROMIUM, args=list(args), headless=True)
 
 
 def open_workbench(browser, url: str, width: int = 1280, height: int = 800, timeout: float = 90.0):

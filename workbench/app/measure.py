@@ -26,7 +26,6 @@ import json
 import os
 import re
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -37,29 +36,6 @@ CHROMIUM_ARGS = ("--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--
                  "--disable-dev-shm-usage", "--disable-extensions", "--disable-sync", "--no-first-run",
                  "--mute-audio", "--disable-default-apps")
 PROBLEM = ("M", "T", "explicit", "euclidean")
-
-
-def start_serve(port: int, workdir: Path, low_graphics: bool = True, timeout: float = 300.0) -> subprocess.Popen:
-    """`workbench serve --port PORT` (the CLI, through `python -m workbench.cli`) in `workdir` (its sessions/ go
-    there); returns once it printed its URL."""
-    from . import headless
-
-    env = dict(os.environ, PYTHONPATH=str(headless.REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-               PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-    env["WORKBENCH_TEST_LIGHTING"] = "1" if low_graphics else "0"
-    scene = headless.REPO / "scenes" / "bimanual_shelf.toml"
-    log = open(workdir / "serve.log", "w+b")  # noqa: SIM115 - lives as long as the server
-    proc = subprocess.Popen([sys.executable, "-m", "workbench.cli", "--scene", str(scene), "serve", "--port",
-                             str(port)], cwd=workdir, env=env, stdout=log, stderr=subprocess.STDOUT)
-    return headless.wait_ready(proc, log, timeout)
-
-
-def launch(playwright):
-    from . import headless
-
-    if not Path(headless.CHROMIUM).exists():
-        raise FileNotFoundError(f"{headless.CHROMIUM} not found: apt-get install -y chromium")
-    return playwright.chromium.launch(executable_path=headless.CHROMIUM, args=list(CHROMIUM_ARGS), headless=True)
 
 
 def _log(what: str) -> None:
@@ -102,13 +78,13 @@ def measure(budget: float = 3.0, seed: int = 0, low_graphics: bool = True, safet
 
     work = Path(tempfile.mkdtemp(prefix="workbench-measure-"))
     port = headless.free_port()
-    proc = start_serve(port, work, low_graphics)
+    proc = headless.start_serve(port, work, low_graphics)
     start, goal, representation, metric = PROBLEM
     out: dict = {"budget_s": budget, "problem": f"{start}->{goal} {representation}/{metric}", "seed": seed,
                  "low_graphics": low_graphics, "chromium_args": list(CHROMIUM_ARGS)}
     try:
         with sync_playwright() as p:
-            browser = launch(p)
+            browser = headless.launch(p, CHROMIUM_ARGS)
             try:
                 page = browser.new_page(viewport={"width": 1280, "height": 800})
                 page.set_default_timeout(safety * 1000)
