@@ -12,7 +12,7 @@
 7. the Plots tab: positions, velocities and accelerations against their limits (bottleneck named), the book's
    height and tilt;
 8. a second tab opens and chooses Goal T (one shared workspace: the first tab's Goal is T too); the first plays the
-   motion back (Space on the focused Play / Pause button) while the second plans M -> T;
+   motion back (Space on the focused Play / Pause button) while the second plans M -> T (SECOND_TAB_BUDGET s);
 9. the first tab closes mid-plan (`first_closed_mid_plan`: the second's Cancel was still enabled right after);
 10. the second's plan finishes.
 
@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 SHOT_COLORS = 160  # palette size of the saved screenshots
+SECOND_TAB_BUDGET = 20.0  # s: the second tab's plan, during which the first tab plays back and is closed
 
 
 def _log(what: str) -> None:
@@ -52,6 +53,21 @@ def _shot(page, folder: Path, name: str, shots: list[str]) -> None:
     image.save(folder / name, optimize=True)
     shots.append(name)
     _log(f"saved {name}")
+
+
+def _scroll_to(page, text: re.Pattern, attempts: int = 10) -> None:
+    """Scroll the first element with `text` into view; the panel may redraw it meanwhile (the plots are rebuilt when
+    the selected motion changes), so a detached element is looked up again, up to `attempts` times."""
+    from playwright.sync_api import Error
+
+    for attempt in range(attempts):
+        try:
+            page.get_by_text(text).first.scroll_into_view_if_needed()
+            return
+        except Error as exc:
+            if "not attached" not in str(exc) or attempt == attempts - 1:
+                raise
+            page.wait_for_timeout(300)
 
 
 def _verdict(page, before: str | None, safety_ms: float) -> tuple[str, bool]:
@@ -138,7 +154,7 @@ def run(out: Path, budget: float = 3.0, safety: float = 900.0) -> dict:
                 note = first.get_by_text(re.compile("velocity bottleneck")).first
                 note.wait_for(timeout=safety_ms)
                 report["plots_note"] = note.locator("..").inner_text()[:800]
-                first.get_by_text(re.compile(r"^Left arm velocity")).first.scroll_into_view_if_needed()
+                _scroll_to(first, re.compile(r"^Left arm velocity"))
                 first.wait_for_timeout(1000)
                 _shot(first, out, "07-plots-against-limits.png", shots)
 
@@ -146,6 +162,8 @@ def run(out: Path, budget: float = 3.0, safety: float = 900.0) -> dict:
                 second.set_default_timeout(safety_ms)
                 headless.dismiss_toasts(second)
                 headless.choose(second, "Goal", "T")  # shared: the first tab's Goal is T now too
+                # a plan long enough that the first tab's screenshot (software WebGL, seconds) and close fall inside it
+                headless.set_number(second, "Budget (s)", f"{SECOND_TAB_BUDGET:g}")
                 first.get_by_role("tab", name="Playback").click()  # a new problem paused the shared playback
                 first.get_by_role("button", name="Play / Pause").focus()
                 first.keyboard.press("Space")  # Space on the focused Play / Pause button
