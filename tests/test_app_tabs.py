@@ -16,7 +16,9 @@ import pytest
 
 from workbench.app import headless
 
-MAX_ITERATIONS = 3000  # M->T explicit/Euclidean and B->T explicit/kinetic, seed 0: both solved
+# M->T explicit/Euclidean and B->T explicit/kinetic, seed 0: both solved (B->T at 4000 too, not at 3000 since the
+# explicit steering range is 1.2 rad)
+MAX_ITERATIONS = 6000
 SAFETY_MS = 600_000  # waits are safety nets
 
 

@@ -18,7 +18,8 @@ from workbench.app import headless
 from workbench.app.motions import METRIC_COLORS
 from workbench.app.replay import replay
 
-MAX_ITERATIONS = 3000  # B->T explicit/kinetic, seed 0: solved (seed 1 no longer is with the planner of 2026-12-16)
+# B->T explicit/kinetic, seed 0: solved (at 4000 too, not at 3000 since the explicit steering range is 1.2 rad)
+MAX_ITERATIONS = 6000
 SAFETY_BUDGET = 600  # the panel's budget: a safety net, the plan ends at MAX_ITERATIONS
 
 
