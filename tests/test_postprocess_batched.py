@@ -26,10 +26,12 @@ from workbench.planning.space import make_space
 
 @pytest.fixture(scope="module")
 def raw_paths(ws):
-    """Raw planner paths (no post-processing) of M -> T in both representations."""
+    """Raw planner paths (no post-processing) of M -> T in both representations; the seeds give paths with vertices a
+    shortcut removes and states within the clearance model's reach of the shelf (explicit seed 5 no longer does
+    since the 1.2 rad explicit steering range: a straight 5-vertex path)."""
     out = {}
-    for rep in ("explicit", "implicit"):
-        o = plan(PlanRequest("M", "T", rep, "euclidean", budget=600, seed=5, postprocess=False,
+    for rep, seed in (("explicit", 0), ("implicit", 5)):
+        o = plan(PlanRequest("M", "T", rep, "euclidean", budget=600, seed=seed, postprocess=False,
                              max_iterations=3000), ws)
         assert o.success
         out[rep] = o.path
