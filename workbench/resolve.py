@@ -54,6 +54,17 @@ def leader_ik_target(scene: Scene, book_pose: np.ndarray) -> np.ndarray:
     return np.linalg.solve(scene.base_left, book_pose @ scene.tcp_left_in_book) @ _TCP_TO_IK
 
 
+def _seventh_joints(lim, joint: int, n: int) -> np.ndarray:
+    """n values (rad) of a seventh joint (6: leader, 13: follower) on a grid 0.05 rad inside its limits."""
+    return np.linspace(lim.q_lo[joint] + 0.05, lim.q_hi[joint] - 0.05, n)
+
+
+def _leader_solutions(target: np.ndarray, q7: float) -> np.ndarray:
+    """The leader's IK solutions (k, 7) for `target` (`leader_ik_target`) at its seventh joint q7, finite rows only."""
+    sols = frankik.ik_full(target, frankik.kQDefault, float(q7), False)
+    return sols[np.isfinite(sols[:, 0])]
+
+
 def why_unreachable(scene: Scene, explicit: ExplicitManifold, checker: CollisionChecker, book_pose: np.ndarray,
                     grid: int = DIAGNOSE_GRID) -> str:
     """Why no configuration on the chart's branch holds the book at `book_pose` (4x4, world), in words: the first of
@@ -61,15 +72,12 @@ def why_unreachable(scene: Scene, explicit: ExplicitManifold, checker: Collision
     frequent, on a grid x grid of both arms' seventh joints), else the planner's collision margin or a joint limit."""
     lim = explicit.robot.limits
     target = leader_ik_target(scene, book_pose)
-    leaders = []
-    for q7 in np.linspace(lim.q_lo[6] + 0.05, lim.q_hi[6] - 0.05, grid):
-        sols = frankik.ik_full(target, frankik.kQDefault, float(q7), False)
-        leaders += [s for s in sols if np.all(np.isfinite(s))]
+    leaders = [qL for q7 in _seventh_joints(lim, 6, grid) for qL in _leader_solutions(target, q7)]
     if not leaders:
         return "out of the left arm's reach: no joint angles put the left hand on the book there"
-    on_chart = []
+    on_chart, s_grid = [], _seventh_joints(lim, 13, grid)
     for qL in leaders:
-        for s in np.linspace(lim.q_lo[13] + 0.05, lim.q_hi[13] - 0.05, grid):
+        for s in s_grid:
             q = explicit.try_phi(np.concatenate([qL, [s]]))
             if q is not None:
                 on_chart.append(q)
@@ -99,11 +107,9 @@ def candidates(scene: Scene, explicit: ExplicitManifold, checker: CollisionCheck
     lim = robot.limits
     target = leader_ik_target(scene, book_pose)
     out = []
-    q7s = np.linspace(lim.q_lo[6] + 0.05, lim.q_hi[6] - 0.05, grid)
-    s_grid = np.linspace(lim.q_lo[13] + 0.05, lim.q_hi[13] - 0.05, grid)
+    q7s, s_grid = _seventh_joints(lim, 6, grid), _seventh_joints(lim, 13, grid)
     for q7 in q7s:
-        sols = frankik.ik_full(target, frankik.kQDefault, float(q7), False)
-        for qL in sols[np.isfinite(sols[:, 0])]:
+        for qL in _leader_solutions(target, q7):
             if not robot.within_limits(np.concatenate([qL, qL]), 0.05):
                 continue
             for s in s_grid:
