@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from workbench.bench.planning import PEERS
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results"
 NUMBER = r"(?:[0-9]{1,3}(?:,[0-9]{3})+|[0-9]+(?:\.[0-9]+)?(?:e[-+]?[0-9]+)?)"
@@ -210,3 +212,41 @@ def test_first_solution_figures_equal_first_solutions_json():
     runs = sum(r[m]["solved"] for r in (e, i) for m in ("compiled", "python"))
     expect(text, rf"All ({NUMBER}) runs solved", runs)
     assert runs == sum(r[m]["cases"] for r in (e, i) for m in ("compiled", "python"))
+
+
+def test_peer_figures_equal_the_peer_runs_and_their_evidence():
+    text = _bullet("OMPL peers")
+    match = re.search(r"--planners-from docs/results/(\S+) .*?--json docs/results/(\S+\.json)`", text)
+    assert match, "the OMPL peers bullet names no peer run"
+    sweep, planning = match.group(1), _load(match.group(2))
+    assert match.group(2).startswith(sweep + "/")
+    expect(text, rf"--trials ({NUMBER}) --budget ({NUMBER})", planning["trials"], planning["budget"])
+    res = planning["results"]
+    for space, where in (("chart", "on the chart's parameters"), ("projected", "on ProjectedStateSpace")):
+        cells = [list(res[f"ompl-{space}-{p}"].values()) for p in PEERS]
+        solved = [sum(c["successes"] for c in per) for per in cells]
+        runs = {sum(c["trials"] for c in per) for per in cells}
+        assert len(runs) == 1, runs
+        expect(text, rf"{where} RRTConnect solved ({NUMBER}), RRT\* ({NUMBER}), InformedRRT\* ({NUMBER}) and "
+                     rf"BIT\* ({NUMBER}) of ({NUMBER}) runs", *solved, runs.pop())
+    ratios = planning["peer_ratios"]
+    for variant, label in (("explicit-euclidean", "explicit"), ("implicit-euclidean", "implicit")):
+        t = [ratios[p][variant]["first_solution"] for p in ratios]
+        length = [ratios[p][variant]["length_euclidean"] for p in ratios]
+        expect(text, rf"{label} Euclidean planner: time ratio ({NUMBER})–({NUMBER}), length ratio "
+                     rf"({NUMBER})–({NUMBER})", min(t), max(t), min(length), max(length))
+    match = re.search(r"peers-evidence --from docs/results/(\S+\.json) .*?--json docs/results/(\S+\.json)`", text)
+    assert match, "the OMPL peers bullet names no evidence run"
+    assert match.group(1) == f"{sweep}/bench_planning.json", "the evidence is not of the peer run the bullet names"
+    ev = _load(match.group(2))
+    zero = {peer: sorted(p for p, c in per.items() if c["successes"] == 0)
+            for peer, per in res.items() if peer.startswith("ompl-")}
+    assert {k: sorted(v) for k, v in ev["cells"].items()} == {k: v for k, v in zero.items() if v}
+    without = [c for per in ev["without_shelf"].values() for c in per.values()]
+    expect(text, rf"with the shelf removed they solve ({NUMBER}) of ({NUMBER}) runs",
+           sum(c["successes"] for c in without), sum(c["trials"] for c in without))
+    s = ev["samplers"]["projected"]
+    expect(text, rf"OMPL's projection converges from ({NUMBER}) of ({NUMBER}) of its own samples, but only "
+                 rf"({NUMBER}) % of the projections land inside the joint limits and ({NUMBER}) % are also "
+                 "collision-free", s["converged"] * s["samples"], s["samples"], 100 * s["converged_in_bounds"],
+           100 * s["converged_valid"])
