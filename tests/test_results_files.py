@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from workbench.bench.planning import PEERS
+from workbench.bench.planning import PEERS, zero_cells
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results"
@@ -239,9 +239,7 @@ def test_peer_figures_equal_the_peer_runs_and_their_evidence():
     assert match, "the OMPL peers bullet names no evidence run"
     assert match.group(1) == f"{sweep}/bench_planning.json", "the evidence is not of the peer run the bullet names"
     ev = _load(match.group(2))
-    zero = {peer: sorted(p for p, c in per.items() if c["successes"] == 0)
-            for peer, per in res.items() if peer.startswith("ompl-")}
-    assert {k: sorted(v) for k, v in ev["cells"].items()} == {k: v for k, v in zero.items() if v}
+    assert ev["cells"] == zero_cells(planning)  # the evidence covers exactly the run's zero-scoring cells
     without = [c for per in ev["without_shelf"].values() for c in per.values()]
     expect(text, rf"with the shelf removed they solve ({NUMBER}) of ({NUMBER}) runs",
            sum(c["successes"] for c in without), sum(c["trials"] for c in without))
