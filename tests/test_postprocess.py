@@ -129,3 +129,43 @@ def test_route_selection_keeps_the_candidate_that_smooths_shortest(ws, raw_paths
     assert verify_path(ws.explicit, ws.collision, chosen).valid
     np.testing.assert_array_equal(chosen[0], candidates[0][0])
     np.testing.assert_array_equal(chosen[-1], candidates[0][-1])
+
+
+def test_route_selection_finishes_only_the_candidates_shortest_after_the_vertex_shortcut(ws, raw_paths, monkeypatch):
+    """With more candidates than ROUTE_FINALISTS, every candidate gets the vertex shortcut, and only the
+    ROUTE_FINALISTS whose vertex-shortcut paths are shortest get the fine shortcut and the L-BFGS round; the spy
+    records each shortcut call, so the finalists are checked against the rule, not against a stored answer."""
+    from workbench.planning import postprocess
+
+    space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
+    others = [plan(PlanRequest("M", "T", "explicit", "euclidean", budget=600, seed=seed, postprocess=False,
+                               max_iterations=3000, restarts=1), ws).path for seed in (11, 12, 13)]
+    candidates = [raw_paths["explicit"], postprocess.densify(space, raw_paths["explicit"], 0.05), *others]
+    assert len(candidates) > postprocess.ROUTE_FINALISTS
+    calls: list[tuple[np.ndarray, np.ndarray, int]] = []
+    rounds: list[np.ndarray] = []
+    real_shortcut, real_lbfgs = postprocess.shortcut, postprocess.smooth_lbfgs
+
+    def spy_shortcut(space_, path, rng, attempts=100, **kw):
+        out = real_shortcut(space_, path, rng, attempts=attempts, **kw)
+        calls.append((np.asarray(path), out, attempts))
+        return out
+
+    def spy_lbfgs(space_, path, **kw):
+        rounds.append(path)
+        return real_lbfgs(space_, path, **kw)
+
+    monkeypatch.setattr(postprocess, "shortcut", spy_shortcut)
+    monkeypatch.setattr(postprocess, "smooth_lbfgs", spy_lbfgs)
+    chosen = postprocess.select_route(space, candidates, np.random.default_rng(0))
+    coarse, fine = calls[: len(candidates)], calls[len(candidates):]
+    for (given, _, attempts), candidate in zip(coarse, candidates, strict=True):  # the vertex shortcut of each
+        assert attempts == 100
+        np.testing.assert_array_equal(given, candidate)
+    order = np.argsort([path_length(space, out) for _, out, _ in coarse], kind="stable")
+    assert len(fine) == len(rounds) == postprocess.ROUTE_FINALISTS
+    for (given, _, attempts), k in zip(fine, order[: postprocess.ROUTE_FINALISTS], strict=True):
+        assert attempts == 300
+        np.testing.assert_array_equal(given, postprocess.densify(space, coarse[k][1], postprocess.SUBSTEP))
+    assert any(np.array_equal(chosen, r) for r in rounds)
+    assert verify_path(ws.explicit, ws.collision, chosen).valid

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from workbench.errors import SmoothingError, WorkbenchError
 from workbench.geometry.names import METRICS, REPRESENTATIONS
+from workbench.planning import DEFAULT_RESTARTS
 
 
 def _progress_bar(desc: str):
@@ -402,7 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--budget", type=float, default=10.0, help="anytime budget (s)")
     plan.add_argument("--seed", type=int, default=0)
     plan.add_argument("--max-iterations", type=int, default=None, help="stop after this many iterations")
-    plan.add_argument("--restarts", type=int, default=3,
+    plan.add_argument("--restarts", type=int, default=DEFAULT_RESTARTS,
                       help="independent planner runs sharing the budget; post-processing keeps the best route")
     plan.add_argument("--no-postprocess", action="store_true", help="skip shortcutting and smoothing")
     plan.add_argument("--out", help="save the result as a session (FILE.json, with FILE.npz beside it)")

@@ -25,6 +25,7 @@ import numpy as np
 
 from workbench.errors import WorkbenchError
 from workbench.kernels import greedy as greedy_kernels
+from workbench.planning import DEFAULT_RESTARTS
 from workbench.planning.space import CONSTRAINT_TOLERANCE, PlanningSpace
 
 GREEDY_CHUNK = 256  # compiled greedy iterations between budget, cancellation and progress checks
@@ -413,7 +414,7 @@ class GRRTStar:
 
 
 def solve_with_restarts(planner: GRRTStar, start: np.ndarray, goal: np.ndarray, rng: np.random.Generator,
-                        restarts: int = 3, progress: Callable[[dict], None] | None = None,
+                        restarts: int = DEFAULT_RESTARTS, progress: Callable[[dict], None] | None = None,
                         cancel: Callable[[], bool] | None = None,
                         max_iterations: int | None = None) -> PlanResult:
     """Split the budget among `restarts` independent G-RRT* runs (fresh trees; the first draws from `rng` itself,

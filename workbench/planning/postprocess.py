@@ -300,20 +300,29 @@ def _path_valid(space: PlanningSpace, path: np.ndarray) -> bool:
     return all(space.edge_valid(a, b) for a, b in itertools.pairwise(path))
 
 
-def _shortcut_stages(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Shortcut on the vertices, then on the path densified to SUBSTEP (shortcuts may start and end mid-edge)."""
-    out = shortcut(space, path, rng)
-    return shortcut(space, densify(space, out, SUBSTEP), rng, attempts=300)
+def _fine_shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Shortcut on the path densified to SUBSTEP (shortcuts may start and end mid-edge), densified again."""
+    return densify(space, shortcut(space, densify(space, path, SUBSTEP), rng, attempts=300), SUBSTEP)
+
+
+ROUTE_FINALISTS = 3  # candidates that get the fine shortcut and an L-BFGS round in `select_route`
 
 
 def select_route(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np.random.Generator) -> np.ndarray:
-    """The candidate route (independent planner runs' paths) that post-processes shortest: each is shortcut and
-    given one short L-BFGS round (32 points, 30 iterations, ~1 s), which is enough to tell homotopy classes apart
-    (on B->M under the kinetic metric the short class ranks at ~1.9 and the long one at 4.8-7, while their raw
-    costs overlap). Returns the winner's shortcut path, densified to SUBSTEP."""
+    """The candidate route (independent planner runs' paths) that post-processes shortest. Every candidate is first
+    shortcut on its vertices (~0.05 s each); the ROUTE_FINALISTS shortest of those are shortcut on the densified path
+    and given one short L-BFGS round (32 points, 30 iterations, ~0.15 s), which is enough to tell homotopy classes
+    apart (on B->M under the kinetic metric the short class ranks at ~1.9 and the long one at 4.8-7, while their raw
+    costs overlap). Why finalists: with 8 runs per plan (explicit kinetic B->M and T->B, implicit Euclidean B->M and
+    B->T, 3 seeds each), the candidate that came out shortest after the L-BFGS round was among the three shortest
+    after the vertex shortcut in 11 of 12 plans (in the twelfth the finalists' best was 0.35 % longer), and the
+    selection cost 1.4 s of CPU on average instead of 3.1 s for finishing all 8.
+    Returns the winner's fine-shortcut path, densified to SUBSTEP."""
+    coarse = [shortcut(space, path, rng) for path in candidates]
+    finalists = np.argsort([path_length(space, p) for p in coarse], kind="stable")[:ROUTE_FINALISTS]
     best, best_length = None, np.inf
-    for path in candidates:
-        out = densify(space, _shortcut_stages(space, path, rng), SUBSTEP)
+    for i in finalists:
+        out = _fine_shortcut(space, coarse[i], rng)
         length = path_length(space, smooth_lbfgs(space, out, points=32, rounds=1, iterations=30))
         if length < best_length:
             best, best_length = out, length
@@ -327,7 +336,7 @@ def postprocess(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np.
     several candidate paths (N_i, dim), `select_route` first chooses the one to finish. Between the stages the path
     is densified to steps of <= SUBSTEP, where a single midpoint distance measures a step."""
     if len(candidates) == 1:
-        out = densify(space, _shortcut_stages(space, candidates[0], rng), SUBSTEP)
+        out = _fine_shortcut(space, shortcut(space, candidates[0], rng), rng)
     else:
         out = select_route(space, candidates, rng)
     out = partial_shortcut(space, out, rng, attempts=200)

@@ -10,6 +10,7 @@ import numpy as np
 from workbench.errors import WorkbenchError
 from workbench.geometry.explicit import branch_label
 from workbench.geometry.names import check_pair
+from workbench.planning import DEFAULT_RESTARTS
 from workbench.planning.grrt import PlanningError
 from workbench.resolve import configuration_for_book_pose
 from workbench.workspace import Workspace
@@ -48,7 +49,7 @@ class PlanRequest:
     postprocess: bool = True
     max_iterations: int | None = None
     scene_path: str | None = None
-    restarts: int = 3
+    restarts: int = DEFAULT_RESTARTS
 
     def validate(self) -> None:
         kinds = _endpoint_kind(self.start), _endpoint_kind(self.goal)
