@@ -4,7 +4,7 @@
 # its own JSON (and tables); the README's figures are then updated by hand and `python -m pytest
 # tests/test_results_files.py` checks that they equal the files.
 #   bash scripts/results.sh            # the quick figures: about 40 minutes on 2 cores
-#   bash scripts/results.sh --paper    # ... plus the paper protocol, 20 trials x 10 s (72 minutes), the OMPL
+#   bash scripts/results.sh --paper    # ... plus the paper protocol, 20 trials x 10 s (80 minutes), the OMPL
 #                                      #     peers on its problems (95 minutes) and their evidence
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."

@@ -248,3 +248,74 @@ def test_peer_figures_equal_the_peer_runs_and_their_evidence():
                  rf"({NUMBER}) % of the projections land inside the joint limits and ({NUMBER}) % are also "
                  "collision-free", s["converged"] * s["samples"], s["samples"], 100 * s["converged_in_bounds"],
            100 * s["converged_valid"])
+
+
+def _protocol_section() -> tuple[str, Path]:
+    """The README's protocol subsection (raw text) and the sweep folder its `bench paper --out` command names."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    start = text.index("### The paper protocol")
+    end = text.index("\n### ", start + 1)
+    section = text[start:end]
+    match = re.search(r"workbench bench paper --trials [0-9]+ --budget [0-9.]+ --workers [0-9]+ --out "
+                      r"docs/results/(\S+?)`", section)
+    assert match, "the protocol section names no `workbench bench paper` run"
+    return section, RESULTS / match.group(1)
+
+
+def test_protocol_tables_equal_the_sweep_tables():
+    """Every table row the protocol section prints is a row of the named sweep's tables.md, and the section prints
+    every row of its Table II and of the property per block."""
+    section, sweep = _protocol_section()
+    tables = (sweep / "tables.md").read_text(encoding="utf-8").splitlines()
+    printed = [line for line in section.splitlines() if line.startswith("|")]
+    for line in printed:
+        assert line in tables, f"the README's protocol row {line!r} is not in {sweep.name}/tables.md"
+    wanted = [line for line in tables if line.startswith(("| planner:", "| smoothed:"))]
+    assert wanted and all(line in printed for line in wanted)
+
+
+def test_protocol_figures_equal_the_sweep_summary():
+    """The protocol section's Table I sums, their agreement and the first-solution ranges equal summary.json."""
+    section, sweep = _protocol_section()
+    text = re.sub(r"\s+", " ", section)
+    d = json.loads((sweep / "summary.json").read_text(encoding="utf-8"))
+    t1 = d["table_i"]
+    expect(text, rf"flat ({NUMBER}) \(Euclidean measure\) and ({NUMBER}) \(kinetic-energy measure\), Euclidean "
+                 rf"({NUMBER}) and ({NUMBER}), kinetic-energy ({NUMBER}) and ({NUMBER}), the three measures agreeing "
+                 rf"to ({NUMBER}) relative",
+           *(t1[m][f"{k}_explicit"] for m in ("flat", "euclidean", "kinetic") for k in ("euclidean", "kinetic")),
+           max(d["table_i_agreement"].values()))
+    planning = d["planning"]
+    runs = len(planning) * d["trials"]
+    if "Every planner solved every trial" in text:
+        assert all(c["success_rate"] == 1.0 for per in planning.values() for c in per.values())
+        expect(text, rf"\(({NUMBER}) of ({NUMBER})\)", runs, runs)
+
+    def first(rep: str) -> tuple[float, float]:
+        values = [c["median_first_solution_s"] for v, per in planning.items() if v.startswith(rep)
+                  for c in per.values()]
+        return min(values), max(values)
+
+    expect(text, rf"median first solutions of ({NUMBER})–({NUMBER}) s \(explicit\) and ({NUMBER})–({NUMBER}) s "
+                 r"\(implicit\)", *first("explicit"), *first("implicit"))
+
+
+def test_postprocess_figures_equal_postprocess_json():
+    text, d = _bullet("Post-processing"), _load("postprocess.json")
+    after = d["after"]
+    match = re.search(r"At ([0-9a-f]{7,}) \(`after`, load average (" + NUMBER + ")–(" + NUMBER + ")", text)
+    assert match, "the Post-processing bullet names no commit for its `after` run"
+    assert match.group(1) == after["commit"], (match.group(1), after["commit"])
+    expect(text, rf"load average ({NUMBER})–({NUMBER});", after["load_average_before"][0],
+           after["load_average_after"][0])
+    kinetic = [r for r in after["records"] if r["metric"] == "kinetic"]
+    assert len(kinetic) == 1
+    expect(text, rf"\) ({NUMBER}) s explicit, ({NUMBER}) s implicit, ({NUMBER}) s kinetic,",
+           after["median_postprocess_s_explicit"], after["median_postprocess_s_implicit"], kinetic[0]["postprocess_s"])
+    counts = [r["candidates"] for r in after["records"]]
+    expect(text, rf"so ({NUMBER})–({NUMBER}) runs solve", min(counts), max(counts))
+    verify = [r["cpu_s"]["verify_path"] for r in after["records"]]
+    lengths = [r["cpu_s"]["induced_lengths"] for r in after["records"]]
+    expect(text, rf"Verification is ({NUMBER})–({NUMBER}) s of it, lengths ≤ ({NUMBER}) s", min(verify), max(verify),
+           max(lengths))
+    assert all(r["success"] for r in after["records"])
