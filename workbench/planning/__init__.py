@@ -1,7 +1,10 @@
 """Sampling-based planning on the constraint manifold under induced metrics."""
 
 DEFAULT_RESTARTS = 8
-"""Independent runs per plan by default. Measured on the paper protocol's seeds (10 s budget, trials 0-9, explicit
-representation): with 8 runs instead of 3 the kinetic-energy planner's runs that ended in the long homotopy class
-fell from 5 to 0 of 10 on B->M, 5 to 0 on M->B and 5 to 1 on T->B, the Euclidean planner's from 2 to 0 on M->B and
-T->B; a run's first solution is unchanged (run 0 is the plain planner's run)."""
+"""Independent G-RRT* runs per plan by default (`solve_with_restarts`). More runs see more homotopy classes, each
+run improves for less time. On the 20 x 10 s paper protocol (docs/results/bench-paper-20x10s-d3738e0 against the
+same seeds with 3 runs, bench-paper-20x10s-96bb521) 8 runs took the explicit kinetic-energy planner's long-class
+trials on B->M, M->B and T->B from 24 to 4 of 60 and the own-metric ordering per Table II block from 3, 3, 3 and 4
+(of 4) to 4, 4, 6 and 6 of 6, at a cost: post-processing 21-27 % longer (more candidates), B->T's explicit
+kinetic-energy median 2.74 -> 2.81 and the implicit kinetic-energy planner's B->T class at 4.1 lost. A run's first
+solution is unchanged (run 0 is the plain planner's run)."""
