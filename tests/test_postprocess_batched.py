@@ -26,13 +26,14 @@ from workbench.planning.space import make_space
 
 @pytest.fixture(scope="module")
 def raw_paths(ws):
-    """Raw planner paths (no post-processing) of M -> T in both representations; the seeds give paths with vertices a
-    shortcut removes and states within the clearance model's reach of the shelf (explicit seed 5 no longer does
-    since the 1.2 rad explicit steering range: a straight 5-vertex path)."""
+    """Raw planner paths (no post-processing) of M -> T in both representations; the seeds, with three restarts, give
+    paths with vertices a shortcut removes and states within the clearance model's reach of the shelf (explicit
+    seed 5 no longer does since the 1.2 rad explicit steering range, nor seed 0 with the default eight restarts:
+    the best run's 5 vertices then leave a shortcut nothing to remove)."""
     out = {}
     for rep, seed in (("explicit", 0), ("implicit", 5)):
         o = plan(PlanRequest("M", "T", rep, "euclidean", budget=600, seed=seed, postprocess=False,
-                             max_iterations=3000), ws)
+                             max_iterations=3000, restarts=3), ws)
         assert o.success
         out[rep] = o.path
     return out
