@@ -129,3 +129,26 @@ def test_length_energy_and_reparameterization(ws, chart_points):
     steps = geo.step_lengths(even)
     np.testing.assert_allclose(steps, steps.mean(), rtol=2e-2)
     assert geo.length(even) == pytest.approx(geo.length(path), rel=1e-4)
+
+
+@pytest.mark.parametrize(("representation", "metric"), [("explicit", "euclidean"), ("explicit", "kinetic"),
+                                                         ("explicit", "flat"), ("implicit", "euclidean"),
+                                                         ("implicit", "kinetic")])
+def test_pair_distances_equal_the_single_pair_distance(ws, representation, metric):
+    """The batched midpoint distances equal `distance` row by row (1e-12 relative), and the implicit `distance`
+    equals its numpy reference (1e-9 relative: the inverse retractions stop at 1e-8 rad either way)."""
+    rng = np.random.default_rng(17)
+    U = ws.explicit.sample(rng, 24)
+    V = U + 0.02 * rng.standard_normal(U.shape)
+    (QU, oku), (QV, okv) = ws.explicit.phi_batch(U), ws.explicit.phi_batch(V)
+    keep = oku & okv & ws.explicit.phi_batch(0.5 * (U + V))[1]
+    assert keep.sum() >= 12
+    X, Y = (U[keep], V[keep]) if representation == "explicit" else (QU[keep], QV[keep])
+    geo = ws.geometry(representation, metric)
+    batch = geo.pair_distances(X, Y)
+    single = np.array([geo.distance(x, y) for x, y in zip(X, Y, strict=True)])
+    assert np.all(np.isfinite(batch))
+    np.testing.assert_allclose(single, batch, rtol=1e-12, atol=0)
+    if representation == "implicit":
+        ref = np.array([geo.distance_reference(x, y) for x, y in zip(X, Y, strict=True)])
+        np.testing.assert_allclose(single, ref, rtol=1e-9, atol=0)

@@ -341,7 +341,7 @@ def test_tangent_projector_matches_svd_basis(ws, manifold_points):
 @pytest.mark.parametrize("metric", ["euclidean", "kinetic"])
 @pytest.mark.parametrize("step", [0.05, 0.6])
 def test_midpoint_distance_batch_matches_induced_geometry(ws, metric, step):
-    """The compiled implicit midpoint distance equals InducedGeometry.distance (paper eq. 12) to 1e-9 relative, and
+    """The compiled implicit midpoint distance equals its numpy reference (paper eq. 12) to 1e-9 relative, and
     is inf exactly where it is (steps of 0.6 in u make some inverse retractions fail)."""
     ex, im = ws.explicit, ws.implicit
     geo = ws.geometry("implicit", metric)
@@ -355,7 +355,7 @@ def test_midpoint_distance_batch_matches_induced_geometry(ws, metric, step):
     assert len(Qa) >= 20
     got = im.midpoint_distance_batch(Qa, Qb, None if metric == "euclidean" else geo.metric,
                                      geo.inverse_retraction_tolerance)
-    ref = np.array([geo.distance(a, b) for a, b in zip(Qa, Qb, strict=True)])
+    ref = np.array([geo.distance_reference(a, b) for a, b in zip(Qa, Qb, strict=True)])
     np.testing.assert_array_equal(np.isfinite(got), np.isfinite(ref))
     fin = np.isfinite(ref)
     assert fin.sum() >= 10

@@ -152,3 +152,41 @@ def test_killed_worker_is_a_failure_result():
 def test_bad_request_in_worker_is_an_error_result():
     result = Job(PlanRequest("B", "B", "explicit", "euclidean", budget=1)).start().wait(timeout=60)
     assert result is not None and not result.ok and "same compartment" in result.error
+
+
+@pytest.mark.parametrize("representation", ["explicit", "implicit"])
+def test_informed_points_fill_the_prolate_hyperspheroid_uniformly(ws, representation):
+    """Every informed point satisfies |x - a|_A + |b - x|_A <= c, and the points are uniform in the hyperspheroid:
+    the fraction inside the concentric copy scaled by s = 2^(-1/dim) about the centre is s^dim = 1/2 (binomial
+    5-sigma band), and the mean is the centre."""
+    space = make_space(ws.geometry(representation, "euclidean"), ws.collision, seed=0, bound_samples=30)
+    rng = np.random.default_rng(5)
+    a, b = rng.standard_normal(space.dim), rng.standard_normal(space.dim)
+    lb = float(space.lower_bounds(a, b[None])[0])
+    c = 1.5 * lb
+    X = np.concatenate([space.informed_points(rng, a, b, c, 4000) for _ in range(10)])
+    est = space.lower_bounds(a, X) + space.lower_bounds(b, X)
+    assert est.max() <= c * (1 + 1e-12)
+    assert est.max() >= 0.99 * c  # the points reach the boundary
+    centre = 0.5 * (a + b)
+    scale = 0.5 ** (1.0 / space.dim)
+    grown = centre + (X - centre) / scale  # x is in the scaled copy iff this point is in the set
+    inside = np.mean(space.lower_bounds(a, grown) + space.lower_bounds(b, grown) <= c)
+    p = 0.5
+    assert abs(inside - p) <= 5 * np.sqrt(p * (1 - p) / len(X)) + 1e-12
+    spread = (X - centre) @ space.L
+    assert np.all(np.abs(spread.mean(axis=0)) <= 5 * spread.std(axis=0) / np.sqrt(len(X)))
+
+
+def test_informed_samples_are_admitted_points_and_follow_the_threshold(ws):
+    """`sample_informed` hands out admitted points of the informed set, and a new threshold drops the pending ones."""
+    space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0, bound_samples=30)
+    rng = np.random.default_rng(2)
+    a, b = (space.point_of(ws.scene.compartments[name].q) for name in ("B", "T"))
+    lb = float(space.lower_bounds(a, b[None])[0])
+    for c in (3.0 * lb, 1.2 * lb):
+        got = [space.sample_informed(rng, a, b, c) for _ in range(30)]
+        got = np.array([x for x in got if x is not None])
+        assert len(got) >= 10
+        assert all(space.manifold.try_phi(x) is not None for x in got)
+        assert np.max(space.lower_bounds(a, got) + space.lower_bounds(b, got)) <= c * (1 + 1e-12)

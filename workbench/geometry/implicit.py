@@ -149,7 +149,7 @@ class ImplicitManifold:
                                 tolerance: float = 1e-8) -> np.ndarray:
         """Midpoint distances (N,) between rows of X and Y (N, 14) on Q: sqrt(d^T G(mid) d) with `midpoint_tangents_
         batch`, G from `metric` (an AmbientMetric; None: Euclidean); inf where a retraction fails. Equals
-        InducedGeometry.distance of the implicit representation."""
+        InducedGeometry.distance_reference of the implicit representation."""
         mid, d, ok = self.midpoint_tangents_batch(X, Y, tolerance)
         out = np.full(len(ok), np.inf)
         if metric is None:

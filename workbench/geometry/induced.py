@@ -66,7 +66,8 @@ class InducedGeometry:
 
     # ------------------------------------------------------------------------------------------ distance
     def distance(self, x: np.ndarray, y: np.ndarray) -> float:
-        """Midpoint distance c(x, y) (paper eq. 12); inf when the retraction or chart fails on the way."""
+        """Midpoint distance c(x, y) (paper eq. 12); inf when the retraction or chart fails on the way. Implicit: one
+        row of the compiled `pair_distances` (`distance_reference` computes the same in numpy)."""
         if self.explicit:
             d = y - x
             if self.flat:
@@ -77,6 +78,13 @@ class InducedGeometry:
                 return np.inf
             Dd = self.manifold.dphi_at(q) @ d
             return float(np.sqrt(Dd @ self.metric.matrix(q) @ Dd))
+        return float(self.pair_distances(np.asarray(x, dtype=float)[None], np.asarray(y, dtype=float)[None])[0])
+
+    def distance_reference(self, x: np.ndarray, y: np.ndarray) -> float:
+        """The implicit midpoint distance (paper eq. 12) of one pair on the manifold's numpy retractions
+        (`inverse_retract`, `retract`, `tangent_basis`): the reference the compiled one is tested against."""
+        if self.explicit:
+            raise WorkbenchError("distance_reference is the implicit representation's; use distance")
         man = self.manifold
         tol = self.inverse_retraction_tolerance
         vx = man.inverse_retract(x, y, tolerance=tol)
@@ -102,7 +110,8 @@ class InducedGeometry:
     def pair_distances(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """Midpoint distances c(x_i, y_i) (N,) of paired rows of X and Y (N, dim), in compiled batches: the metric
         at phi of the chord midpoint along Dphi d (explicit), or at the retraction midpoint between the inverse
-        retractions (implicit); inf where the chart or a retraction fails. Equal to `distance` row by row."""
+        retractions (implicit); inf where the chart or a retraction fails. Equal to `distance` (explicit) and
+        `distance_reference` (implicit) row by row."""
         X, Y = np.asarray(X, dtype=float), np.asarray(Y, dtype=float)
         if self.explicit:
             D = Y - X

@@ -366,7 +366,7 @@ class GRRTStar:
             a = 0 if trees[0].n <= trees[1].n else 1  # balanced growth: extend the smaller tree
             ta, tb = trees[a], trees[1 - a]
             if math.isfinite(informed_c):
-                x_rand = space.admit(space.sample_informed(rng, start, goal, informed_c))
+                x_rand = space.sample_informed(rng, start, goal, informed_c)
             elif rng.uniform() < s.goal_bias:
                 x_rand = tb.X[0].copy()
             else:

@@ -37,6 +37,7 @@ class PlanningSpace:
     geometry: InducedGeometry
     dim: int
     default_range: float
+    informed_batch: int  # informed samples drawn and admitted at a time (`sample_informed`)
 
     def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, resolution: float = 0.02,
                  bound_samples: int = 300, bound_safety: float = 0.5, seed: int = 0) -> None:
@@ -49,10 +50,14 @@ class PlanningSpace:
         self.L = np.linalg.cholesky(self.A)  # A = L L^T; whitened coordinates y = L^T x
         self._typical = np.linalg.cholesky(typical)  # typical_distances(x, Y) = |(Y - x) @ _typical|^2 per row
         self.stats = {"edges_checked": 0, "states_checked": 0, "cost_evaluations": 0}
+        self._informed_frame: tuple | None = None
+        self._informed_key: tuple | None = None
+        self._informed_pending: list[tuple[np.ndarray, np.ndarray]] = []  # (drawn, admitted) points
 
     def reset(self) -> None:
         """Forget per-run state (sample buffers, counters) so that a run depends only on its seed."""
         self.stats = dict.fromkeys(self.stats, 0)
+        self._informed_key, self._informed_pending = None, []
 
     # ---------------------------------------------------------------------------------------------- costs
     def lower_bounds(self, x: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -154,23 +159,47 @@ class PlanningSpace:
         return self.checker.edge_valid(Q)
 
     # ---------------------------------------------------------------------------------------------- sampling
-    def sample_informed(self, rng: np.random.Generator, a: np.ndarray, b: np.ndarray, c: float) -> np.ndarray:
-        """A point drawn uniformly from {x : |x - a|_A + |b - x|_A <= c} (a prolate hyperspheroid in the whitened
-        coordinates y = L^T x), before any manifold constraint."""
-        ya, yb = self.L.T @ a, self.L.T @ b
-        d = float(np.linalg.norm(yb - ya))
+    def informed_points(self, rng: np.random.Generator, a: np.ndarray, b: np.ndarray, c: float,
+                        n: int) -> np.ndarray:
+        """n points (n, dim) drawn uniformly from {x : |x - a|_A + |b - x|_A <= c} (a prolate hyperspheroid in the
+        whitened coordinates y = L^T x), before any manifold constraint. The hyperspheroid's frame depends on a and
+        b only and is kept between calls."""
+        key = (a.tobytes(), b.tobytes())
+        if self._informed_frame is None or self._informed_frame[0] != key:
+            ya, yb = self.L.T @ a, self.L.T @ b
+            d = float(np.linalg.norm(yb - ya))
+            e1 = (yb - ya) / d if d > 0 else np.eye(self.dim)[0]
+            U, _, Vt = np.linalg.svd(np.outer(e1, np.eye(self.dim)[0]))
+            C = U @ np.diag([1.0] * (self.dim - 1) + [np.linalg.det(U) * np.linalg.det(Vt.T)]) @ Vt  # C e_0 = e1
+            Linv_T = np.linalg.inv(self.L.T)
+            self._informed_frame = (key, d, Linv_T @ C, Linv_T @ (0.5 * (ya + yb)))
+        _, d, frame, centre = self._informed_frame
         c = max(c, d * (1 + 1e-9))
-        centre = 0.5 * (ya + yb)
-        e1 = (yb - ya) / d if d > 0 else np.eye(self.dim)[0]
-        M = np.outer(e1, np.eye(self.dim)[0])
-        U, _, Vt = np.linalg.svd(M)
-        C = U @ np.diag([1.0] * (self.dim - 1) + [np.linalg.det(U) * np.linalg.det(Vt.T)]) @ Vt
         r = np.full(self.dim, 0.5 * np.sqrt(c * c - d * d))
         r[0] = 0.5 * c
-        ball = rng.standard_normal(self.dim)
-        ball *= rng.uniform() ** (1.0 / self.dim) / np.linalg.norm(ball)
-        y = C @ (r * ball) + centre
-        return np.linalg.solve(self.L.T, y)
+        ball = rng.standard_normal((n, self.dim))
+        ball *= (rng.uniform(size=n) ** (1.0 / self.dim) / np.linalg.norm(ball, axis=1))[:, None]
+        return (ball * r) @ frame.T + centre
+
+    def sample_informed(self, rng: np.random.Generator, a: np.ndarray, b: np.ndarray,
+                        c: float) -> np.ndarray | None:
+        """A planning point drawn uniformly from the informed set of `informed_points` and admitted (`admit`):
+        `informed_batch` points are drawn and admitted in one batch (`admit_batch`) and the admitted ones handed out
+        last first. When c shrinks, the pending points whose draw lies outside the new set are dropped (the others
+        are uniform in it); when a or b changes, all are. None when a whole batch is refused."""
+        ends = (a.tobytes(), b.tobytes())
+        if self._informed_key is None or self._informed_key[0] != ends:
+            self._informed_pending = []
+        elif c != self._informed_key[1] and self._informed_pending:
+            drawn = np.array([x for x, _ in self._informed_pending])
+            inside = self.lower_bounds(a, drawn) + self.lower_bounds(b, drawn) <= c
+            self._informed_pending = [p for p, keep in zip(self._informed_pending, inside, strict=True) if keep]
+        self._informed_key = (ends, c)
+        if not self._informed_pending:
+            drawn = self.informed_points(rng, a, b, c, self.informed_batch)
+            X, ok = self.admit_batch(drawn)
+            self._informed_pending = [(drawn[i], X[i]) for i in np.flatnonzero(ok)]
+        return self._informed_pending.pop()[1] if self._informed_pending else None
 
     # ---------------------------------------------------------------------------------------------- hooks
     def _metric_bounds(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -222,6 +251,9 @@ class ExplicitSpace(PlanningSpace):
     # B->M 5 of 6 both). The implicit space's 0.3 stays: at 0.5-0.8 its first solutions slow down (p95 4.5x the
     # median at 0.5, median 1.0 s at 0.8) for at most 4 of 12 runs in B->M's short class.
     default_range = 1.2
+    # Measured (2026-12-17, B->M and B->T, thresholds 1.2-4x the ends' lower bound): 0-32 % of informed draws lie
+    # in the chart, admitted at 0.2-1.6 us each; a batch of 512 still holds a few chart points at 1 %.
+    informed_batch = 512
 
     def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, **kw) -> None:
         assert isinstance(geometry.manifold, ExplicitManifold)
@@ -302,6 +334,8 @@ class ImplicitSpace(PlanningSpace):
     """Planning on Q in joint space: joint-box samples projected onto Q, projected chords (CBiRRT style)."""
 
     default_range = 0.3  # rad, max-abs in q
+    # Measured as the explicit space's: 3-100 % of informed draws project onto Q, at 13-68 us each.
+    informed_batch = 64
 
     def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, sample_displacement: float = 3.0,
                  **kw) -> None:
