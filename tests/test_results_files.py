@@ -18,11 +18,16 @@ RESULTS = ROOT / "docs" / "results"
 NUMBER = r"(?:[0-9]{1,3}(?:,[0-9]{3})+|[0-9]+(?:\.[0-9]+)?(?:e[-+]?[0-9]+)?)"
 
 
-def _results_section() -> str:
+def _readme_section(heading: str) -> str:
+    """The README's raw text from `heading` up to the next `### ` heading."""
     text = (ROOT / "README.md").read_text(encoding="utf-8")
-    start = text.index("## Results")
-    end = text.index("\n### ", start)
-    return re.sub(r"\s+", " ", text[start:end])
+    start = text.index(heading)
+    return text[start:text.index("\n### ", start + 1)]
+
+
+def _results_section() -> str:
+    """The Results section before its first subsection, whitespace collapsed."""
+    return re.sub(r"\s+", " ", _readme_section("## Results"))
 
 
 def _bullet(name: str) -> str:
@@ -252,10 +257,7 @@ def test_peer_figures_equal_the_peer_runs_and_their_evidence():
 
 def _protocol_section() -> tuple[str, Path]:
     """The README's protocol subsection (raw text) and the sweep folder its `bench paper --out` command names."""
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
-    start = text.index("### The paper protocol")
-    end = text.index("\n### ", start + 1)
-    section = text[start:end]
+    section = _readme_section("### The paper protocol")
     match = re.search(r"workbench bench paper --trials [0-9]+ --budget [0-9.]+ --workers [0-9]+ --out "
                       r"docs/results/(\S+?)`", section)
     assert match, "the protocol section names no `workbench bench paper` run"
