@@ -179,7 +179,8 @@ def test_informed_points_fill_the_prolate_hyperspheroid_uniformly(ws, representa
 
 
 def test_informed_samples_are_admitted_points_and_follow_the_threshold(ws):
-    """`sample_informed` hands out admitted points of the informed set, and a new threshold drops the pending ones."""
+    """`sample_informed` hands out admitted points of the informed set; a smaller threshold keeps only the pending
+    points inside the new set, and a larger one drops them all (they would be uniform in the smaller set only)."""
     space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0, bound_samples=30)
     rng = np.random.default_rng(2)
     a, b = (space.point_of(ws.scene.compartments[name].q) for name in ("B", "T"))
@@ -190,3 +191,8 @@ def test_informed_samples_are_admitted_points_and_follow_the_threshold(ws):
         assert len(got) >= 10
         assert all(space.manifold.try_phi(x) is not None for x in got)
         assert np.max(space.lower_bounds(a, got) + space.lower_bounds(b, got)) <= c * (1 + 1e-12)
+    assert space._informed_pending  # a batch is pending at 1.2 lb
+    space.sample_informed(rng, a, b, 3.0 * lb)
+    est = [float(space.lower_bounds(a, x[None])[0] + space.lower_bounds(b, x[None])[0])
+           for x, _ in space._informed_pending]
+    assert max(est) > 1.2 * lb  # a fresh batch of the larger set, not the smaller set's leftovers

@@ -186,11 +186,11 @@ class PlanningSpace:
         """A planning point drawn uniformly from the informed set of `informed_points` and admitted (`admit`):
         `informed_batch` points are drawn and admitted in one batch (`admit_batch`) and the admitted ones handed out
         last first. When c shrinks, the pending points whose draw lies outside the new set are dropped (the others
-        are uniform in it); when a or b changes, all are. None when a whole batch is refused."""
+        are uniform in it); when c grows or a or b changes, all are. None when a whole batch is refused."""
         ends = (a.tobytes(), b.tobytes())
-        if self._informed_key is None or self._informed_key[0] != ends:
+        if self._informed_key is None or self._informed_key[0] != ends or c > self._informed_key[1]:
             self._informed_pending = []
-        elif c != self._informed_key[1] and self._informed_pending:
+        elif c < self._informed_key[1] and self._informed_pending:
             drawn = np.array([x for x, _ in self._informed_pending])
             inside = self.lower_bounds(a, drawn) + self.lower_bounds(b, drawn) <= c
             self._informed_pending = [p for p, keep in zip(self._informed_pending, inside, strict=True) if keep]
