@@ -24,19 +24,28 @@ from workbench.planning.request import PlanRequest
 from workbench.planning.space import make_space
 
 
+def _rough_path(ws, rep: str) -> np.ndarray:
+    """The first raw planner path (M -> T, Euclidean, no post-processing; 400 iterations, one run; seeds 0, 1, ...)
+    that the tests below can use: at least six vertices, so that a shortcut has vertices to remove, and an edge state
+    within the clearance model's reach of an obstacle, so that the clearance rows matter. A fixed seed of a fully
+    optimized run is not used: each improvement of the planner shortened that path until it had neither."""
+    space = make_space(ws.geometry(rep, "euclidean"), ws.collision, seed=0)
+    clearance = ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(space))
+    for seed in range(20):
+        o = plan(PlanRequest("M", "T", rep, "euclidean", budget=600, seed=seed, postprocess=False,
+                             max_iterations=400, restarts=1), ws)
+        if not o.success or len(o.path) < 6:
+            continue
+        Q = np.array([space.configuration(x) for x in densify(space, o.path, 0.1)])
+        if len(clearance.witness_rows_batch(Q).value):
+            return o.path
+    raise AssertionError(f"no {rep} raw path of seeds 0-19 has six vertices and a state near an obstacle")
+
+
 @pytest.fixture(scope="module")
 def raw_paths(ws):
-    """Raw planner paths (no post-processing) of M -> T in both representations; the seeds, with three restarts, give
-    paths with vertices a shortcut removes and states within the clearance model's reach of the shelf (explicit
-    seed 5 no longer does since the 1.2 rad explicit steering range, nor seed 0 with the default eight restarts:
-    the best run's 5 vertices then leave a shortcut nothing to remove)."""
-    out = {}
-    for rep, seed in (("explicit", 0), ("implicit", 5)):
-        o = plan(PlanRequest("M", "T", rep, "euclidean", budget=600, seed=seed, postprocess=False,
-                             max_iterations=3000, restarts=3), ws)
-        assert o.success
-        out[rep] = o.path
-    return out
+    """Raw planner paths of M -> T in both representations (`_rough_path`)."""
+    return {rep: _rough_path(ws, rep) for rep in ("explicit", "implicit")}
 
 
 @pytest.fixture(scope="module")
