@@ -49,6 +49,38 @@ def test_a_failed_smoothing_keeps_the_planned_path_with_a_note(ws, monkeypatch):
     assert m.trajectory is not None  # the planner's path was retimed instead
 
 
+def _chord_instead_of_postprocessing(monkeypatch):
+    """Post-processing replaced by the straight chord between the path's ends (M -> T: it collides)."""
+    from workbench import motion
+
+    monkeypatch.setattr(motion, "postprocess", lambda space, candidates, rng: candidates[0][[0, -1]])
+
+
+def test_a_postprocessed_path_that_fails_the_recheck_falls_back_to_the_planners_path(ws, monkeypatch):
+    from workbench.planning.verify import verify_path
+
+    raw = plan(PlanRequest("M", "T", "explicit", "euclidean", BUDGET, seed=0, max_iterations=400, restarts=1,
+                           postprocess=False), ws)
+    _chord_instead_of_postprocessing(monkeypatch)
+    m = plan(PlanRequest("M", "T", "explicit", "euclidean", BUDGET, seed=0, max_iterations=400, restarts=1), ws)
+    assert not verify_path(ws.explicit, ws.collision, raw.path[[0, -1]]).valid  # the substitute is refused ...
+    assert m.success and m.message == "solved"
+    np.testing.assert_array_equal(m.path, raw.path)  # ... and the planner's own path, re-checked, returned
+    assert m.verification.endswith("states ok") and verify_path(ws.explicit, ws.collision, m.path).valid
+    assert any("failed the independent re-check" in n and "without post-processing" in n for n in m.notes), m.notes
+
+
+def test_a_motion_whose_every_path_fails_the_recheck_is_invalid(ws, monkeypatch):
+    from workbench import motion
+    from workbench.planning.verify import PathCheck
+
+    _chord_instead_of_postprocessing(monkeypatch)
+    monkeypatch.setattr(motion, "verify_path", lambda manifold, collision, path: PathCheck(False, 1, 0.0, 0.0,
+                                                                                           "refused on purpose"))
+    m = plan(PlanRequest("M", "T", "explicit", "euclidean", BUDGET, seed=0, max_iterations=400, restarts=1), ws)
+    assert not m.success and m.message == "invalid: refused on purpose" and not m.notes
+
+
 def test_a_failed_plan_is_a_record_without_a_path(ws):
     m = run(PlanRequest("B", "T", "explicit", "euclidean", BUDGET, seed=0, max_iterations=3, restarts=1), ws,
             smooth=True)

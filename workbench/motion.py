@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -20,8 +20,8 @@ from workbench.geometry.paths import dense_configurations, induced_lengths
 from workbench.planning.grrt import GRRTStar, PlannerSettings, solve_with_restarts
 from workbench.planning.postprocess import postprocess
 from workbench.planning.request import PlanRequest, endpoint_point
-from workbench.planning.space import make_space
-from workbench.planning.verify import verify_path
+from workbench.planning.space import PlanningSpace, make_space
+from workbench.planning.verify import PathCheck, verify_path
 from workbench.timing import Trajectory, retime
 from workbench.workspace import Workspace
 
@@ -121,19 +121,37 @@ def plan(request: PlanRequest, ws: Workspace | None = None, progress: Progress |
         return Motion(request, False, result.message, np.empty((0, manifold.point_dim)), np.empty((0, 14)),
                       timings=timings, iterations=result.iterations, history=result.history)
     t0 = time.perf_counter()
-    path = result.path
+    notes: list[str] = []
     if request.postprocess and not (cancel and cancel()):
         if progress:
             progress({"stage": "postprocess", "best_cost": result.cost, "iterations": result.iterations,
                       "elapsed": result.elapsed, "raw_q": result.configurations.tolist()})
-        path = postprocess(space, result.candidates, rng)
-    check = verify_path(manifold, ws.collision, path)
+        path, check, notes = postprocess_verified(ws, space, result.candidates, result.path, rng)
+    else:
+        path, check = result.path, verify_path(manifold, ws.collision, result.path)
     Q = manifold.configurations(path)
     lengths = induced_lengths(manifold, path)
     timings["postprocess"] = time.perf_counter() - t0
     return Motion(request, check.valid, "solved" if check.valid else f"invalid: {check.failure}", path, Q, lengths,
                   timings, cost=geo.length(path), raw_cost=result.cost, iterations=result.iterations,
-                  history=result.history, verification=check.failure or f"{check.states} states ok")
+                  history=result.history, verification=check.failure or f"{check.states} states ok", notes=notes)
+
+
+def postprocess_verified(ws: Workspace, space: PlanningSpace, candidates: Sequence[np.ndarray], raw: np.ndarray,
+                         rng: np.random.Generator) -> tuple[np.ndarray, PathCheck, list[str]]:
+    """Post-process the planner's `candidates` (paths (N_i, point_dim)) and re-check the result independently;
+    when the post-processed path fails the re-check and the planner's own path `raw` passes it, `raw` instead.
+    Returns the path, its re-check and the notes (one sentence when the fallback was taken)."""
+    manifold = space.geometry.manifold
+    path = postprocess(space, candidates, rng)
+    check = verify_path(manifold, ws.collision, path)
+    if check.valid:
+        return path, check, []
+    raw_check = verify_path(manifold, ws.collision, raw)
+    if not raw_check.valid:
+        return path, check, []
+    return raw, raw_check, [f"the post-processed path failed the independent re-check ({check.failure}): the "
+                            f"planner's path is returned without post-processing"]
 
 
 def smooth_motion(ws: Workspace, motion: Motion, objective: str | None = None) -> Motion:

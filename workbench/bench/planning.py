@@ -77,10 +77,9 @@ def run_trial(trial: Trial) -> dict:
 
 def _run_peer(ws, name: str, space_name: str, start: str, goal: str, trial: Trial) -> dict:
     from workbench.geometry.paths import induced_lengths
+    from workbench.motion import postprocess_verified
     from workbench.planning.ompl_bridge import run_peer
-    from workbench.planning.postprocess import postprocess
     from workbench.planning.space import make_space
-    from workbench.planning.verify import verify_path
 
     qa, qb = ws.scene.compartments[start].q, ws.scene.compartments[goal].q
     peer = run_peer(ws, name, qa, qb, trial.budget, seed=trial.seed, space=space_name)
@@ -88,8 +87,7 @@ def _run_peer(ws, name: str, space_name: str, start: str, goal: str, trial: Tria
         return {"success": False, "message": f"{name} ({space_name}): no solution in {trial.budget} s"}
     representation = "implicit" if space_name == "projected" else "explicit"
     space = make_space(ws.geometry(representation, "euclidean"), ws.collision, seed=trial.seed)
-    path = postprocess(space, [peer.path], np.random.default_rng(trial.seed))
-    check = verify_path(ws.manifold(representation), ws.collision, path)
+    path, check, _ = postprocess_verified(ws, space, [peer.path], peer.path, np.random.default_rng(trial.seed))
     lengths = induced_lengths(ws.manifold(representation), path)
     return {"success": bool(check.valid), "first_solution_s": _num(peer.first_solution_time),
             "length_euclidean": lengths["euclidean"], "length_kinetic": lengths["kinetic"],
