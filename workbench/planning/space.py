@@ -38,6 +38,8 @@ class PlanningSpace:
     dim: int
     default_range: float
     informed_batch: int  # informed samples drawn and admitted at a time (`sample_informed`)
+    uniform_batch: int  # uniform draws admitted at a time (`sample_uniform`)
+    uniform_attempts: int  # batches `sample_uniform` draws before it gives up
 
     def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, resolution: float = 0.02,
                  bound_samples: int = 300, bound_safety: float = 0.5, seed: int = 0) -> None:
@@ -53,11 +55,12 @@ class PlanningSpace:
         self._informed_frame: tuple | None = None
         self._informed_key: tuple | None = None
         self._informed_pending: list[tuple[np.ndarray, np.ndarray]] = []  # (drawn, admitted) points
+        self._uniform_pending: list[np.ndarray] = []  # admitted uniform points
 
     def reset(self) -> None:
         """Forget per-run state (sample buffers, counters) so that a run depends only on its seed."""
         self.stats = dict.fromkeys(self.stats, 0)
-        self._informed_key, self._informed_pending = None, []
+        self._informed_key, self._informed_pending, self._uniform_pending = None, [], []
 
     # ---------------------------------------------------------------------------------------------- costs
     def lower_bounds(self, x: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -159,6 +162,16 @@ class PlanningSpace:
         return self.checker.edge_valid(Q)
 
     # ---------------------------------------------------------------------------------------------- sampling
+    def sample_uniform(self, rng: np.random.Generator) -> np.ndarray | None:
+        """A uniform planning point: `uniform_batch` raw draws (`uniform_draws`) admitted in one batch (`admit_batch`),
+        the admitted ones handed out last first; None when `uniform_attempts` whole batches are refused."""
+        for _ in range(self.uniform_attempts):
+            if self._uniform_pending:
+                return self._uniform_pending.pop()
+            X, ok = self.admit_batch(self.uniform_draws(rng, self.uniform_batch))
+            self._uniform_pending = list(X[ok])
+        return self._uniform_pending.pop() if self._uniform_pending else None
+
     def informed_points(self, rng: np.random.Generator, a: np.ndarray, b: np.ndarray, c: float,
                         n: int) -> np.ndarray:
         """n points (n, dim) drawn uniformly from {x : |x - a|_A + |b - x|_A <= c} (a prolate hyperspheroid in the
@@ -211,7 +224,8 @@ class PlanningSpace:
     def point_of(self, q: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def sample_uniform(self, rng: np.random.Generator) -> np.ndarray | None:
+    def uniform_draws(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """n raw draws (n, dim), uniform in the representation's box, before `admit_batch`."""
         raise NotImplementedError
 
     def admit(self, x: np.ndarray) -> np.ndarray | None:
@@ -254,17 +268,13 @@ class ExplicitSpace(PlanningSpace):
     # Measured (2026-12-17, B->M and B->T, thresholds 1.2-4x the ends' lower bound): 0-32 % of informed draws lie
     # in the chart, admitted at 0.2-1.6 us each; a batch of 512 still holds a few chart points at 1 %.
     informed_batch = 512
+    uniform_batch, uniform_attempts = 256, 64  # ~4.6 % of box draws lie in the chart (bench first-solutions)
 
     def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, **kw) -> None:
         assert isinstance(geometry.manifold, ExplicitManifold)
         self.manifold: ExplicitManifold = geometry.manifold
         self.dim = 8
-        self._pending: list[np.ndarray] = []
         super().__init__(geometry, checker, **kw)
-
-    def reset(self) -> None:
-        super().reset()
-        self._pending = []
 
     def _bisect(self, x: np.ndarray, y: np.ndarray, check: bool, max_depth: int = 14) -> list | None:
         """The base class's bisection as one compiled call (`kernels.edges.explicit_edge`), see `_compiled_edge`."""
@@ -290,15 +300,8 @@ class ExplicitSpace(PlanningSpace):
     def point_of(self, q: np.ndarray) -> np.ndarray:
         return self.manifold.chart(q)
 
-    def sample_uniform(self, rng: np.random.Generator) -> np.ndarray | None:
-        """A uniform chart point: box samples drawn 256 at a time, the chart's members kept by one compiled phi
-        batch, handed out last first."""
-        for _ in range(64):
-            if self._pending:
-                return self._pending.pop()
-            U = rng.uniform(self.manifold.lower, self.manifold.upper, size=(256, 8))
-            self._pending = list(U[self.manifold.phi_batch(U)[1]])
-        return None
+    def uniform_draws(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        return rng.uniform(self.manifold.lower, self.manifold.upper, size=(n, 8))
 
     def admit(self, x: np.ndarray) -> np.ndarray | None:
         return x if self.manifold.try_phi(x) is not None else None
@@ -336,13 +339,13 @@ class ImplicitSpace(PlanningSpace):
     default_range = 0.3  # rad, max-abs in q
     # Measured as the explicit space's: 3-100 % of informed draws project onto Q, at 13-68 us each.
     informed_batch = 64
+    uniform_batch, uniform_attempts = 64, 1
 
     def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, sample_displacement: float = 3.0,
                  **kw) -> None:
         self.manifold = geometry.manifold
         self.dim = 14
         self.sample_displacement = sample_displacement
-        self._pending: list[np.ndarray] = []
         super().__init__(geometry, checker, **kw)
         self.lo, self.hi = self.robot.limits.q_lo, self.robot.limits.q_hi
 
@@ -383,17 +386,8 @@ class ImplicitSpace(PlanningSpace):
             self.manifold.max_displacement = saved
         return Q, converged & self.robot.within_limits_batch(Q)
 
-    def reset(self) -> None:
-        super().reset()
-        self._pending = []
-
-    def sample_uniform(self, rng: np.random.Generator) -> np.ndarray | None:
-        """A point of Q: joint-box samples drawn 64 at a time and projected in one compiled batch (`admit_batch`),
-        the admitted ones handed out last first; None when a whole batch is refused."""
-        if not self._pending:
-            X, ok = self.admit_batch(rng.uniform(self.lo, self.hi, size=(64, 14)))
-            self._pending = list(X[ok])
-        return self._pending.pop() if self._pending else None
+    def uniform_draws(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        return rng.uniform(self.lo, self.hi, size=(n, 14))
 
     def steer(self, x: np.ndarray, y: np.ndarray, eta: float) -> np.ndarray | None:
         d = y - x
