@@ -196,3 +196,46 @@ def test_informed_samples_are_admitted_points_and_follow_the_threshold(ws):
     est = [float(space.lower_bounds(a, x[None])[0] + space.lower_bounds(b, x[None])[0])
            for x, _ in space._informed_pending]
     assert max(est) > 1.2 * lb  # a fresh batch of the larger set, not the smaller set's leftovers
+
+
+def test_chart_informed_points_are_chart_configurations_in_the_informed_set(ws):
+    """The implicit space's chart draws are configurations phi(u) on the grasp manifold, inside the informed set;
+    the set's shadow on u they are drawn from contains every chart point of the set (checked against draws from the
+    chart's whole box); the informed draws mix them with the hyperspheroid's, in the space's proportion."""
+    from workbench.geometry.explicit import PARAMETER_JOINTS
+
+    ex = ws.explicit
+    space = make_space(ws.geometry("implicit", "euclidean"), ws.collision, seed=0, bound_samples=30, chart=ex)
+    a, b = ws.scene.compartments["B"].q, ws.scene.compartments["M"].q
+    c = 1.6 * float(space.lower_bounds(a, b[None])[0])
+    rng = np.random.default_rng(4)
+    Q = space.chart_informed_points(rng, a, b, c, 60)
+    assert len(Q) == 60 and np.all(space.in_informed_set(a, b, c, Q))
+    np.testing.assert_allclose(ex.phi_batch(Q[:, PARAMETER_JOINTS])[0], Q, rtol=0, atol=1e-12)
+    centre, factor = space.chart_informed_shadow(a, b, c)
+    assert np.abs(ws.implicit.constraint_batch(Q)[0]).max() <= 1e-8
+    edge = np.linalg.norm(np.linalg.solve(factor, (Q[:, PARAMETER_JOINTS] - centre).T), axis=0)
+    assert edge.max() <= 1.0 and edge.max() >= 0.5  # the shadow is not much larger than the set's chart points
+    wide = 2.5 * c  # where the chart's whole box holds enough of the set's points to check the shadow with
+    centre, factor = space.chart_informed_shadow(a, b, wide)
+    Qall, ok = ex.phi_batch(rng.uniform(ex.lower, ex.upper, size=(200_000, 8)))
+    inside = Qall[ok][space.in_informed_set(a, b, wide, Qall[ok])][:, PARAMETER_JOINTS]
+    assert len(inside) >= 20
+    assert np.linalg.norm(np.linalg.solve(factor, (inside - centre).T), axis=0).max() <= 1.0
+    X = space.informed_points(rng, a, b, c, 64)
+    on_manifold = np.abs(ws.implicit.constraint_batch(X)[0]).max(axis=1) <= 1e-8  # the chart's draws, not projected
+    assert len(X) == 64 and on_manifold.sum() == round(space.chart_informed_fraction * 64)
+    assert not on_manifold[:32].all() and on_manifold[:32].any()  # shuffled together
+
+
+def test_the_steering_step_changes_to_improve_range_at_the_first_solution(ws, monkeypatch):
+    space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
+    steps = []
+    steer = space.steer
+    monkeypatch.setattr(space, "steer", lambda x, y, eta: steps.append(eta) or steer(x, y, eta))
+    settings = PlannerSettings(budget=SAFETY_BUDGET, range=1.1, improve_range=0.7, compiled_greedy_iterations=0)
+    a, b = (space.point_of(ws.scene.compartments[name].q) for name in ("M", "T"))
+    result = GRRTStar(space, settings).solve(a, b, np.random.default_rng(1), max_iterations=600)
+    assert result.success and steps[0] == 1.1 and 0.7 in steps and set(steps) == {1.1, 0.7}
+    assert 1.1 not in steps[steps.index(0.7):]  # the greedy step never comes back in the run
+    assert GRRTStar(make_space(ws.geometry("implicit", "euclidean"), ws.collision)).settings.improve_range == 0.6

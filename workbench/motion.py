@@ -107,7 +107,7 @@ def plan(request: PlanRequest, ws: Workspace | None = None, progress: Progress |
     ws = ws or Workspace.load(request.scene_path)
     geo = ws.geometry(request.representation, request.metric)
     manifold = geo.manifold
-    space = make_space(geo, ws.collision, seed=request.seed)
+    space = make_space(geo, ws.collision, seed=request.seed, chart=ws.explicit)
     start = endpoint_point(ws, space, request.start, "start")
     goal = endpoint_point(ws, space, request.goal, "goal")
     rng = np.random.default_rng(request.seed)

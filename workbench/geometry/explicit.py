@@ -89,6 +89,9 @@ def singularity_measure(q_arm: np.ndarray) -> np.ndarray:
     return np.abs(np.sin(q_arm[..., 1]) * np.sin(q_arm[..., 3] - BETA) * wrist_factor(q_arm))
 
 
+PARAMETER_JOINTS = np.r_[0:7, 13]  # u = q[PARAMETER_JOINTS]: the leader's seven joints, the follower's seventh
+
+
 class ExplicitManifold:
     """The chart phi: U subset R^8 -> Q (14,) of the bimanual grasp manifold."""
 
@@ -107,8 +110,7 @@ class ExplicitManifold:
         self._post = scene.grasp @ _TCP_TO_IK
         self._ad_grasp_inv = pin.SE3(scene.grasp).inverse().action
         lim = robot.limits
-        self.lower = np.concatenate([lim.q_lo[:7], lim.q_lo[13:14]])
-        self.upper = np.concatenate([lim.q_hi[:7], lim.q_hi[13:14]])
+        self.lower, self.upper = lim.q_lo[PARAMETER_JOINTS], lim.q_hi[PARAMETER_JOINTS]
         self._q_lo_f, self._q_hi_f = lim.q_lo[7:], lim.q_hi[7:]
         self._ref = frankik.kQDefault.copy()
         self._lower_list, self._upper_list = self.lower.tolist(), self.upper.tolist()
@@ -233,7 +235,7 @@ class ExplicitManifold:
         if branch_label(q[7:]) != (self.shoulder, self.wrist):
             raise ChartError(f"the right arm's IK branch {branch_label(q[7:])} is not the chart's "
                              f"{(self.shoulder, self.wrist)}")
-        return np.concatenate([q[:7], q[13:14]])
+        return np.asarray(q, dtype=float)[PARAMETER_JOINTS]
 
     # ------------------------------------------------------------------------------------------ points and curves
     # What callers ask the manifold instead of branching on its representation (the implicit manifold answers the

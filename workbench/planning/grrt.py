@@ -41,7 +41,8 @@ class PlannerSettings:
     """G-RRT* settings.
 
     `range`: the steering step (rad; Euclidean norm in u for explicit, max-abs in q for implicit; None takes the
-    space's default: 1.2 and 0.3, see the spaces). `rewire_factor` scales the neighbour count
+    space's default: 1.2 and 0.3, see the spaces) until the first solution; `improve_range` the step after it (None
+    takes the space's `default_improve_range`: 1.2 and 0.6). `rewire_factor` scales the neighbour count
     k = rewire_factor * 2e(1 + 1/d) log n. `goal_bias`: probability of sampling the other tree's root before a
     solution exists. `stop_at_first`: end the run at the first solution. `improve_for`: once a solution exists,
     end the run at this many seconds (None: run to the budget); `budget` still bounds the search for a first one.
@@ -52,6 +53,7 @@ class PlannerSettings:
 
     budget: float = 10.0
     range: float | None = None
+    improve_range: float | None = None
     rewire_factor: float = 1.0
     goal_bias: float = 0.05
     max_nodes: int = 200_000
@@ -136,7 +138,10 @@ class GRRTStar:
         settings = settings or PlannerSettings()
         if settings.range is None:
             settings = PlannerSettings(**{**settings.__dict__, "range": space.default_range})
+        if settings.improve_range is None:
+            settings = PlannerSettings(**{**settings.__dict__, "improve_range": space.default_improve_range})
         self.settings = settings
+        self._step = settings.range  # the steering step now: `range`, then `improve_range` once a solution exists
 
     # --------------------------------------------------------------------------------------------- queries
     def _candidates(self, tree: _Tree, x: np.ndarray, m: int) -> np.ndarray:
@@ -154,7 +159,7 @@ class GRRTStar:
         retraction diverges), so it is steered towards from the typical-metric nearest node."""
         cand = self._candidates(tree, x, self.settings.nearest_candidates)
         lb = self.space.lower_bounds(x, tree.X[cand])
-        local = 2.0 * self.settings.range
+        local = 2.0 * self._step
         best, best_c = int(cand[0]), math.inf
         for j in np.argsort(lb):
             if lb[j] >= min(best_c, local):
@@ -209,7 +214,7 @@ class GRRTStar:
         near = self._nearest_typical(tree, target) if greedy else self._nearest(tree, target)[0]
         while True:
             x = tree.X[near]
-            step = self.space.steer(x, target, self.settings.range)
+            step = self.space.steer(x, target, self._step)
             if step is None or not self.space.edge_valid(x, step):
                 return None
             if np.array_equal(step, target):
@@ -310,6 +315,7 @@ class GRRTStar:
         """Plan from start to goal (planning coordinates). Raises PlanningError for an invalid start or goal."""
         space, s = self.space, self.settings
         space.reset()
+        self._step = s.range
         for name, x in (("start", start), ("goal", goal)):
             q = space.configuration(x)
             if q is None:
@@ -345,6 +351,7 @@ class GRRTStar:
             # best solution so far (rewiring may have lowered any bridge's cost)
             if bridges and greedy:
                 greedy = False
+                self._step = s.improve_range
                 self._fill_costs(trees, bridges)
             if bridges:
                 costs = [trees[0].g[a] + c + trees[1].g[b] for a, b, c in bridges]
@@ -374,7 +381,7 @@ class GRRTStar:
             if x_rand is None or ta.n >= s.max_nodes - 1:
                 continue
             near = self._nearest_typical(ta, x_rand) if greedy else self._nearest(ta, x_rand)[0]
-            x_new = space.steer(ta.X[near], x_rand, s.range)
+            x_new = space.steer(ta.X[near], x_rand, self._step)
             if x_new is None or not space.point_valid(x_new):
                 continue
             if not greedy:

@@ -14,12 +14,13 @@ import itertools
 import numpy as np
 
 from workbench.collision import CollisionChecker
-from workbench.geometry.explicit import ExplicitManifold
+from workbench.geometry.explicit import PARAMETER_JOINTS, ExplicitManifold
 from workbench.geometry.induced import InducedGeometry
 from workbench.geometry.metrics import Flat
 from workbench.kernels import edges as edge_kernels
 
 CONSTRAINT_TOLERANCE = 1e-8  # |h| accepted on edge states (max-abs)
+CHART_DRAWS = 1024  # u drawn at a time by `ImplicitSpace.chart_informed_points`
 
 
 def metric_bounds(matrices: np.ndarray, safety: float) -> tuple[np.ndarray, np.ndarray]:
@@ -36,7 +37,8 @@ class PlanningSpace:
 
     geometry: InducedGeometry
     dim: int
-    default_range: float
+    default_range: float  # the steering step until the first solution (`PlannerSettings.range`)
+    default_improve_range: float  # the steering step after it (`PlannerSettings.improve_range`)
     informed_batch: int  # informed samples drawn and admitted at a time (`sample_informed`)
     uniform_batch: int  # uniform draws admitted at a time (`sample_uniform`)
     uniform_attempts: int  # batches `sample_uniform` draws before it gives up
@@ -172,11 +174,11 @@ class PlanningSpace:
             self._uniform_pending = list(X[ok])
         return self._uniform_pending.pop() if self._uniform_pending else None
 
-    def informed_points(self, rng: np.random.Generator, a: np.ndarray, b: np.ndarray, c: float,
-                        n: int) -> np.ndarray:
-        """n points (n, dim) drawn uniformly from {x : |x - a|_A + |b - x|_A <= c} (a prolate hyperspheroid in the
-        whitened coordinates y = L^T x), before any manifold constraint. The hyperspheroid's frame depends on a and
-        b only and is kept between calls."""
+    def informed_set(self, a: np.ndarray, b: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The informed set {x : |x - a|_A + |b - x|_A <= c} as an ellipsoid {centre + F (r * z) : |z| <= 1}:
+        (F (dim, dim), centre (dim,), radii r (dim,)), a prolate hyperspheroid in the whitened coordinates
+        y = L^T x. c below the ends' own bound |b - a|_A is raised to it. F depends on a and b only and is kept
+        between calls."""
         key = (a.tobytes(), b.tobytes())
         if self._informed_frame is None or self._informed_frame[0] != key:
             ya, yb = self.L.T @ a, self.L.T @ b
@@ -190,6 +192,17 @@ class PlanningSpace:
         c = max(c, d * (1 + 1e-9))
         r = np.full(self.dim, 0.5 * np.sqrt(c * c - d * d))
         r[0] = 0.5 * c
+        return frame, centre, r
+
+    def in_informed_set(self, a: np.ndarray, b: np.ndarray, c: float, X: np.ndarray) -> np.ndarray:
+        """(N,) bool: which rows of X (N, dim) lie in the informed set, |x - a|_A + |b - x|_A <= c."""
+        return self.lower_bounds(a, X) + self.lower_bounds(b, X) <= c
+
+    def informed_points(self, rng: np.random.Generator, a: np.ndarray, b: np.ndarray, c: float,
+                        n: int) -> np.ndarray:
+        """n points (n, dim) drawn uniformly from the informed set (`informed_set`), before any manifold
+        constraint."""
+        frame, centre, r = self.informed_set(a, b, c)
         ball = rng.standard_normal((n, self.dim))
         ball *= (rng.uniform(size=n) ** (1.0 / self.dim) / np.linalg.norm(ball, axis=1))[:, None]
         return (ball * r) @ frame.T + centre
@@ -204,8 +217,7 @@ class PlanningSpace:
         if self._informed_key is None or self._informed_key[0] != ends or c > self._informed_key[1]:
             self._informed_pending = []
         elif c < self._informed_key[1] and self._informed_pending:
-            drawn = np.array([x for x, _ in self._informed_pending])
-            inside = self.lower_bounds(a, drawn) + self.lower_bounds(b, drawn) <= c
+            inside = self.in_informed_set(a, b, c, np.array([x for x, _ in self._informed_pending]))
             self._informed_pending = [p for p, keep in zip(self._informed_pending, inside, strict=True) if keep]
         self._informed_key = (ends, c)
         if not self._informed_pending:
@@ -265,6 +277,7 @@ class ExplicitSpace(PlanningSpace):
     # B->M 5 of 6 both). The implicit space's 0.3 stays: at 0.5-0.8 its first solutions slow down (p95 4.5x the
     # median at 0.5, median 1.0 s at 0.8) for at most 4 of 12 runs in B->M's short class.
     default_range = 1.2
+    default_improve_range = default_range
     # Measured (2026-12-17, B->M and B->T, thresholds 1.2-4x the ends' lower bound): 0-32 % of informed draws lie
     # in the chart, admitted at 0.2-1.6 us each; a batch of 512 still holds a few chart points at 1 %.
     informed_batch = 512
@@ -337,15 +350,24 @@ class ImplicitSpace(PlanningSpace):
     """Planning on Q in joint space: joint-box samples projected onto Q, projected chords (CBiRRT style)."""
 
     default_range = 0.3  # rad, max-abs in q
+    # Measured (2026-12-22, B->T, 10 s, eight runs, seeds 0-2, informed draws from the chart): the kinetic-energy
+    # planner's paths 2.65-3.02 long under its metric at 0.6 against 5.47-6.15 at 0.3, the Euclidean planner's
+    # short class in 2 of 3 trials against 1 of 3; at 0.6 without the chart's draws 5.27-6.16.
+    default_improve_range = 0.6
     # Measured as the explicit space's: 3-100 % of informed draws project onto Q, at 13-68 us each.
     informed_batch = 64
     uniform_batch, uniform_attempts = 64, 1
+    # Of the informed draws, when the space has a chart. B->T (10 s, seeds 0-2, improve range 0.6): the same
+    # classes with half as with all of them (Euclidean short class 2 of 3; kinetic 2.65-2.96 against 2.65-3.02);
+    # the projected half keeps all of Q in reach (the chart covers only its own IK branch).
+    chart_informed_fraction = 0.5
 
     def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, sample_displacement: float = 3.0,
-                 **kw) -> None:
+                 chart: ExplicitManifold | None = None, **kw) -> None:
         self.manifold = geometry.manifold
         self.dim = 14
         self.sample_displacement = sample_displacement
+        self.chart = chart
         super().__init__(geometry, checker, **kw)
         self.lo, self.hi = self.robot.limits.q_lo, self.robot.limits.q_hi
 
@@ -372,6 +394,48 @@ class ImplicitSpace(PlanningSpace):
 
     def point_of(self, q: np.ndarray) -> np.ndarray:
         return np.asarray(q, dtype=float)
+
+    def informed_points(self, rng: np.random.Generator, a: np.ndarray, b: np.ndarray, c: float,
+                        n: int) -> np.ndarray:
+        """n informed draws (n', 14), n' <= n: with a `chart`, a `chart_informed_fraction` of them are chart
+        configurations in the informed set (`chart_informed_points`), the rest the hyperspheroid's draws to be
+        projected (the base class's), in random order. Why: projected draws land where the joint box's volume
+        projects, and rarely on the routes near the joint limits the chart reaches (B->M, 10 s, seeds 0-3: the
+        short class in 0 of 4 trials with projected draws alone, in 4 of 4 with the chart's)."""
+        m = 0 if self.chart is None else round(self.chart_informed_fraction * n)
+        X = super().informed_points(rng, a, b, c, n - m)
+        if m == 0:
+            return X
+        X = np.concatenate([X, self.chart_informed_points(rng, a, b, c, m)])
+        return X[rng.permutation(len(X))]
+
+    def chart_informed_points(self, rng: np.random.Generator, a: np.ndarray, b: np.ndarray, c: float,
+                              n: int, rounds: int = 8) -> np.ndarray:
+        """Up to n configurations (n', 14) phi(u) of the chart inside the informed set: u uniform in the set's
+        shadow on u (`chart_informed_shadow`), kept when phi(u) exists and lies in the set (so uniform in u over
+        the set's preimage), `CHART_DRAWS` u at a time for at most `rounds` rounds."""
+        centre, factor = self.chart_informed_shadow(a, b, c)
+        found: list[np.ndarray] = []
+        count = 0
+        for _ in range(rounds):
+            w = rng.standard_normal((CHART_DRAWS, 8))
+            w *= (rng.uniform(size=CHART_DRAWS) ** (1.0 / 8) / np.linalg.norm(w, axis=1))[:, None]
+            Q, ok = self.chart.phi_batch(centre + w @ factor.T)
+            Q = Q[ok]
+            Q = Q[self.in_informed_set(a, b, c, Q)][: n - count]
+            found.append(Q)
+            count += len(Q)
+            if count >= n:
+                break
+        return np.concatenate(found)
+
+    def chart_informed_shadow(self, a: np.ndarray, b: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
+        """The informed ellipsoid's shadow on u = q[PARAMETER_JOINTS], an ellipsoid {centre + factor w : |w| <= 1}
+        of R^8: (centre (8,) rad, factor (8, 8)), its shape matrix factor factor^T = (F R^2 F^T) restricted to u's
+        joints (`informed_set`). Every configuration of the informed set has its u inside it."""
+        frame, centre, r = self.informed_set(a, b, c)
+        rows = (frame * r)[PARAMETER_JOINTS]
+        return centre[PARAMETER_JOINTS], np.linalg.cholesky(rows @ rows.T)
 
     def admit(self, x: np.ndarray) -> np.ndarray | None:
         Q, ok = self.admit_batch(np.asarray(x, dtype=float)[None])
@@ -402,8 +466,11 @@ class ImplicitSpace(PlanningSpace):
         return Q, converged & (residual <= CONSTRAINT_TOLERANCE)
 
 
-def make_space(geometry: InducedGeometry, checker: CollisionChecker, **kw) -> PlanningSpace:
-    """The planning space of a geometry's representation."""
+def make_space(geometry: InducedGeometry, checker: CollisionChecker, chart: ExplicitManifold | None = None,
+               **kw) -> PlanningSpace:
+    """The planning space of a geometry's representation. `chart`: the scene's explicit chart, from which the
+    implicit space draws part of its informed samples (`ImplicitSpace.informed_points`); the explicit space plans
+    on its own."""
     if geometry.explicit:
         return ExplicitSpace(geometry, checker, **kw)
-    return ImplicitSpace(geometry, checker, **kw)
+    return ImplicitSpace(geometry, checker, chart=chart, **kw)
