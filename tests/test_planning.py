@@ -198,16 +198,18 @@ def test_informed_samples_are_admitted_points_and_follow_the_threshold(ws):
     assert max(est) > 1.2 * lb  # a fresh batch of the larger set, not the smaller set's leftovers
 
 
-def test_chart_informed_points_are_chart_configurations_in_the_informed_set(ws):
+@pytest.mark.parametrize("metric", ["euclidean", "kinetic"])
+def test_chart_informed_points_are_chart_configurations_in_the_informed_set(ws, metric):
     """The implicit space's chart draws are configurations phi(u) on the grasp manifold, inside the informed set;
     the set's shadow on u they are drawn from contains every chart point of the set (checked against draws from the
     chart's whole box); the informed draws mix them with the hyperspheroid's, in the space's proportion."""
     from workbench.geometry.explicit import PARAMETER_JOINTS
 
     ex = ws.explicit
-    space = make_space(ws.geometry("implicit", "euclidean"), ws.collision, seed=0, bound_samples=30, chart=ex)
+    space = make_space(ws.geometry("implicit", metric), ws.collision, seed=0, bound_samples=30, chart=ex)
     a, b = ws.scene.compartments["B"].q, ws.scene.compartments["M"].q
-    c = 1.6 * float(space.lower_bounds(a, b[None])[0])
+    # thresholds with ~60 chart points of the set in 8 rounds (the kinetic-energy bound is looser)
+    c = {"euclidean": 1.6, "kinetic": 6.0}[metric] * float(space.lower_bounds(a, b[None])[0])
     rng = np.random.default_rng(4)
     Q = space.chart_informed_points(rng, a, b, c, 60)
     assert len(Q) == 60 and np.all(space.in_informed_set(a, b, c, Q))

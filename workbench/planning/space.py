@@ -21,6 +21,7 @@ from workbench.kernels import edges as edge_kernels
 
 CONSTRAINT_TOLERANCE = 1e-8  # |h| accepted on edge states (max-abs)
 CHART_DRAWS = 1024  # u drawn at a time by `ImplicitSpace.chart_informed_points`
+_BALL8_VOLUME = np.pi**4 / 24  # of the unit ball of R^8
 
 
 def metric_bounds(matrices: np.ndarray, safety: float) -> tuple[np.ndarray, np.ndarray]:
@@ -411,16 +412,29 @@ class ImplicitSpace(PlanningSpace):
 
     def chart_informed_points(self, rng: np.random.Generator, a: np.ndarray, b: np.ndarray, c: float,
                               n: int, rounds: int = 8) -> np.ndarray:
-        """Up to n configurations (n', 14) phi(u) of the chart inside the informed set: u uniform in the set's
-        shadow on u (`chart_informed_shadow`), kept when phi(u) exists and lies in the set (so uniform in u over
-        the set's preimage), `CHART_DRAWS` u at a time for at most `rounds` rounds."""
+        """Up to n configurations (n', 14) phi(u) of the chart inside the informed set: u uniform in the
+        intersection of the chart's box with the set's shadow on u (`chart_informed_shadow`), kept when phi(u)
+        exists and lies in the set (so uniform in u over the set's preimage). u is drawn in the smaller of the
+        shadow and the box narrowed to the shadow's extent, and the draws outside the other one are dropped:
+        `CHART_DRAWS` u at a time for at most `rounds` rounds. (Under the kinetic-energy metric the admissible
+        bound is loose and the shadow ~1e9 times the box, under the Euclidean one often far smaller.)"""
         centre, factor = self.chart_informed_shadow(a, b, c)
+        half = np.linalg.norm(factor, axis=1)  # the shadow's half-widths along u's coordinates
+        lo, hi = np.maximum(self.chart.lower, centre - half), np.minimum(self.chart.upper, centre + half)
+        if np.any(lo >= hi):
+            return np.empty((0, 14))
+        from_box = np.prod(hi - lo) <= _BALL8_VOLUME * abs(np.linalg.det(factor))
         found: list[np.ndarray] = []
         count = 0
         for _ in range(rounds):
-            w = rng.standard_normal((CHART_DRAWS, 8))
-            w *= (rng.uniform(size=CHART_DRAWS) ** (1.0 / 8) / np.linalg.norm(w, axis=1))[:, None]
-            Q, ok = self.chart.phi_batch(centre + w @ factor.T)
+            if from_box:
+                U = rng.uniform(lo, hi, size=(CHART_DRAWS, 8))
+                U = U[np.linalg.norm(np.linalg.solve(factor, (U - centre).T), axis=0) <= 1.0]
+            else:  # uniform in the shadow; phi refuses the draws outside the chart's box
+                w = rng.standard_normal((CHART_DRAWS, 8))
+                w *= (rng.uniform(size=CHART_DRAWS) ** (1.0 / 8) / np.linalg.norm(w, axis=1))[:, None]
+                U = centre + w @ factor.T
+            Q, ok = self.chart.phi_batch(U)
             Q = Q[ok]
             Q = Q[self.in_informed_set(a, b, c, Q)][: n - count]
             found.append(Q)
