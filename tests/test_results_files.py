@@ -321,3 +321,50 @@ def test_postprocess_figures_equal_postprocess_json():
     expect(text, rf"Verification is ({NUMBER})–({NUMBER}) s of it, lengths ≤ ({NUMBER}) s", min(verify), max(verify),
            max(lengths))
     assert all(r["success"] for r in after["records"])
+
+
+def _implicit_within(summary: dict, block: str, metric: str, measure: str) -> int:
+    """Problems on which the implicit row of `metric` is within 5 % of the explicit row under `measure`."""
+    sep = "-" if block == "planner" else ":"
+    rows = summary["table_ii"]
+    im, ex = rows[f"{block}:implicit{sep}{metric}"], rows[f"{block}:explicit{sep}{metric}"]
+    return sum(im[p][measure] is not None and ex[p][measure] is not None
+               and abs(im[p][measure] - ex[p][measure]) <= 0.05 * ex[p][measure] for p in ex)
+
+
+def test_chart_informed_sweep_equals_its_files():
+    """The chart-informed section's tables are rows of its sweep's tables.md (all of Table II and the property
+    printed), and its counts (implicit rows within 5 %, own-metric ordering per block, first-solution ranges) equal
+    the new sweep's and the 1cddc5a subset's summary.json."""
+    section = _readme_section("### The implicit planner with chart informed draws")
+    runs = re.findall(r"workbench bench paper --trials [0-9]+ --budget [0-9.]+ --workers [0-9]+ --out "
+                      r"docs/results/(\S+?)`", section)
+    assert len(runs) == 2
+    new, old = (RESULTS / r for r in runs)
+    tables = (new / "tables.md").read_text(encoding="utf-8").splitlines()
+    printed = [line for line in section.splitlines() if line.startswith("|")]
+    assert all(line in tables for line in printed)
+    assert all(line in printed for line in tables if line.startswith(("| planner:", "| smoothed:")))
+    s_new, s_old = (json.loads((f / "summary.json").read_text(encoding="utf-8")) for f in (new, old))
+    text = re.sub(r"\s+", " ", section)
+    counts = []
+    for block in ("planner", "smoothed"):
+        for metric in ("euclidean", "kinetic"):
+            counts += [_implicit_within(s, block, metric, m) for s in (s_new, s_old) for m in ("euclidean", "kinetic")]
+    expect(text, rf"Euclidean row ({NUMBER}) and ({NUMBER}) \(Euclidean and kinetic-energy measure; was ({NUMBER}) "
+                 rf"and ({NUMBER})\), kinetic-energy row ({NUMBER}) and ({NUMBER}) \(was ({NUMBER}) and ({NUMBER})\); "
+                 rf"smoothed, Euclidean row ({NUMBER}) and ({NUMBER}) \(was ({NUMBER}) and ({NUMBER})\), "
+                 rf"kinetic-energy row ({NUMBER}) and ({NUMBER}) \(was ({NUMBER}) and ({NUMBER})\)", *counts)
+    blocks = ("planner:implicit", "planner:explicit", "smoothed:explicit", "smoothed:implicit")
+    own = [sum(bool(c["own"]) for c in s["table_ii_checks"][b].values()) for s in (s_new, s_old) for b in blocks]
+    expect(text, rf"on ({NUMBER}), ({NUMBER}), ({NUMBER}) and ({NUMBER}) of 6 problems \(was ({NUMBER}), "
+                 rf"({NUMBER}), ({NUMBER}) and ({NUMBER})\)", *own)
+
+    def first(s: dict, rep: str) -> list[float]:
+        values = [c["median_first_solution_s"] for v, per in s["planning"].items() if v.startswith(rep)
+                  for c in per.values()]
+        return [min(values), max(values)]
+
+    expect(text, rf"median first solutions of ({NUMBER})–({NUMBER}) s \(explicit\) and ({NUMBER})–({NUMBER}) s "
+                 rf"\(implicit\), against ({NUMBER})–({NUMBER}) s and ({NUMBER})–({NUMBER}) s",
+           *first(s_new, "explicit"), *first(s_new, "implicit"), *first(s_old, "explicit"), *first(s_old, "implicit"))
