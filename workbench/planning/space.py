@@ -351,9 +351,10 @@ class ImplicitSpace(PlanningSpace):
     """Planning on Q in joint space: joint-box samples projected onto Q, projected chords (CBiRRT style)."""
 
     default_range = 0.3  # rad, max-abs in q
-    # Measured (2026-12-22, B->T, 10 s, eight runs, seeds 0-2, informed draws from the chart): the kinetic-energy
-    # planner's paths 2.65-3.02 long under its metric at 0.6 against 5.47-6.15 at 0.3, the Euclidean planner's
-    # short class in 2 of 3 trials against 1 of 3; at 0.6 without the chart's draws 5.27-6.16.
+    # Measured (2026-12-22, B->T, 10 s, eight runs, seeds 0-2, informed draws from the chart, u then drawn from the
+    # chart's whole box): the kinetic-energy planner's paths 2.65-3.02 long under its metric at 0.6 against
+    # 5.47-6.15 at 0.3, the Euclidean planner's short class in 2 of 3 trials against 1 of 3; at 0.6 without the
+    # chart's draws 5.27-6.16. The 10 x 10 s protocol at 080d9a7 (README) measures the two together.
     default_improve_range = 0.6
     # Measured as the explicit space's: 3-100 % of informed draws project onto Q, at 13-68 us each.
     informed_batch = 64
