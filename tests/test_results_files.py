@@ -368,3 +368,16 @@ def test_chart_informed_sweep_equals_its_files():
     expect(text, rf"median first solutions of ({NUMBER})–({NUMBER}) s \(explicit\) and ({NUMBER})–({NUMBER}) s "
                  rf"\(implicit\), against ({NUMBER})–({NUMBER}) s and ({NUMBER})–({NUMBER}) s",
            *first(s_new, "explicit"), *first(s_new, "implicit"), *first(s_old, "explicit"), *first(s_old, "implicit"))
+
+
+def test_chart_informed_sweep_first_solutions_equal_the_records():
+    """The section's first-solution comparison: how many of the planner runs' first solutions have the same cost in
+    both sweeps (the greedy phase is unchanged), and the median per-run ratio of their times."""
+    section = re.sub(r"\s+", " ", _readme_section("### The implicit planner with chart informed draws"))
+    new, old = (RESULTS / r / "results.jsonl" for r in re.findall(r"--out docs/results/(\S+?)`", section))
+    a, b = ({r["key"]: r for r in map(json.loads, f.read_text(encoding="utf-8").splitlines())} for f in (new, old))
+    runs = [(a[k]["planners"][v], b[k]["planners"][v]) for k in a for v in a[k]["planners"]]
+    same = sum(x["history"][0][1] == y["history"][0][1] for x, y in runs)
+    ratio = float(sorted(y["first_solution_s"] / x["first_solution_s"] for x, y in runs)[len(runs) // 2])
+    expect(section, rf"({NUMBER}) of the ({NUMBER}) first solutions have the same cost as at 1cddc5a, found a median "
+                    rf"({NUMBER}) × faster", same, len(runs), ratio)
