@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from workbench.collision import CollisionChecker
 from workbench.errors import SmoothingError, WorkbenchError
 from workbench.geometry.paths import dense_configurations, induced_lengths
 from workbench.planning.grrt import GRRTStar, PlannerSettings, solve_with_restarts
@@ -126,7 +127,7 @@ def plan(request: PlanRequest, ws: Workspace | None = None, progress: Progress |
         if progress:
             progress({"stage": "postprocess", "best_cost": result.cost, "iterations": result.iterations,
                       "elapsed": result.elapsed, "raw_q": result.configurations.tolist()})
-        path, check, notes = postprocess_verified(ws, space, result.candidates, result.path, rng)
+        path, check, notes = postprocess_verified(space, ws.collision, result.candidates, result.path, rng)
     else:
         path, check = result.path, verify_path(manifold, ws.collision, result.path)
     Q = manifold.configurations(path)
@@ -137,17 +138,18 @@ def plan(request: PlanRequest, ws: Workspace | None = None, progress: Progress |
                   history=result.history, verification=check.failure or f"{check.states} states ok", notes=notes)
 
 
-def postprocess_verified(ws: Workspace, space: PlanningSpace, candidates: Sequence[np.ndarray], raw: np.ndarray,
-                         rng: np.random.Generator) -> tuple[np.ndarray, PathCheck, list[str]]:
-    """Post-process the planner's `candidates` (paths (N_i, point_dim)) and re-check the result independently;
-    when the post-processed path fails the re-check and the planner's own path `raw` passes it, `raw` instead.
-    Returns the path, its re-check and the notes (one sentence when the fallback was taken)."""
+def postprocess_verified(space: PlanningSpace, collision: CollisionChecker, candidates: Sequence[np.ndarray],
+                         raw: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, PathCheck, list[str]]:
+    """Post-process the planner's `candidates` (paths (N_i, point_dim)) and re-check the result independently
+    (`verify_path` against `collision`); when the post-processed path fails the re-check and the planner's own path
+    `raw` passes it, `raw` instead. Returns the path, its re-check and the notes (one sentence when the fallback was
+    taken)."""
     manifold = space.geometry.manifold
     path = postprocess(space, candidates, rng)
-    check = verify_path(manifold, ws.collision, path)
+    check = verify_path(manifold, collision, path)
     if check.valid:
         return path, check, []
-    raw_check = verify_path(manifold, ws.collision, raw)
+    raw_check = verify_path(manifold, collision, raw)
     if not raw_check.valid:
         return path, check, []
     return raw, raw_check, [f"the post-processed path failed the independent re-check ({check.failure}): the "

@@ -87,7 +87,8 @@ def _run_peer(ws, name: str, space_name: str, start: str, goal: str, trial: Tria
         return {"success": False, "message": f"{name} ({space_name}): no solution in {trial.budget} s"}
     representation = "implicit" if space_name == "projected" else "explicit"
     space = make_space(ws.geometry(representation, "euclidean"), ws.collision, seed=trial.seed)
-    path, check, _ = postprocess_verified(ws, space, [peer.path], peer.path, np.random.default_rng(trial.seed))
+    path, check, _ = postprocess_verified(space, ws.collision, [peer.path], peer.path,
+                                       np.random.default_rng(trial.seed))
     lengths = induced_lengths(ws.manifold(representation), path)
     return {"success": bool(check.valid), "first_solution_s": _num(peer.first_solution_time),
             "length_euclidean": lengths["euclidean"], "length_kinetic": lengths["kinetic"],
