@@ -28,10 +28,10 @@ from workbench.geometry.names import MEASURES, REPRESENTATIONS
 from workbench.kernels import spheres as sphere_kernels
 from workbench.workspace import Workspace
 
-KERNELS = ("phi", "phi_dphi", "project", "tangent_basis", "inverse_retract", "explicit_distance_euclidean",
-           "explicit_distance_kinetic", "implicit_distance_euclidean", "implicit_distance_kinetic", "valid",
-           "valid_batch_per_state", "collision_free", "collision_free_coal", "collision_free_mixed", "fast_check_one",
-           "fast_check_batch32_per_state")
+KERNELS = ("phi", "phi_dphi", "project", "project_batch32_per_state", "tangent_basis", "inverse_retract",
+           "explicit_distance_euclidean", "explicit_distance_kinetic", "implicit_distance_euclidean",
+           "implicit_distance_kinetic", "valid", "valid_batch_per_state", "collision_free", "collision_free_coal",
+           "collision_free_mixed", "fast_check_one", "fast_check_batch32_per_state")
 
 
 def _median_us(fn: Callable[[int], object], n: int, per: int = 1) -> float:
@@ -59,6 +59,7 @@ def run(ws: Workspace, repeats: int = 2000, seed: int = 0, planner_edges: int = 
     Qa = np.array([ex.phi(a) for a, _ in pairs])
     Qb = np.array([ex.phi(b) for _, b in pairs])
     noisy = Qa + 1e-2 * rng.standard_normal(Qa.shape)
+    noisy_blocks = [noisy[(k + np.arange(32)) % len(noisy)] for k in range(len(noisy))]  # 32 states per call
     edges = [np.linspace(qa, qb, 32) for qa, qb in zip(Qa, Qb, strict=True)]
     m = len(pairs)
     geo = {(r, g): ws.geometry(r, g) for r in REPRESENTATIONS for g in MEASURES}
@@ -73,6 +74,7 @@ def run(ws: Workspace, repeats: int = 2000, seed: int = 0, planner_edges: int = 
         "phi": (lambda i: ex.try_phi(U[i % len(U)]), 1),
         "phi_dphi": (lambda i: ex.phi_dphi(U[i % len(U)]), 1),
         "project": (lambda i: im.project(noisy[i % m]), 1),
+        "project_batch32_per_state": (lambda i: im.project_batch(noisy_blocks[i % m]), 32),
         "tangent_basis": (lambda i: im.tangent_basis(Qa[i % m]), 1),
         "inverse_retract": (lambda i: im.inverse_retract(Qa[i % m], Qb[i % m]), 1),
         "explicit_distance_euclidean": (lambda i: geo["explicit", "euclidean"].distance(*pairs[i % m]), 1),
