@@ -10,6 +10,9 @@ plans M->T explicit/Euclidean at the given budget. Reported, from the browser's 
   label on the same websocket, so the path is in the browser's scene by then (viser's 3D labels are WebGL text,
   not DOM, so the note is what a page query can see);
 - `final_motion_s`: Plan click -> the status line says Done (sent after the finished motion's overlays);
+  both times on the page's own clock (`performance.now()` at the click and when a mutation first shows the text),
+  so they do not wait for the round trips below (`timing` says "page clock"; "polled" if no mutation was seen, and
+  then a time may be up to one round trip late);
 - `round_trip_ms_median` (and max, count): typing a budget the panel refuses -> its refusal on the page, and back,
   while the plan runs (a browser -> server -> browser round trip through a callback);
 - `playback_fps`: frames the page actually drew per second while the motion plays (requestAnimationFrame
@@ -67,6 +70,16 @@ if (!el) return false; let last = el.textContent;
 new MutationObserver(() => { if (el.textContent !== last) { last = el.textContent; window.__updates++; } })
   .observe(el, {subtree: true, childList: true, characterData: true}); return true; }"""
 
+TEXT_MARKS = """(patterns) => { window.__marks = {}; window.__click = null;
+document.addEventListener('click', () => { if (window.__click === null) window.__click = performance.now(); }, true);
+const tests = Object.entries(patterns).map(([name, source]) => [name, new RegExp(source)]);
+const test = (node) => { const el = node && (node.nodeType === 3 ? node.parentElement : node);
+  if (!el || !el.textContent) return; const text = el.textContent.trim();
+  for (const [name, re] of tests)
+    if (!(name in window.__marks) && re.test(text)) window.__marks[name] = performance.now(); };
+new MutationObserver((records) => { for (const r of records) { test(r.target); r.addedNodes.forEach(test); } })
+  .observe(document.body, {subtree: true, childList: true, characterData: true}); }"""
+
 
 def measure(budget: float = 3.0, seed: int = 0, low_graphics: bool = True, safety: float = 900.0,
             playback_seconds: float = 5.0, shots: Path | None = None) -> dict:
@@ -101,8 +114,9 @@ def measure(budget: float = 3.0, seed: int = 0, low_graphics: bool = True, safet
                 headless.set_number(page, "Budget (s)", f"{budget:g}")
                 page.wait_for_timeout(500)
                 _log("problem set; Plan")
-                live = page.get_by_text(re.compile("path on screen"))  # see the module docstring
-                done = page.get_by_text(re.compile(rf"^(Done {start}→{goal}|Error:)"))
+                live_text, done_text = "path on screen", rf"^(Done {start}→{goal}|Error:)"  # see the docstring
+                live, done = page.get_by_text(re.compile(live_text)), page.get_by_text(re.compile(done_text))
+                page.evaluate(TEXT_MARKS, {"live": live_text, "done": done_text})
                 click = time.perf_counter()
                 page.get_by_role("button", name="Plan", exact=True).click()
                 trips: list[float] = []
@@ -118,7 +132,14 @@ def measure(budget: float = 3.0, seed: int = 0, low_graphics: bool = True, safet
                 if len(trips) % 2 != 0:
                     trips.append(_round_trip(page, f"{budget:g}", False, safety * 1000))
                 _log(f"plan done after {len(trips)} round trips; first path {first}")
-                out["final_motion_s"] = round(done_at, 3)  # polled between round trips: at most one trip late
+                marks = page.evaluate("() => ({click: window.__click, ...window.__marks})")
+                if marks.get("click") is not None and marks.get("done") is not None:
+                    out["timing"] = "page clock"
+                    done_at = (marks["done"] - marks["click"]) / 1000
+                    first = None if marks.get("live") is None else (marks["live"] - marks["click"]) / 1000
+                else:
+                    out["timing"] = "polled"  # between round trips: at most one trip late
+                out["final_motion_s"] = round(done_at, 3)
                 out["first_path_s"] = None if first is None else round(first, 3)
                 out["status"] = done.first.inner_text()[:200]
                 out["round_trip_ms_median"] = round(1000 * statistics.median(trips), 1) if trips else None
