@@ -165,6 +165,7 @@ def test_browser_figures_equal_browser_measure_json():
     assert ("low graphics" in text) == bool(d["low_graphics"])
     expect(text, rf"load average ({NUMBER})\)", d["load_average_1min"])
     expect(text, rf"page ready in ({NUMBER}) s", d["page_ready_s"])
+    assert ("taken on the page's own clock" in text) == (d.get("timing") == "page clock")
     expect(text, rf"on screen in ({NUMBER}) s", d["first_path_s"])
     expect(text, rf"retimed motion arrives in ({NUMBER}) s", d["final_motion_s"])
     expect(text, rf"round trip while planning ({NUMBER}) ms median", d["round_trip_ms_median"])
