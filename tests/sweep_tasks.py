@@ -17,3 +17,10 @@ def slow_square(x: int) -> dict:
 
 def key(x: int) -> str:
     return f"task-{x}"
+
+
+def square_but_three(x: int) -> dict:
+    """slow_square's record, except that task 3 raises."""
+    if x == 3:
+        raise ValueError("task 3 fails")
+    return {"x": x, "y": x * x}

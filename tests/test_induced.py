@@ -152,3 +152,12 @@ def test_pair_distances_equal_the_single_pair_distance(ws, representation, metri
     if representation == "implicit":
         ref = np.array([geo.distance_reference(x, y) for x, y in zip(X, Y, strict=True)])
         np.testing.assert_allclose(single, ref, rtol=1e-9, atol=0)
+
+
+@pytest.mark.parametrize("metric", ["euclidean", "kinetic"])
+def test_ambient_metric_batches_equal_the_single_matrices(ws, chart_points, metric):
+    """matrix_batch (N, 14, 14) row by row equals matrix(q), and no rows give (0, 14, 14)."""
+    G = ws.geometry("implicit", metric).metric
+    Q = ws.explicit.configurations(chart_points[:5])
+    np.testing.assert_array_equal(G.matrix_batch(Q), np.array([G.matrix(q) for q in Q]))
+    assert G.matrix_batch(np.empty((0, 14))).shape == (0, 14, 14)

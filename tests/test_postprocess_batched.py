@@ -273,6 +273,18 @@ def test_edge_lengths_equal_one_edge_at_a_time(ws, raw_paths, rep, metric):
     assert np.isfinite(got).sum() >= 40
 
 
+@pytest.mark.parametrize("rep, metric", [("explicit", "kinetic"), ("implicit", "euclidean"), ("implicit", "kinetic")])
+def test_edge_lengths_are_inf_when_no_edge_is_admitted(ws, raw_paths, rep, metric):
+    """Every edge leaves the manifold's domain (3 rad past the path on every coordinate): no sub-step to measure,
+    so every length is inf (this raised in the kinetic metric's empty mass-matrix batch, in a B->T protocol trial)."""
+    from workbench.planning.postprocess import edge_lengths
+
+    space = make_space(ws.geometry(rep, metric), ws.collision, seed=0)
+    X = np.asarray(raw_paths[rep][:4], dtype=float)
+    got = edge_lengths(space, X, X + 3.0)
+    assert got.shape == (4,) and np.isinf(got).all()
+
+
 @pytest.mark.parametrize("rep, metric", [("explicit", "euclidean"), ("explicit", "kinetic"), ("implicit", "euclidean")])
 def test_batched_shortcuts_equal_one_attempt_at_a_time(ws, raw_paths, rep, metric):
     from workbench.planning.postprocess import partial_shortcut, shortcut

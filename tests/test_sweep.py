@@ -94,3 +94,19 @@ def test_run_sweep_skips_done_keys(tmp_path):
     append_record(results, {"key": "task-0", "x": 0, "y": 0, "marker": True})
     done = run_sweep(slow_square, [0, 1], key, results, workers=1)
     assert done["task-0"]["marker"] is True and done["task-1"]["y"] == 1
+
+
+def test_a_task_that_raises_loses_only_its_own_record(tmp_path):
+    import sys as _sys
+
+    import pytest
+
+    from workbench.errors import WorkbenchError
+
+    _sys.path.insert(0, str(HERE))
+    from sweep_tasks import key, square_but_three
+
+    results = tmp_path / "r.jsonl"
+    with pytest.raises(WorkbenchError, match=r"1 of 8 tasks raised.*task-3: ValueError: task 3 fails"):
+        run_sweep(square_but_three, list(range(8)), key, results, workers=2)
+    assert set(read_done(results)) == {f"task-{i}" for i in range(8) if i != 3}

@@ -4,7 +4,9 @@ Every finished task appends one line `{"key": ..., ...}` to `results.jsonl` (flu
 the keys already there and an interruption loses only the tasks in flight; a torn last line (a crash mid-write) is
 ignored and redone. The executors run the same picklable function: `local` uses a spawn process pool (default: all
 cores, one task per worker process so a crash loses one task), `ray` uses the same function as a Ray remote task, so
-a cluster address (`ray.init(address=...)`, or RAY_ADDRESS) is the only change.
+a cluster address (`ray.init(address=...)`, or RAY_ADDRESS) is the only change. A task that raises loses only its
+own record: the sweep finishes and keeps every other task's, then raises a WorkbenchError naming the tasks that
+raised (a rerun retries them).
 """
 
 from __future__ import annotations
@@ -64,12 +66,14 @@ def _ensure_newline(path: Path) -> None:
 def run_sweep(fn: Callable[[Any], dict], tasks: Iterable[Any], key: Callable[[Any], str], results: Path,
               workers: int | None = None, executor: str = "local",
               progress: Callable[[int, int, dict], None] | None = None) -> dict[str, dict]:
-    """Run `fn` on every task whose key is not yet in `results`; returns all records by key."""
+    """Run `fn` on every task whose key is not yet in `results`; returns all records by key. WorkbenchError, after
+    every other task has finished and been recorded, when some task raised."""
     results.parent.mkdir(parents=True, exist_ok=True)
     done = read_done(results)
     todo = [t for t in tasks if key(t) not in done]
     total = len(todo)
     finished = 0
+    raised: dict[str, BaseException] = {}  # key -> the exception a task raised (its record is not written)
 
     def record(task: Any, rec: dict) -> None:
         nonlocal finished
@@ -96,7 +100,15 @@ def run_sweep(fn: Callable[[Any], dict], tasks: Iterable[Any], key: Callable[[An
                                          initargs=(os.getpid(),)) as pool:
                     futures = {pool.submit(fn, t): t for t in left}
                     for fut in as_completed(futures):
-                        record(futures[fut], fut.result())
+                        try:
+                            rec = fut.result()
+                        except BrokenProcessPool:
+                            raise
+                        except Exception as exc:  # the task's own error: the others go on and are kept
+                            raised[key(futures[fut])] = exc
+                            continue
+                        raised.pop(key(futures[fut]), None)
+                        record(futures[fut], rec)
             except BrokenProcessPool:
                 continue
     elif executor == "ray":
@@ -112,7 +124,16 @@ def run_sweep(fn: Callable[[Any], dict], tasks: Iterable[Any], key: Callable[[An
         while remaining:
             ready, remaining = ray.wait(remaining, num_returns=1)
             for ref in ready:
-                record(refs[ref], ray.get(ref))
+                try:
+                    rec = ray.get(ref)
+                except Exception as exc:  # the task's error (or its worker's death): the others go on
+                    raised[key(refs[ref])] = exc
+                    continue
+                record(refs[ref], rec)
     else:
         raise WorkbenchError(f"unknown executor {executor!r}: choose local or ray")
+    if raised:
+        named = "; ".join(f"{k}: {type(e).__name__}: {e}" for k, e in list(raised.items())[:5])
+        raise WorkbenchError(f"{len(raised)} of {total} tasks raised, so their records are missing from {results} "
+                             f"(the other tasks' are there; a rerun retries only these): {named}")
     return done
