@@ -336,10 +336,10 @@ def _implicit_within(summary: dict, block: str, metric: str, measure: str) -> in
 def test_chart_informed_sweep_equals_its_files():
     """The chart-informed section's tables are rows of its sweep's tables.md (all of Table II and the property
     printed), and its counts (implicit rows within 5 %, own-metric ordering per block, first-solution ranges) equal
-    the new sweep's and the 1cddc5a subset's summary.json."""
+    the new sweep's and the 1cddc5a sweep's summary.json."""
     section = _readme_section("### The implicit planner with chart informed draws")
     runs = re.findall(r"workbench bench paper --trials [0-9]+ --budget [0-9.]+ --workers [0-9]+ --out "
-                      r"docs/results/(\S+?)`", section)
+                      r"docs/results/(\S+?)`", re.sub(r"\s+", " ", section))
     assert len(runs) == 2
     new, old = (RESULTS / r for r in runs)
     tables = (new / "tables.md").read_text(encoding="utf-8").splitlines()
