@@ -116,7 +116,7 @@ def test_the_kernel_grows_the_python_loops_trees(ws, space, start, goal, seed, e
                                    atol=1e-12)
         assert ws.collision.valid_batch(Q[t][: counts[t]]).all()
         if not exact:
-            assert ws.collision.certainly_free(Q[t][: counts[t]]).all()
+            assert (ws.collision.classify(Q[t][: counts[t]]) == 1).all()
 
 
 def test_planner_paths_from_the_compiled_phase_pass_the_independent_check(ws, space):

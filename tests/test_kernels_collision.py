@@ -10,6 +10,7 @@ import pytest
 import trimesh
 
 from workbench.collision import CollisionChecker
+from workbench.kernels import hulls
 from workbench.kernels import spheres as kern
 from workbench.kernels.kinematics import joint_transforms
 from workbench.spheres import MARGIN_TOLERANCE, cover_excess, cover_hull, sphere_model, verify_cover
@@ -31,6 +32,40 @@ def _near_states(ws, rng, n, sigma):
     """n configurations (n, 14): the stored compartment configurations plus Gaussian noise of `sigma` rad."""
     Qs = np.array([ws.scene.compartments[c].q for c in "BMT"])
     return Qs[rng.integers(0, 3, n)] + sigma * rng.standard_normal((n, 14))
+
+
+def _closest_pair_gap(cc: CollisionChecker, q: np.ndarray) -> float:
+    """min over the pairs the spheres leave open at q of (hull distance - the pair's margin), m, by GJK run to
+    convergence (exact to ~1e-12 m); inf when the spheres clear every pair."""
+    geom_info, _, vertices = cc.fast_model.hulls[:3]
+    poses = _member_poses(cc, q)
+    gap = np.inf
+    for k in cc.uncertain_pairs(q):
+        ga, gb = cc.pairs[k]
+        lower, _ = hulls.distance_bounds_one(poses[ga], vertices, geom_info[ga, 1], geom_info[ga, 2], poses[gb],
+                                             geom_info[gb, 1], geom_info[gb, 2], np.inf, -np.inf, 64)
+        gap = min(gap, lower - cc.geom_data.collisionRequests[k].security_margin)
+    return gap
+
+
+def _near_margin_states(cc: CollisionChecker, Q: np.ndarray, offset: float = 5e-6) -> np.ndarray:
+    """States whose closest pair is `offset` m beyond and within its margin (well inside MARGIN_TOLERANCE, so the
+    fast checker must leave them to coal, and well outside coal's own tolerance of ~1e-6 m, so coal's answer does not
+    depend on its warm start): on the segments between consecutive rows of Q that coal answers differently,
+    bisected on `_closest_pair_gap`."""
+    out = []
+    free = [cc.coal_free(q) for q in Q]
+    for k in range(len(Q) - 1):
+        if free[k] == free[k + 1]:
+            continue
+        a, b = (Q[k], Q[k + 1]) if free[k] else (Q[k + 1], Q[k])  # a free, b colliding
+        for target in (offset, -offset):
+            lo, hi = a, b
+            for _ in range(50):
+                m = 0.5 * (lo + hi)
+                lo, hi = (m, hi) if _closest_pair_gap(cc, m) > target else (lo, m)
+            out.append(lo)
+    return np.array(out).reshape(-1, 14)
 
 
 def _violations(cc: CollisionChecker, Q: np.ndarray) -> tuple[int, int]:
@@ -64,32 +99,80 @@ def test_every_hull_and_finger_box_is_covered(ws):
         assert _worst_excess(geo, cc, g, rng) <= 1e-9, go.name
 
 
-def _inner_excess(geo, cc) -> float:
-    """How far (m) the worst inner sphere reaches outside its body's hull (<= 0: every inner sphere inside)."""
-    worst = -np.inf
-    for b in range(len(geo.bodies)):
-        i_lo, i_hi = geo.body_info[b, 5:7]
-        if i_hi == i_lo:
-            continue
-        (g,) = geo.bodies[b].geoms  # a link with inner spheres is one hull
-        hull = trimesh.convex.convex_hull(_geometry_points(cc.geom_model.geometryObjects[g]))
-        offsets = np.einsum("ij,ij->i", hull.face_normals, hull.triangles[:, 0])
-        C, R = geo.sph_local[i_lo:i_hi, :3], geo.sph_local[i_lo:i_hi, 3]
-        worst = max(worst, float(np.max(C @ hull.face_normals.T - offsets + R[:, None])))
-    return worst
+def _member_poses(cc, q: np.ndarray) -> list[np.ndarray]:
+    """World poses (3, 4) of every geometry at q from the `hulls` arrays and the kernels' joint frames."""
+    geom_info, geom_local = cc.fast_model.hulls[:2]
+    g = cc.fast_model.geometry
+    T = joint_transforms(q, g.placements, g.parents)
+    return [geom_local[k] if geom_info[k, 0] < 0
+            else (T[geom_info[k, 0]] @ np.vstack([geom_local[k], [0, 0, 0, 1]]))[:3] for k in range(len(geom_info))]
 
 
-def test_inner_spheres_lie_inside_their_hulls(ws):
+def test_hull_vertex_sets_are_the_checkers_geometry(ws):
+    """Every checked geometry pair's distance bounds from the `hulls` arrays (run to convergence) bracket coal's
+    distance of that pair at random states near the shelf, and meet: the vertex sets, their placements and the
+    pair list are coal's."""
     cc = ws.collision
-    geo = cc.fast_model.geometry
-    assert _inner_excess(geo, cc) <= 0.0
-    exact = [geo.bodies[b].name for b in range(len(geo.bodies)) if geo.body_info[b, 7]]
-    assert "book" in exact and "left_panda_leftfinger" in exact and "left_panda_hand" not in exact
-    grown = geo.sph_local.copy()
-    i_lo, i_hi = geo.body_info[[b.name for b in geo.bodies].index("left_panda_link4"), 5:7]
-    assert i_hi > i_lo
-    grown[i_lo, 3] *= 1.2
-    assert _inner_excess(dataclasses.replace(geo, sph_local=grown), cc) > 1e-3  # the check above can fail
+    geom_info, _, vertices, member_start, member_geoms, member_bounds = cc.fast_model.hulls
+    assert len(member_geoms) == len(cc.pairs) and member_start[-1] == len(cc.pairs)
+    assert sorted(map(tuple, member_geoms.tolist())) == sorted(cc.pairs)
+    assert np.allclose(member_bounds[:, 0] - member_bounds[:, 1], 2 * MARGIN_TOLERANCE)
+    rng = np.random.default_rng(19)
+    req = coal.DistanceRequest()
+    checked = 0
+    for q in _near_states(ws, rng, 6, 0.1):
+        poses = _member_poses(cc, q)
+        pin.updateGeometryPlacements(ws.robot.model, cc.data, cc.geom_model, cc.geom_data, q)
+        for ga, gb in member_geoms[rng.choice(len(member_geoms), 40, replace=False)]:
+            lower, upper = hulls.distance_bounds_one(poses[ga], vertices, geom_info[ga, 1], geom_info[ga, 2],
+                                                     poses[gb], geom_info[gb, 1], geom_info[gb, 2], np.inf, -np.inf,
+                                                     64)
+            oa, ob = cc.geom_data.oMg[int(ga)], cc.geom_data.oMg[int(gb)]
+            assert np.allclose(poses[ga], oa.homogeneous[:3], atol=1e-12)
+            shape_a = cc.geom_model.geometryObjects[int(ga)].geometry
+            shape_b = cc.geom_model.geometryObjects[int(gb)].geometry
+            d = coal.distance(shape_a, coal.Transform3s(oa.rotation, oa.translation), shape_b,
+                              coal.Transform3s(ob.rotation, ob.translation), req, coal.DistanceResult())
+            assert lower <= max(d, 0.0) + 1e-9 and max(d, 0.0) <= upper + 1e-6
+            assert upper - lower <= 1e-9
+            checked += 1
+    assert checked == 240
+
+
+def test_hull_distance_bounds_on_random_shapes():
+    """Convex point clouds and boxes at random poses, apart, touching and overlapping: lower <= coal's distance <=
+    upper at every iterate where the iteration stops, and the bounds meet when it runs to convergence."""
+    rng = np.random.default_rng(47)
+    req = coal.DistanceRequest()
+    overlapping = 0
+    for trial in range(600):
+        shapes = []
+        for _ in range(2):
+            if rng.random() < 0.5:
+                P = rng.standard_normal((int(rng.integers(4, 60)), 3)) * rng.uniform(0.01, 0.1, 3)
+                points = coal.StdVec_Vec3s()
+                for x in P:
+                    points.append(x)
+                shapes.append((coal.Convex.convexHull(points, False, ""), P))
+            else:
+                h = rng.uniform(0.005, 0.1, 3)
+                shapes.append((coal.Box(*(2 * h)), np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1)
+                                                             for z in (-1, 1)]) * h))
+        (ga, Va), (gb, Vb) = shapes
+        V = np.ascontiguousarray(np.concatenate([Va, Vb]))
+        Ra, Rb = _random_rotation(rng), _random_rotation(rng)
+        ta, tb = rng.uniform(-0.1, 0.1, 3), rng.uniform(-0.1, 0.1, 3)
+        PA, PB = np.column_stack([Ra, ta]), np.column_stack([Rb, tb])
+        d = coal.distance(ga, coal.Transform3s(Ra, ta), gb, coal.Transform3s(Rb, tb), req, coal.DistanceResult())
+        overlapping += d <= 0
+        d = max(d, 0.0)
+        lower, upper = hulls.distance_bounds_one(PA, V, 0, len(Va), PB, len(Va), len(V), np.inf, -np.inf, 64)
+        assert lower <= d + 1e-9 and d <= upper + 1e-6 and upper - lower <= 1e-9, trial
+        cut = rng.uniform(0.0, 0.1)  # stopped early at a margin: still a bracket, and on the right side of it
+        lower, upper = hulls.distance_bounds_one(PA, V, 0, len(Va), PB, len(Va), len(V), cut, cut, 64)
+        assert lower <= d + 1e-9 and d <= upper + 1e-6
+        assert lower > cut or upper < cut or upper - lower <= 1e-9
+    assert 50 < overlapping < 550
 
 
 def test_cover_of_a_slab_shaped_hull():
@@ -141,8 +224,9 @@ def test_a_shrunk_primitive_is_detected(ws):
 
 
 def test_shrunk_model_breaks_conservativeness(ws):
-    """With every covering primitive at half size the fast checker calls colliding states free, and with every inner
-    sphere at twice its size it calls free states colliding: the tests below have teeth."""
+    """With every covering primitive at half size the fast checker calls colliding states free, with the hull vertex
+    sets grown it calls free states colliding, and with them shrunk colliding states free: the tests below have
+    teeth."""
     cc = ws.collision
     model = cc.fast_model
     g = model.geometry
@@ -153,12 +237,14 @@ def test_shrunk_model_breaks_conservativeness(ws):
     Q = _near_states(ws, np.random.default_rng(5), 3000, 0.1)
     free = kern.certainly_free_batch(Q, *args)
     assert sum(not cc.coal_free(q) for q in Q[free]) > 0
-    inner = g.sph_local.copy()
-    for b in range(len(g.bodies)):
-        inner[g.body_info[b, 5]:g.body_info[b, 6], 3] *= 2.0
-    classify_args = dataclasses.replace(model, geometry=dataclasses.replace(g, sph_local=inner)).classify_args
-    colliding = kern.classify_batch(Q, *classify_args) < 0
-    assert sum(cc.coal_free(q) for q in Q[colliding]) > 0
+    for scale, wrong in ((1.5, "colliding"), (0.6, "free")):  # hull vertex sets grown or shrunk about their frames
+        grown = list(model.hulls)
+        grown[2] = model.hulls[2] * scale
+        c = kern.classify_batch(Q, *dataclasses.replace(model, hulls=tuple(grown)).classify_args)
+        if wrong == "colliding":
+            assert sum(cc.coal_free(q) for q in Q[c < 0]) > 0
+        else:
+            assert sum(not cc.coal_free(q) for q in Q[c > 0]) > 0
 
 
 # ------------------------------------------------------------------------------------------------ conservativeness
@@ -228,7 +314,8 @@ def test_conservative_along_planner_edges(ws):
     assert not np.any(free & ~coal)
     assert free.sum() > 0.8 * coal.sum()  # most free edge states are decided without coal
     c = cc.classify(Q)
-    assert np.array_equal(c > 0, free) and not np.any(coal[c < 0])
+    assert np.all(c[free] > 0) and not np.any(coal[c < 0]) and not np.any((c > 0) & ~coal)
+    assert np.count_nonzero(c == 0) <= 0.01 * len(Q)  # the hull distances decide what the spheres cannot
 
 
 # ------------------------------------------------------------------------------------------------ exact answers
@@ -237,11 +324,12 @@ def test_fast_paths_answer_exactly_like_coal(ws):
     plain = CollisionChecker(ws.robot, fast=False)
     lim = ws.robot.limits
     rng = np.random.default_rng(31)
-    Q = np.concatenate([rng.uniform(lim.q_lo, lim.q_hi, size=(1500, 14)), _near_states(ws, rng, 1500, 0.05)])
+    Q = np.concatenate([rng.uniform(lim.q_lo, lim.q_hi, size=(1500, 14)), _near_states(ws, rng, 1500, 0.05),
+                        _near_margin_states(cc, _near_states(ws, rng, 400, 0.05))])
     ref = np.array([plain.collision_free(q) for q in Q])
     cc.reset_fast_stats()
     np.testing.assert_array_equal(cc.free_batch(Q), ref)
-    assert cc.fast_stats["states"] == len(Q) and 0 < cc.fast_stats["coal"] < len(Q)
+    assert cc.fast_stats["states"] == len(Q) and 0 < cc.fast_stats["coal"] < 0.1 * len(Q)
     np.testing.assert_array_equal([cc.collision_free(q) for q in Q[:500]], ref[:500])
     np.testing.assert_array_equal(cc.valid_batch(Q), plain.valid_batch(Q))
     for k in range(0, 3000, 100):  # edges of 20 consecutive states: some valid, some not

@@ -7,11 +7,12 @@ SRDF marks as never or always in contact. A pair collides when its distance is b
 witness points and normals (world frame) for the smoother.
 
 Fast path: `collision_free`, `valid`, `valid_batch`, `edge_valid` and `free_batch` first ask the compiled sphere
-checker (`workbench.spheres`, `workbench.kernels.spheres`: spheres and boxes that cover every hull, spheres inside
-them, the same pairs and margins). A state it calls certainly free is free under coal too, one it calls certainly
-colliding collides under coal too (inner primitives closer than the margin); every other state goes to coal, on
-the pairs the sphere checker could not clear (every other pair is certainly clear), so each answer is exactly coal's
-and only its cost changes. `fast_stats` counts the states asked, how many the fast checker
+checker (`workbench.spheres`, `workbench.kernels.spheres`: spheres and boxes that cover every hull, the same pairs
+and margins; the pairs they cannot clear are decided by GJK bounds on the hulls' and boxes' own vertex sets,
+`workbench.kernels.hulls`). A state it calls certainly free is free under coal too, one it calls certainly colliding
+collides under coal too; every other state (some pair within 1e-5 m of its margin) goes to coal, on the pairs the
+sphere checker could not clear (every other pair is certainly clear), so each answer is exactly coal's and only its
+cost changes. `fast_stats` counts the states asked, how many the fast checker
 found colliding and how many needed coal.
 """
 
@@ -98,6 +99,7 @@ class CollisionChecker:
         self._fast_args: tuple = ()
         self._classify_args: tuple = ()
         self._fast_scratch: tuple = ()
+        self._hull_scratch: tuple = ()
         self._uncertain = np.empty(0, dtype=np.int64)
         self._members_csr: tuple[np.ndarray, np.ndarray] | None = None
         self.fast_stats = {"states": 0, "colliding": 0, "coal": 0}
@@ -114,6 +116,7 @@ class CollisionChecker:
             self._fast_scratch = (np.empty((len(g.parents), 4, 4)), np.empty((len(g.sph_parent), 4)),
                                   np.empty((len(g.box_parent), 3, 4)), np.empty((3, 3)), np.empty(3),
                                   np.empty(len(g.bodies), dtype=np.bool_))
+            self._hull_scratch = fast_kernels.hull_scratch()
             self._uncertain = np.empty(len(model.pair_ab), dtype=np.int64)
             self._fast_model = model
         return self._fast_model
@@ -230,7 +233,7 @@ class CollisionChecker:
         if self.fast:
             _ = self.fast_model
             q = np.ascontiguousarray(q, dtype=float)
-            c = fast_kernels.classify_one(q, *self._classify_args, *self._fast_scratch)
+            c = fast_kernels.classify_one(q, *self._classify_args, *self._fast_scratch, *self._hull_scratch)
             if c:
                 stats["colliding"] += c < 0
                 return c > 0

@@ -14,10 +14,10 @@ Built from the collision checker's own geometry, so that it is conservative agai
   a body pair is checked when some pair of their geometries is, with the largest of those margins, plus
   MARGIN_TOLERANCE so that coal's own tolerance never decides between the two.
 
-Each body also has a bounding sphere (the smallest sphere found around all its vertices) for a first, cheap test,
-and inner primitives for the opposite certificate ("certainly colliding"): one sphere inside the hull per piece
-(radius = distance from its centre to the nearest face plane), and the boxes themselves for bodies that are boxes
-(fingers, shelf, book). `verify_cover` checks the covering on every vertex whenever a geometry is built or loaded.
+Each body also has a bounding sphere (the smallest sphere found around all its vertices) for a first, cheap test.
+`verify_cover` checks the covering on every vertex whenever a geometry is built or loaded. Where the spheres cannot
+clear a pair, the kernels decide on the checker's geometries themselves, kept as vertex sets (`hull_arrays`, the
+`hulls` of a SphereModel): the hull points of each Convex, the corners of each Box.
 The geometry is built once per robot model (`sphere_geometry`, cached) and combined with each checker's margins
 (`SphereModel`). Frames: sphere centres are in their parent joint's frame (world for fixed bodies), metres.
 """
@@ -55,10 +55,9 @@ class Body:
 @dataclass(frozen=True)
 class SphereGeometry:
     """The margin-free part of the model: spheres, boxes and bodies (see `workbench.kernels.spheres` for shapes).
-    Sphere rows: each body's covering spheres then its inner spheres, body after body; then one bounding sphere per
-    body; then two placeholder rows per body group (the kernels' per-state group boxes). `sphere_body` (S,) and
-    `box_body` (K,) give each primitive's body (-1 for placeholders); `geom_body` maps the checker's geometry indices
-    to bodies."""
+    Sphere rows: each body's covering spheres, body after body; then one bounding sphere per body; then two placeholder
+    rows per body group (the kernels' per-state group boxes). `sphere_body` (S,) and `box_body` (K,) give each
+    primitive's body (-1 for placeholders); `geom_body` maps the checker's geometry indices to bodies."""
 
     placements: np.ndarray
     parents: np.ndarray
@@ -77,17 +76,16 @@ class SphereGeometry:
 @dataclass(frozen=True)
 class SphereModel:
     """A SphereGeometry with one checker's body pairs and margins: `pair_ab` (P, 3) body indices and run ends (see
-    `workbench.kernels.spheres`), `pair_margin` (P,) m (coal's margin + MARGIN_TOLERANCE), `slack` (m): a pair
-    certainly collides when its inner primitives are closer than pair_margin - slack = coal's margin -
-    MARGIN_TOLERANCE. `pair_members[p]`: the checker's pair
-    indices (into `checker.pairs`, i.e. coal's collision pairs) that body pair p stands for. `args` is the argument
-    tuple of the certainly-free kernels after Q, `classify_args` that of the classify kernels."""
+    `workbench.kernels.spheres`), `pair_margin` (P,) m (coal's margin + MARGIN_TOLERANCE). `pair_members[p]`: the
+    checker's pair indices (into `checker.pairs`, i.e. coal's collision pairs) that body pair p stands for; `hulls`:
+    those pairs' geometries as vertex sets, with their margins (`hull_arrays`). `args` is the argument tuple of the
+    certainly-free kernels after Q, `classify_args` that of the classify kernels."""
 
     geometry: SphereGeometry
     pair_ab: np.ndarray
     pair_margin: np.ndarray
     pair_members: tuple[tuple[int, ...], ...] = ()
-    slack: float = 2 * MARGIN_TOLERANCE
+    hulls: tuple = ()
 
     @property
     def args(self) -> tuple:
@@ -97,7 +95,7 @@ class SphereModel:
 
     @property
     def classify_args(self) -> tuple:
-        return (*self.args, self.slack)
+        return (*self.args, self.hulls)
 
 
 # ------------------------------------------------------------------------------------------------ covering
@@ -149,14 +147,6 @@ class Cover:
     box_rotations: np.ndarray
     box_centres: np.ndarray
     box_halves: np.ndarray
-    inner_centres: np.ndarray
-    inner_radii: np.ndarray
-
-
-def inscribed_radius(hull: trimesh.Trimesh, c: np.ndarray) -> float:
-    """Radius (m) of the largest ball centred at c (3,) inside the convex hull: the distance to its nearest face plane
-    (negative outside)."""
-    return float(np.min(np.einsum("ij,ij->i", hull.face_normals, hull.triangles[:, 0] - c)))
 
 
 def _overshoot(hull: trimesh.Trimesh, points: np.ndarray) -> float:
@@ -179,8 +169,7 @@ def cover_hull(V: np.ndarray, slab_factor: float = SLAB_FACTOR, max_cells: tuple
     The grid is aligned with the principal axes of V (descending extents e1 >= e2 >= e3): n2 = round(e2 / e3) cells
     across the second axis, none across the third, slabs along the first of thickness slab_factor times the
     cross-section cell size. Each non-empty cell's piece of the hull is covered by its enclosing sphere or, when
-    `boxes` and it reaches less far beyond the hull, by its bounding box in the principal frame. Each piece also
-    gives an inner sphere (inside the hull), centred at the better of the piece's centroid and its sphere's centre.
+    `boxes` and it reaches less far beyond the hull, by its bounding box in the principal frame.
     """
     hull = trimesh.convex.convex_hull(V)
     V = np.asarray(hull.vertices, dtype=float)
@@ -199,7 +188,7 @@ def cover_hull(V: np.ndarray, slab_factor: float = SLAB_FACTOR, max_cells: tuple
     n1 = max(1, min(max_cells[0], math.ceil(e[0] / (slab_factor * cell))))
     counts = (n1, n2, 1)
     edges = [np.linspace(lo[k], hi[k], counts[k] + 1) for k in range(3)]
-    centres, radii, rotations, box_centres, halves, inner_c, inner_r = [], [], [], [], [], [], []
+    centres, radii, rotations, box_centres, halves = [], [], [], [], []
     for i in range(counts[0]):
         Pi = _slab(V, axes[0], mean, edges[0][i], edges[0][i + 1], i == 0, i == counts[0] - 1)
         for j in range(counts[1]):
@@ -209,11 +198,6 @@ def cover_hull(V: np.ndarray, slab_factor: float = SLAB_FACTOR, max_cells: tuple
             if len(Pj) == 0:
                 continue
             c, r = enclosing_sphere(Pj)
-            ci = max((Pj.mean(axis=0), c), key=lambda x: inscribed_radius(hull, x))
-            ri = inscribed_radius(hull, ci) * (1.0 - 1e-9) - RADIUS_PAD
-            if ri > 1e-4:
-                inner_c.append(ci)
-                inner_r.append(ri)
             if boxes:
                 L = (Pj - mean) @ axes.T
                 blo, bhi = L.min(axis=0), L.max(axis=0)
@@ -228,8 +212,7 @@ def cover_hull(V: np.ndarray, slab_factor: float = SLAB_FACTOR, max_cells: tuple
             centres.append(c)
             radii.append(r)
     return Cover(np.array(centres).reshape(-1, 3), np.array(radii), np.array(rotations).reshape(-1, 3, 3),
-                 np.array(box_centres).reshape(-1, 3), np.array(halves).reshape(-1, 3),
-                 np.array(inner_c).reshape(-1, 3), np.array(inner_r))
+                 np.array(box_centres).reshape(-1, 3), np.array(halves).reshape(-1, 3))
 
 
 def _slab(P: np.ndarray, axis: np.ndarray, origin: np.ndarray, a: float, b: float, first: bool,
@@ -300,8 +283,6 @@ def build_sphere_geometry(checker, boxes: bool = True) -> SphereGeometry:
             box_half.append(half)
             box_body.append(b)
 
-        inner: list[tuple[np.ndarray, float]] = []
-        exact = all(isinstance(gm.geometryObjects[g].geometry, coal.Box) for g in geoms)
         for g in geoms:
             go = gm.geometryObjects[g]
             geom = go.geometry
@@ -326,18 +307,12 @@ def build_sphere_geometry(checker, boxes: bool = True) -> SphereGeometry:
                     N = np.eye(4)
                     N[:3, :3], N[:3, 3] = R, c
                     add_box(N, half)
-                inner += list(zip(cover.inner_centres, cover.inner_radii, strict=True))
                 points.append(P)
             else:
                 raise RuntimeError(f"geometry {go.name}: unsupported type {type(geom).__name__}")
-        s_hi = len(sph_parent)
-        for c, r in inner:
-            sph_parent.append(parent)
-            sph_local.append((*c, r))
-            sphere_body.append(b)
         c, r = enclosing_sphere(_extreme(np.concatenate(points)))
         bounds.append((parent, c, r))
-        info.append([s_lo, s_hi, k_lo, len(box_parent), -1, s_hi, len(sph_parent), int(exact)])
+        info.append([s_lo, len(sph_parent), k_lo, len(box_parent), -1])
         bodies.append(Body(name, tuple(geoms)))
     S = len(sph_parent)
     for b, (parent, c, r) in enumerate(bounds):  # bounding spheres after the fine ones
@@ -398,7 +373,7 @@ def cover_excess(geo: SphereGeometry, body: int, P: np.ndarray) -> np.ndarray:
 _CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _ARRAYS = ("placements", "parents", "sph_parent", "sph_local", "sphere_body", "body_info", "box_parent", "box_local",
            "box_half", "box_body", "geom_body")
-CACHE_VERSION = "spheres-3"
+CACHE_VERSION = "spheres-4"
 
 
 def _cache_key(checker) -> str:
@@ -502,7 +477,7 @@ def sphere_model(checker, geometry: SphereGeometry | None = None) -> SphereModel
         if _is_solid(geo, key[0]) and not _is_solid(geo, key[1]):
             key = (key[1], key[0])  # the lone box second: the kernel tests the other body's bound against it
         margins[key] = max(margins.get(key, -np.inf), float(req.security_margin))
-    group = geo.body_info[:, 8]
+    group = geo.body_info[:, 5]
     keys = sorted(margins, key=lambda k: (pair_order_key(geo, *k), k[0], group[k[1]], k[1]))
     runs = np.arange(1, len(keys) + 1)  # pair p's run end: pairs p..end-1 share a, b's group and the margin
     start = 0
@@ -517,6 +492,41 @@ def sphere_model(checker, geometry: SphereGeometry | None = None) -> SphereModel
     for k, (ga, gb) in enumerate(checker.pairs):
         a, b = int(geo.geom_body[ga]), int(geo.geom_body[gb])
         members[index[(a, b)] if (a, b) in index else index[(b, a)]].append(k)
+    pair_members = tuple(tuple(m) for m in members)
     return SphereModel(geo, np.column_stack([np.array(keys, dtype=np.int64).reshape(-1, 2), runs]),
                        np.array([margins[k] + MARGIN_TOLERANCE for k in keys], dtype=float),
-                       pair_members=tuple(tuple(m) for m in members))
+                       pair_members=pair_members, hulls=hull_arrays(checker, pair_members))
+
+
+def geometry_vertices(geom) -> np.ndarray:
+    """Vertices (n, 3) of a coal geometry in its own frame, m: a Convex's hull points, a Box's 8 corners."""
+    if isinstance(geom, coal.Box):
+        return box_corners(np.asarray(geom.halfSide, dtype=float))
+    if isinstance(geom, coal.ConvexBase):
+        return np.asarray(geom.points(), dtype=float)
+    raise RuntimeError(f"unsupported geometry type {type(geom).__name__}")
+
+
+def hull_arrays(checker, pair_members: tuple[tuple[int, ...], ...]) -> tuple:
+    """The `hulls` tuple of the classify kernels (`workbench.kernels.spheres`): every geometry of the checker as a
+    vertex set, (parent joint, first vertex, end) per geometry, its placement in the joint frame, and for each body
+    pair (in `pair_members` order) its geometry pairs with their (free, colliding) bounds, coal's security margin of
+    that pair plus and minus MARGIN_TOLERANCE."""
+    gm = checker.geom_model
+    info, local, vertices, at = [], [], [], 0
+    for go in gm.geometryObjects:
+        V = geometry_vertices(go.geometry)
+        info.append((go.parentJoint - 1, at, at + len(V)))  # pinocchio joint id -> kinematic array index
+        local.append(go.placement.homogeneous[:3, :4])
+        vertices.append(V)
+        at += len(V)
+    start, geoms, bounds = [0], [], []
+    for members in pair_members:
+        for k in members:
+            margin = float(checker.geom_data.collisionRequests[k].security_margin)
+            geoms.append(checker.pairs[k])
+            bounds.append((margin + MARGIN_TOLERANCE, margin - MARGIN_TOLERANCE))
+        start.append(len(geoms))
+    return (np.array(info, dtype=np.int64).reshape(-1, 3), np.ascontiguousarray(np.array(local).reshape(-1, 3, 4)),
+            np.ascontiguousarray(np.concatenate(vertices)), np.array(start, dtype=np.int64),
+            np.array(geoms, dtype=np.int64).reshape(-1, 2), np.array(bounds, dtype=float).reshape(-1, 2))

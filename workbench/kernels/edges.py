@@ -15,7 +15,7 @@ import numpy as np
 
 from workbench.kernels.chart import phi_state
 from workbench.kernels.projection import _scratch, project_state
-from workbench.kernels.spheres import _classify, within_box
+from workbench.kernels.spheres import _classify, hull_scratch, within_box
 
 CHART_FAILED, TOO_DEEP, COLLIDES, OUT_OF_LIMITS, COMPUTED = 0, 1, 2, 3, 4
 
@@ -74,19 +74,19 @@ def _room(T, Q, cls, left, right, n, k):
 
 @nb.njit(cache=True)
 def _check(q, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
-           pair_ab, pair_margin, slack, Tw, W, WB, C, D, placed):
+           pair_ab, pair_margin, hulls, Tw, W, WB, C, D, placed, PP, S, lam):
     """(status, class) of one state: OUT_OF_LIMITS, COLLIDES (certainly) or COMPUTED with class 1 or 0."""
     if not within_box(q, q_lo, q_hi):
         return OUT_OF_LIMITS, 0
     c = _classify(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
-                  pair_ab, pair_margin, slack, Tw, W, WB, C, D, placed)
+                  pair_ab, pair_margin, hulls, Tw, W, WB, C, D, placed, PP, S, lam)
     return (COLLIDES if c < 0 else COMPUTED), c
 
 
 @nb.njit(cache=True)
 def _bisect(chart, x, y, qa, qb, resolution, max_depth, check, frames, limits, shoulder, wrist, margin, kin_tcp,
             grasp_inv, proj, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
-            box_half, pair_ab, pair_margin, slack):
+            box_half, pair_ab, pair_margin, hulls):
     """The bisection of `explicit_edge` (chart True) or `implicit_edge` (chart False); see those."""
     cap = 64
     T = np.empty(cap)
@@ -101,13 +101,14 @@ def _bisect(chart, x, y, qa, qb, resolution, max_depth, check, frames, limits, s
     C = np.empty((3, 3))
     D = np.empty(3)
     placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    PP, S, lam = hull_scratch()
     work = np.empty((4, 4, 4))
     sols = np.empty((4, 7))
     pT, pX, pJ, pW, pL, pK, pH, ph, pS = _scratch()
     u = np.empty(x.shape[0])
     if check:
         status, c = _check(qb, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
-                           box_local, box_half, pair_ab, pair_margin, slack, Tw, W, WB, C, D, placed)
+                           box_local, box_half, pair_ab, pair_margin, hulls, Tw, W, WB, C, D, placed, PP, S, lam)
         cls[1] = c
         if status != COMPUTED:
             return status, T, Q, cls, n
@@ -137,8 +138,8 @@ def _bisect(chart, x, y, qa, qb, resolution, max_depth, check, frames, limits, s
         if check:
             for i in range(k):
                 status, c = _check(Q[n + i], q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info,
-                                   box_parent, box_local, box_half, pair_ab, pair_margin, slack, Tw, W, WB, C, D,
-                                   placed)
+                                   box_parent, box_local, box_half, pair_ab, pair_margin, hulls, Tw, W, WB, C, D,
+                                   placed, PP, S, lam)
                 cls[n + i] = c
                 if status != COMPUTED:
                     return status, T, Q, cls, n + k
@@ -151,7 +152,7 @@ def _bisect(chart, x, y, qa, qb, resolution, max_depth, check, frames, limits, s
 @nb.njit(cache=True)
 def explicit_edge(x, y, qa, qb, resolution, max_depth, check, frames, limits, shoulder, wrist, margin, q_lo, q_hi,
                   placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
-                  pair_margin, slack):
+                  pair_margin, hulls):
     """The states of the chord x -> y (8,) through phi between their configurations qa, qb (14,), bisected until
     no joint moves more than `resolution` (rad) between neighbours.
 
@@ -163,12 +164,12 @@ def explicit_edge(x, y, qa, qb, resolution, max_depth, check, frames, limits, sh
     none = np.empty((1, 4, 4))
     return _bisect(True, x, y, qa, qb, resolution, max_depth, check, frames, limits, shoulder, wrist, margin, none,
                    none[0], np.zeros(5), q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info,
-                   box_parent, box_local, box_half, pair_ab, pair_margin, slack)
+                   box_parent, box_local, box_half, pair_ab, pair_margin, hulls)
 
 
 @nb.njit(cache=True)
 def implicit_edge(x, y, resolution, max_depth, check, tcp, grasp_inv, proj, q_lo, q_hi, placements, parents,
-                  sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack):
+                  sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab, pair_margin, hulls):
     """As `explicit_edge` for the projected chord between configurations x, y (14,) on Q: each state the damped
     Newton projection (`project_state`, settings proj = (tolerance, max_iterations, damping, max_step,
     max_displacement)) of (1 - t) x + t y, which must converge (else CHART_FAILED)."""
@@ -176,4 +177,4 @@ def implicit_edge(x, y, resolution, max_depth, check, tcp, grasp_inv, proj, q_lo
     limits = np.empty((4, 7))
     return _bisect(False, x, y, x, y, resolution, max_depth, check, frames, limits, 1, 1, 0.0, tcp, grasp_inv,
                    proj, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
-                   box_half, pair_ab, pair_margin, slack)
+                   box_half, pair_ab, pair_margin, hulls)

@@ -2,11 +2,11 @@
 planner's loop before its first solution, `workbench.planning.grrt`), on the explicit chart (`chart` True: points
 u (8,), chords through phi) or on Q (`chart` False: points q (14,), joint-box samples and steps projected onto Q).
 
-Validity is the planner's: the sphere checker (`kernels.spheres`) decides "certainly free" and "certainly colliding",
-and a state it leaves undecided goes to the exact checker the caller installs with `exact_checker` (coal, called
-back from the compiled loop through numba's object mode, a few microseconds per call), in the order the Python loop
-asks. Without one (`exact=False`) an undecided state counts as invalid: then every node and edge is certainly
-collision-free without any exact check.
+Validity is the planner's: the fast checker (`kernels.spheres`: spheres, then GJK bounds on the hulls) decides
+"certainly free" and "certainly colliding", and a state it leaves undecided goes to the exact checker the caller
+installs with `exact_checker` (coal, called back from the compiled loop through numba's object mode, a few microseconds
+per call), in the order the Python loop asks. Without one (`exact=False`) an undecided state counts as invalid: then
+every node and edge is certainly collision-free without any exact check.
 
 The random choices come in as arrays the caller draws from its seeded generator: `coins` (one uniform per
 iteration, for the goal bias) and `samples` (box samples of u or q, consumed in order; kept when phi exists there,
@@ -28,7 +28,7 @@ import numpy as np
 from workbench.kernels.chart import phi_state
 from workbench.kernels.edges import COMPUTED, _bisect, _check
 from workbench.kernels.projection import _scratch, project_state
-from workbench.kernels.spheres import within_box
+from workbench.kernels.spheres import hull_scratch, within_box
 
 CONNECTED, ITERATIONS_DONE, SAMPLES_USED, TREE_FULL = 0, 1, 2, 3
 _EXACT: list = [None]  # the exact checker of undecided states, q (14,) -> bool: see `exact_checker`
@@ -145,13 +145,13 @@ def steer(x, y, eta, frames, limits, shoulder, wrist, margin, work, sols, z, qz)
 @nb.njit(cache=True)
 def edge_free(chart, x, y, qa, qb, exact, resolution, max_depth, frames, limits, shoulder, wrist, margin, tcp,
               grasp_inv, proj, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
-              box_local, box_half, pair_ab, pair_margin, slack):
+              box_local, box_half, pair_ab, pair_margin, hulls):
     """True when every state of the local curve x -> y's bisection (`kernels.edges.explicit_edge` or
     `implicit_edge`), y's included, exists and is free: certainly, or by the exact checker for the undecided ones,
     coarse to fine (`_decided_free`)."""
     status, _, Q, cls, k = _bisect(chart, x, y, qa, qb, resolution, max_depth, True, frames, limits, shoulder, wrist,
                                    margin, tcp, grasp_inv, proj, q_lo, q_hi, placements, parents, sph_parent,
-                                   sph_local, body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack)
+                                   sph_local, body_info, box_parent, box_local, box_half, pair_ab, pair_margin, hulls)
     if status != COMPUTED:
         return False
     for i in range(1, k):  # noqa: SIM110 - a loop: numba compiles no generator into all()
@@ -164,7 +164,7 @@ def edge_free(chart, x, y, qa, qb, exact, resolution, max_depth, frames, limits,
 def greedy_connect(chart, X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, last, samples, k, goal_bias, eta,
                    typical, exact, resolution, max_depth, max_nodes, frames, limits, shoulder, wrist, margin, tcp,
                    grasp_inv, proj, sample_proj, residual_max, q_lo, q_hi, placements, parents, sph_parent, sph_local,
-                   body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack):
+                   body_info, box_parent, box_local, box_half, pair_ab, pair_margin, hulls):
     """Iterations `first` .. `last - 1` of the greedy phase. Trees t = 0 (start) and 1 (goal): points Xt (cap, dim),
     configurations Qt (cap, 14), parents Pt (cap,) int64, whitened points Wt = Xt typical (cap, dim), node counts
     counts (2,) int64, all updated in place. `coins` (>= last,) uniforms, `samples` (S, dim) box samples read from
@@ -185,6 +185,7 @@ def greedy_connect(chart, X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, 
     C = np.empty((3, 3))
     D = np.empty(3)
     placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    PP, S, lam = hull_scratch()
     x_rand = np.empty(dim)
     q_rand = np.empty(14)
     z = np.empty(dim)
@@ -225,12 +226,12 @@ def greedy_connect(chart, X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, 
         if not ok:
             continue
         status, c = _check(qz, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
-                           box_local, box_half, pair_ab, pair_margin, slack, Tw, W, WB, C, D, placed)
+                           box_local, box_half, pair_ab, pair_margin, hulls, Tw, W, WB, C, D, placed, PP, S, lam)
         if status != COMPUTED or not _decided_free(qz, c, exact):
             continue
         if not edge_free(chart, Xa[near], z, Qa[near], qz, exact, resolution, max_depth, frames, limits, shoulder,
                          wrist, margin, tcp, grasp_inv, proj, q_lo, q_hi, placements, parents, sph_parent, sph_local,
-                         body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack):
+                         body_info, box_parent, box_local, box_half, pair_ab, pair_margin, hulls):
             continue
         i = counts[a]
         Xa[i] = z
@@ -249,7 +250,7 @@ def greedy_connect(chart, X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, 
             if not ok or not edge_free(chart, Xb[nb_], z, Qb[nb_], qz, exact, resolution, max_depth, frames, limits,
                                        shoulder, wrist, margin, tcp, grasp_inv, proj, q_lo, q_hi, placements,
                                        parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
-                                       pair_ab, pair_margin, slack):
+                                       pair_ab, pair_margin, hulls):
                 break
             if reached:
                 return (CONNECTED, it + 1, k, i, nb_) if a == 0 else (CONNECTED, it + 1, k, nb_, i)

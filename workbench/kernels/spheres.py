@@ -7,11 +7,10 @@ oriented boxes, and a list of body *pairs*, each with its margin (m). Arrays:
                                          z axis by q[j] rad; its world pose is T[parents[j]] @ placements[j] @ Rz(q[j])
     sph_parent (S,) int                  joint index each sphere moves with, -1 for the world
     sph_local  (S, 4)                    (x, y, z, r): centre in that joint's frame (world frame for -1), radius, m
-    body_info  (B, 10) int               (s_lo, s_hi, k_lo, k_hi, bound, i_lo, i_hi, exact, group, row): the body is
-                                         covered by the union of spheres s_lo..s_hi-1 and boxes k_lo..k_hi-1;
-                                         bound = index of a sphere (in sph_*) that contains the whole body; spheres
-                                         i_lo..i_hi-1 lie inside the body, and so do its boxes when exact = 1 (they
-                                         are its geometry); group = the body's group (an arm, the shelf, ...), whose
+    body_info  (B, 7) int                (s_lo, s_hi, k_lo, k_hi, bound, group, row): the body is covered by the
+                                         union of spheres s_lo..s_hi-1 and boxes k_lo..k_hi-1; bound = index of a
+                                         sphere (in sph_*) that contains the whole body; group = the body's group (an
+                                         arm, the shelf, ...), whose
                                          axis-aligned box is kept per state in rows row, row + 1 of the sphere scratch
                                          (min, max corner; those two rows of sph_* are placeholders)
     box_parent (K,) int                  joint index each box moves with, -1 for the world
@@ -21,6 +20,14 @@ oriented boxes, and a list of body *pairs*, each with its margin (m). Arrays:
                                          share body a, b's group and the margin; when a's bounding sphere clears that
                                          group's box by the margin, the whole run is skipped (end = p + 1: no run)
     pair_margin (P,)                     the pair is "separated" when its distance exceeds this, m
+    hulls                                the exact checker's geometries as vertex sets, a tuple of
+        geom_info (G, 3) int             (parent joint, v_lo, v_hi) of each geometry: its vertices v_lo..v_hi-1
+        geom_local (G, 3, 4)             its placement in the parent joint's frame (world for -1)
+        vertices (NV, 3)                 every geometry's vertices (hull vertices, box corners) in its own frame, m
+        member_start (P + 1,) int        body pair p stands for the geometry pairs member_start[p]..[p + 1] - 1
+        member_geoms (M, 2) int          the two geometries of each geometry pair
+        member_bounds (M, 2)             (free above, colliding below) m: the exact checker's margin of that pair
+                                         plus and minus MARGIN_TOLERANCE
 
 A state is *certainly free* when every pair is separated by more than its margin, judged by lower bounds on the
 distance between the bodies: sphere-sphere and sphere-box distances are exact, box-box uses the separating-axis
@@ -28,16 +35,18 @@ theorem (the largest gap over the 15 axes, each a lower bound on the distance). 
 body's geometry, "certainly free" implies that an exact checker with the same pairs and margins finds no collision;
 the converse does not hold (a state that is not certainly free may still be free).
 
-A state is *certainly colliding* when some pair's inner primitives (spheres inside the body, boxes that are the body's
-own geometry) are closer than that pair's margin minus `slack`, judged by upper bounds on the distance: sphere-sphere
-and sphere-box distances are exact, two boxes count only when they overlap along all 15 axes (then the smallest
-overlap is their penetration depth). The primitives lie inside the bodies, so an exact checker finds that pair in
-collision. `classify_*` return 1 (certainly free), -1 (certainly colliding) or 0 (ask the exact checker).
+`classify_*` go on where the spheres stop: every body pair they cannot clear is decided on the exact checker's own
+geometry, the vertex sets of its convex hulls and boxes (coal's Convex is the hull of its points), by GJK bounds on
+each geometry pair's distance (`kernels.hulls.distance_bounds`; both bounds are sound for any iterate). A pair is
+free when its lower bound exceeds the exact checker's margin plus MARGIN_TOLERANCE and colliding when its upper bound
+is below that margin minus MARGIN_TOLERANCE, so near-ties, and the exact checker's own tolerance, go to the exact
+checker. They return 1 (certainly free), -1 (certainly colliding: some geometry pair) or 0 (ask the exact checker:
+some pair within MARGIN_TOLERANCE of its margin, or not decided in HULL_ITERATIONS).
 
 Entry points (all take the model arrays above after the configurations; `classify_*` and `first_undecided` also take
-`slack`, the `*_one` kernels and `uncertain_pairs` caller-owned scratch):
+`hulls`, the `*_one` kernels and `uncertain_pairs` caller-owned scratch):
     certainly_free_batch(Q, ...) -> (N,) bool       first_uncertain(Q, start, ...) -> first index not certainly free
-    classify_batch(Q, ..., slack) -> (N,) int8      first_undecided(Q, start, ..., slack) -> (index, class)
+    classify_batch(Q, ..., hulls) -> (N,) int8      first_undecided(Q, start, ..., hulls) -> (index, class)
     certainly_free_one / classify_one (one state)   uncertain_pairs(q, ..., out) -> pairs an exact check must see
     uncertain_pairs_batch(Q, ...) -> (counts (N,), pairs): uncertain_pairs of every state, concatenated
     uncertain_members_batch(Q, member_start, member_list, ...): the same, as the exact checker's pairs
@@ -52,8 +61,10 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from workbench.kernels.hulls import distance_bounds
 from workbench.kernels.kinematics import joint_transforms_into
 
+HULL_ITERATIONS = 32  # GJK iterations per geometry pair in `_hulls_decide` (the bounds usually meet in < 10)
 PARALLEL_EPS = 1e-9  # |e_i x f_j| below this: the cross axis is degenerate (parallel faces are tested already)
 
 
@@ -268,12 +279,12 @@ def _group_boxes(body_info, box_half, W, WB):
     bounding spheres, and over the boxes themselves for bodies that are one box (already placed in WB)."""
     B = body_info.shape[0]
     for b in range(B):
-        r = body_info[b, 9]
+        r = body_info[b, 6]
         for c in range(3):
             W[r, c] = np.inf
             W[r + 1, c] = -np.inf
     for b in range(B):
-        r = body_info[b, 9]
+        r = body_info[b, 6]
         k = _solid_box(body_info, b)
         for c in range(3):
             if k >= 0:
@@ -291,7 +302,7 @@ def _group_boxes(body_info, box_half, W, WB):
 def _run_apart(W, body_info, a, b, margin):
     """True when body a's bounding sphere is farther than margin from the axis-aligned box of body b's group."""
     i = body_info[a, 4]
-    r = body_info[b, 9]
+    r = body_info[b, 6]
     d2 = 0.0
     for c in range(3):
         x = W[i, c]
@@ -347,143 +358,93 @@ def _state_free(q, placements, parents, sph_parent, sph_local, body_info, box_pa
 
 
 @nb.njit(cache=True, _nrt=False, inline="always")
-def _boxes_max_gap(WB, box_half, ka, kb, C, D):
-    """The largest gap between boxes ka and kb over the 15 separating axes: a lower bound on their distance when
-    positive, minus their penetration depth when negative (for boxes the 15 axes contain the minimum-translation
-    direction). C (3, 3), D (3,) scratch."""
-    for i in range(3):
-        for j in range(3):
-            C[i, j] = WB[ka, 0, i] * WB[kb, 0, j] + WB[ka, 1, i] * WB[kb, 1, j] + WB[ka, 2, i] * WB[kb, 2, j]
-    for i in range(3):
-        D[i] = (WB[ka, 0, i] * (WB[kb, 0, 3] - WB[ka, 0, 3]) + WB[ka, 1, i] * (WB[kb, 1, 3] - WB[ka, 1, 3])
-                + WB[ka, 2, i] * (WB[kb, 2, 3] - WB[ka, 2, 3]))
-    ha = box_half[ka]
-    hb = box_half[kb]
-    best = -np.inf
-    for i in range(3):
-        g = _axis_gap(1.0 if i == 0 else 0.0, 1.0 if i == 1 else 0.0, 1.0 if i == 2 else 0.0, C, D, ha, hb)
-        best = max(best, g)
-    for j in range(3):
-        best = max(best, _axis_gap(C[0, j], C[1, j], C[2, j], C, D, ha, hb))
-    for i in range(3):
-        for j in range(3):
-            f0 = C[0, j]
-            f1 = C[1, j]
-            f2 = C[2, j]
-            if i == 0:
-                n0, n1, n2 = 0.0, -f2, f1
-            elif i == 1:
-                n0, n1, n2 = f2, 0.0, -f0
+def _geometry_pose(T, geom_info, geom_local, g, out):
+    """World pose (3, 4) of the exact checker's geometry g into out: its parent joint's frame T[j] (the world for
+    j = -1) times its placement geom_local[g] (3, 4)."""
+    j = geom_info[g, 0]
+    for r in range(3):
+        for c in range(4):
+            if j < 0:
+                out[r, c] = geom_local[g, r, c]
             else:
-                n0, n1, n2 = -f1, f0, 0.0
-            length = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-            if length >= PARALLEL_EPS:
-                best = max(best, _axis_gap(n0 / length, n1 / length, n2 / length, C, D, ha, hb))
-    return best
-
-
-@nb.njit(cache=True, _nrt=False, inline="always")
-def _ball_box_distance(x, y, z, r, WB, box_half, k):
-    """Distance (m) from the ball (centre (x, y, z), radius r) to box k when positive; when the centre is inside the
-    box, minus (r + its depth inside): an upper bound on the signed distance in every case."""
-    dx = x - WB[k, 0, 3]
-    dy = y - WB[k, 1, 3]
-    dz = z - WB[k, 2, 3]
-    l0 = abs(WB[k, 0, 0] * dx + WB[k, 1, 0] * dy + WB[k, 2, 0] * dz) - box_half[k, 0]
-    l1 = abs(WB[k, 0, 1] * dx + WB[k, 1, 1] * dy + WB[k, 2, 1] * dz) - box_half[k, 1]
-    l2 = abs(WB[k, 0, 2] * dx + WB[k, 1, 2] * dy + WB[k, 2, 2] * dz) - box_half[k, 2]
-    if l0 <= 0.0 and l1 <= 0.0 and l2 <= 0.0:
-        return max(l0, max(l1, l2)) - r
-    d2 = 0.0
-    if l0 > 0.0:
-        d2 += l0 * l0
-    if l1 > 0.0:
-        d2 += l1 * l1
-    if l2 > 0.0:
-        d2 += l2 * l2
-    return np.sqrt(d2) - r
-
-
-@nb.njit(cache=True, _nrt=False, inline="always")
-def _pair_colliding(a, b, limit, body_info, W, WB, box_half, C, D):
-    """True when an inner primitive of body a and one of body b are closer than limit (m): W holds the inner spheres
-    and WB the boxes of both bodies."""
-    for i in range(body_info[a, 5], body_info[a, 6]):
-        for j in range(body_info[b, 5], body_info[b, 6]):
-            dx = W[i, 0] - W[j, 0]
-            dy = W[i, 1] - W[j, 1]
-            dz = W[i, 2] - W[j, 2]
-            if np.sqrt(dx * dx + dy * dy + dz * dz) - W[i, 3] - W[j, 3] < limit:
-                return True
-        if body_info[b, 7] == 1:
-            for k in range(body_info[b, 2], body_info[b, 3]):
-                if _ball_box_distance(W[i, 0], W[i, 1], W[i, 2], W[i, 3], WB, box_half, k) < limit:
-                    return True
-    if body_info[a, 7] == 1:
-        for ka in range(body_info[a, 2], body_info[a, 3]):
-            for j in range(body_info[b, 5], body_info[b, 6]):
-                if _ball_box_distance(W[j, 0], W[j, 1], W[j, 2], W[j, 3], WB, box_half, ka) < limit:
-                    return True
-            if body_info[b, 7] == 1:
-                for kb in range(body_info[b, 2], body_info[b, 3]):
-                    gap = _boxes_max_gap(WB, box_half, ka, kb, C, D)
-                    if gap < 0.0 and gap < limit:
-                        return True
-    return False
+                out[r, c] = T[j, r, 0] * geom_local[g, 0, c] + T[j, r, 1] * geom_local[g, 1, c] \
+                    + T[j, r, 2] * geom_local[g, 2, c]
+        if j >= 0:
+            out[r, 3] += T[j, r, 3]
 
 
 @nb.njit(cache=True, _nrt=False)
-def _state_colliding(body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack, sph_parent, sph_local,
-                     T, W, WB, C, D, placed):
-    """Whether the state whose joint poses are in T (and whose bounding spheres and group boxes are in W) is
-    certainly colliding:
-    some pair's inner primitives closer than its margin minus slack. Places inner spheres and boxes as needed
-    (placed (B,) bool scratch, reset here)."""
-    B = body_info.shape[0]
-    for b in range(B):
-        placed[b] = False
+def _hulls_decide(T, W, WB, C, D, placed, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
+                  pair_margin, hulls, PP, S, lam):
+    """The class of a state the certainly-free test could not clear (its joint frames in T, its bounding spheres,
+    solid boxes and group boxes placed by `_state_free`): every pair the sphere tests leave open is decided on its
+    exact geometries' vertex sets (`hulls`, see the module docstring) by `hulls.distance_bounds`. -1 as soon as one
+    geometry pair is closer than its colliding bound, 0 when some pair stays between its bounds, else 1. Scratch PP
+    (2, 3, 4), S (5, 3), lam (10,)."""
+    geom_info, geom_local, vertices, member_start, member_geoms, member_bounds = hulls
+    undecided = False
     P = pair_ab.shape[0]
     p = 0
     while p < P:
         a = pair_ab[p, 0]
         b = pair_ab[p, 1]
-        limit = pair_margin[p] - slack
-        if pair_ab[p, 2] > p + 1 and _run_apart(W, body_info, a, b, limit):
+        m = pair_margin[p]
+        if pair_ab[p, 2] > p + 1 and _run_apart(W, body_info, a, b, m):
             p = pair_ab[p, 2]
             continue
         p += 1
-        if _spheres_apart(W, body_info[a, 4], body_info[b, 4], limit):
+        if _spheres_apart(W, body_info[a, 4], body_info[b, 4], m):
+            continue
+        kb = _solid_box(body_info, b)
+        if kb >= 0 and _sphere_box_apart(W, body_info[a, 4], WB, box_half, kb, m):
+            continue
+        ka = _solid_box(body_info, a)
+        if ka >= 0 and _sphere_box_apart(W, body_info[b, 4], WB, box_half, ka, m):
             continue
         for c in (a, b):
             if not placed[c]:
-                for s in range(body_info[c, 5], body_info[c, 6]):
-                    _place_sphere(T, sph_parent, sph_local, W, s)
-                for k in range(body_info[c, 2], body_info[c, 3]):
-                    _place_box(T, box_parent, box_local, WB, k)
+                _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, c)
                 placed[c] = True
-        if _pair_colliding(a, b, limit, body_info, W, WB, box_half, C, D):
-            return True
-    return False
+        if _pair_apart(a, b, m, body_info, W, WB, box_half, C, D):
+            continue
+        for k in range(member_start[p - 1], member_start[p]):
+            ga = member_geoms[k, 0]
+            gb = member_geoms[k, 1]
+            _geometry_pose(T, geom_info, geom_local, ga, PP[0])
+            _geometry_pose(T, geom_info, geom_local, gb, PP[1])
+            lower, upper = distance_bounds(PP[0], vertices, geom_info[ga, 1], geom_info[ga, 2], PP[1],
+                                           geom_info[gb, 1], geom_info[gb, 2], member_bounds[k, 0],
+                                           member_bounds[k, 1], HULL_ITERATIONS, S, lam)
+            if upper < member_bounds[k, 1]:
+                return -1
+            if not lower > member_bounds[k, 0]:
+                undecided = True
+    return 0 if undecided else 1
 
 
 @nb.njit(cache=True, _nrt=False)
 def _classify(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
-              pair_margin, slack, T, W, WB, C, D, placed):
-    """1 certainly free, -1 certainly colliding, 0 undecided, for one configuration q (J,) rad."""
+              pair_margin, hulls, T, W, WB, C, D, placed, PP, S, lam):
+    """1 certainly free, -1 certainly colliding, 0 undecided, for one configuration q (J,) rad: the certainly-free
+    test, then `_hulls_decide`."""
     if _state_free(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
                    pair_ab, pair_margin, T, W, WB, C, D, placed):
         return 1
-    if _state_colliding(body_info, box_parent, box_local, box_half, pair_ab, pair_margin, slack, sph_parent,
-                        sph_local, T, W, WB, C, D, placed):
-        return -1
-    return 0
+    return _hulls_decide(T, W, WB, C, D, placed, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
+                         pair_ab, pair_margin, hulls, PP, S, lam)
+
+
+@nb.njit(cache=True)
+def hull_scratch():
+    """The scratch of `_hulls_decide` (PP (2, 3, 4), S (5, 3), lam (10,)) that `classify_one` takes."""
+    return np.empty((2, 3, 4)), np.empty((5, 3)), np.empty(10)
 
 
 @nb.njit(cache=True)
 def classify_batch(Q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
-                   pair_ab, pair_margin, slack):
-    """(N,) int8 for configurations Q (N, J) rad: 1 certainly free, -1 certainly colliding (some pair's inner
-    primitives closer than its margin minus slack, m), 0 for the exact checker to decide."""
+                   pair_ab, pair_margin, hulls):
+    """(N,) int8 for configurations Q (N, J) rad: 1 certainly free, -1 certainly colliding, 0 for the exact checker
+    to decide (see the module docstring)."""
     N = Q.shape[0]
     out = np.empty(N, dtype=np.int8)
     T = np.empty((placements.shape[0], 4, 4))
@@ -492,23 +453,25 @@ def classify_batch(Q, placements, parents, sph_parent, sph_local, body_info, box
     C = np.empty((3, 3))
     D = np.empty(3)
     placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    PP, S, lam = hull_scratch()
     for i in range(N):
         out[i] = _classify(Q[i], placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
-                           box_half, pair_ab, pair_margin, slack, T, W, WB, C, D, placed)
+                           box_half, pair_ab, pair_margin, hulls, T, W, WB, C, D, placed, PP, S, lam)
     return out
 
 
 @nb.njit(cache=True, _nrt=False)
 def classify_one(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
-                 pair_margin, slack, T, W, WB, C, D, placed):
-    """classify_batch for one configuration q (J,) rad with caller-owned scratch (as certainly_free_one)."""
+                 pair_margin, hulls, T, W, WB, C, D, placed, PP, S, lam):
+    """classify_batch for one configuration q (J,) rad with caller-owned scratch (as certainly_free_one, then
+    `hull_scratch`)."""
     return _classify(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
-                     pair_ab, pair_margin, slack, T, W, WB, C, D, placed)
+                     pair_ab, pair_margin, hulls, T, W, WB, C, D, placed, PP, S, lam)
 
 
 @nb.njit(cache=True)
 def first_undecided(Q, start, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
-                    box_half, pair_ab, pair_margin, slack):
+                    box_half, pair_ab, pair_margin, hulls):
     """(i, c) for configurations Q (N, J) rad: the first state i >= start that is not certainly free, with c its
     classification (-1 certainly colliding, 0 undecided); (N, 1) when every state from start on is certainly free."""
     N = Q.shape[0]
@@ -518,9 +481,10 @@ def first_undecided(Q, start, placements, parents, sph_parent, sph_local, body_i
     C = np.empty((3, 3))
     D = np.empty(3)
     placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    PP, S, lam = hull_scratch()
     for i in range(start, N):
         c = _classify(Q[i], placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
-                      pair_ab, pair_margin, slack, T, W, WB, C, D, placed)
+                      pair_ab, pair_margin, hulls, T, W, WB, C, D, placed, PP, S, lam)
         if c != 1:
             return i, c
     return N, 1

@@ -1,0 +1,202 @@
+"""Distance bounds between two convex vertex sets (the collision checker's link hulls and boxes), compiled with numba.
+
+GJK (Gilbert, Johnson and Keerthi, 1988) on the Minkowski difference D = conv(A) - conv(B) of two placed vertex sets,
+each given by its local vertices V[lo:hi] (m) and its world pose P (3, 4) (rotation | translation). Each iteration
+keeps a point v of D (a convex combination of support points a_i - b_i) and yields two bounds on the distance
+dist(conv A, conv B) = min |x| over x in D:
+
+    upper = |v|            v = a - b for some a in conv A, b in conv B;
+    lower = v . w / |v|    w = s_A(-v) - s_B(v) minimises v . x over D (s_X(d): the vertex of X farthest along d),
+                           so all of D lies in the half-space {x : v . x >= v . w}.
+
+Both hold for any v in D, whichever simplex the iteration keeps, so a decision taken on them ("farther than the
+margin", "closer than the margin") is as sound as the vertex sets and the floating-point dot products (errors of
+~1e-16 m against the checker's MARGIN_TOLERANCE of 1e-5 m). The closest point of each simplex (at most 4 points) to
+the origin is found by trying every face: the affine projection of the origin onto a face with all barycentric
+coordinates positive is a candidate, and the candidate of least norm is the closest point.
+
+Entry point: `distance_bounds(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterations, S, lam)` -> (lower, upper),
+which stops as soon as lower > above or upper < below. S (5, 3) and lam (10,) are caller-owned scratch.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+CONVERGED = 1e-10  # m: |v| - lower below this ends the iteration (the bounds agree to within it)
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _support(P, V, lo, hi, dx, dy, dz):
+    """The world point (x, y, z) of the vertex V[lo:hi] (local) placed by P (3, 4) that lies farthest along the world
+    direction d."""
+    lx = P[0, 0] * dx + P[1, 0] * dy + P[2, 0] * dz
+    ly = P[0, 1] * dx + P[1, 1] * dy + P[2, 1] * dz
+    lz = P[0, 2] * dx + P[1, 2] * dy + P[2, 2] * dz
+    best = lo
+    m = -math.inf
+    for i in range(lo, hi):
+        s = V[i, 0] * lx + V[i, 1] * ly + V[i, 2] * lz
+        if s > m:
+            m = s
+            best = i
+    x, y, z = V[best, 0], V[best, 1], V[best, 2]
+    return (P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3], P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3],
+            P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3])
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _dot(S, i, j):
+    return S[i, 0] * S[j, 0] + S[i, 1] * S[j, 1] + S[i, 2] * S[j, 2]
+
+
+@nb.njit(cache=True, _nrt=False)
+def _face_point(S, i0, i1, i2, i3, m, out):
+    """Barycentric coordinates (out[:m], over the simplex rows i0, i1, ... in that order) of the origin's projection
+    onto the affine hull of m rows of S; False when the face is degenerate or a coordinate is not positive."""
+    if m == 1:
+        out[0] = 1.0
+        return True
+    # p = p0 + sum_j mu_j e_j with e_j = p_j - p0: normal equations G mu = r, G_ab = e_a . e_b, r_a = -e_a . p0
+    p00 = _dot(S, i0, i0)
+    g11 = _dot(S, i1, i1) - 2.0 * _dot(S, i0, i1) + p00
+    r1 = p00 - _dot(S, i0, i1)
+    if m == 2:
+        if not g11 > 0.0:
+            return False
+        mu1 = r1 / g11
+        out[0], out[1] = 1.0 - mu1, mu1
+        return mu1 > 0.0 and out[0] > 0.0
+    g22 = _dot(S, i2, i2) - 2.0 * _dot(S, i0, i2) + p00
+    g12 = _dot(S, i1, i2) - _dot(S, i0, i1) - _dot(S, i0, i2) + p00
+    r2 = p00 - _dot(S, i0, i2)
+    scale = max(g11, g22)
+    if m == 3:
+        det = g11 * g22 - g12 * g12
+        if not det > 1e-12 * scale * scale:
+            return False
+        mu1 = (r1 * g22 - g12 * r2) / det
+        mu2 = (g11 * r2 - r1 * g12) / det
+        out[0], out[1], out[2] = 1.0 - mu1 - mu2, mu1, mu2
+        return mu1 > 0.0 and mu2 > 0.0 and out[0] > 0.0
+    g33 = _dot(S, i3, i3) - 2.0 * _dot(S, i0, i3) + p00
+    g13 = _dot(S, i1, i3) - _dot(S, i0, i1) - _dot(S, i0, i3) + p00
+    g23 = _dot(S, i2, i3) - _dot(S, i0, i2) - _dot(S, i0, i3) + p00
+    r3 = p00 - _dot(S, i0, i3)
+    scale = max(scale, g33)
+    c11 = g22 * g33 - g23 * g23
+    c12 = g13 * g23 - g12 * g33
+    c13 = g12 * g23 - g22 * g13
+    det = g11 * c11 + g12 * c12 + g13 * c13
+    if not abs(det) > 1e-12 * scale * scale * scale:
+        return False
+    c22 = g11 * g33 - g13 * g13
+    c23 = g12 * g13 - g11 * g23
+    c33 = g11 * g22 - g12 * g12
+    mu1 = (c11 * r1 + c12 * r2 + c13 * r3) / det
+    mu2 = (c12 * r1 + c22 * r2 + c23 * r3) / det
+    mu3 = (c13 * r1 + c23 * r2 + c33 * r3) / det
+    out[0], out[1], out[2], out[3] = 1.0 - mu1 - mu2 - mu3, mu1, mu2, mu3
+    return mu1 > 0.0 and mu2 > 0.0 and mu3 > 0.0 and out[0] > 0.0
+
+
+@nb.njit(cache=True, _nrt=False)
+def _closest(S, n, lam):
+    """Reduce the simplex S[:n] (n <= 4 rows) to the face holding its point closest to the origin, in place (rows
+    0..m-1, barycentric coordinates lam[:m]; lam[5:9] is scratch); returns m. m == 4: the origin lies inside the
+    tetrahedron."""
+    best_mask, best_norm = 1, math.inf
+    lam[0] = 1.0
+    for mask in range(1, 1 << n):
+        idx0 = idx1 = idx2 = idx3 = 0
+        m = 0
+        for i in range(n):
+            if mask & (1 << i):
+                if m == 0:
+                    idx0 = i
+                elif m == 1:
+                    idx1 = i
+                elif m == 2:
+                    idx2 = i
+                else:
+                    idx3 = i
+                m += 1
+        if not _face_point(S, idx0, idx1, idx2, idx3, m, lam[5:9]):
+            continue
+        x = lam[5] * S[idx0, 0]
+        y = lam[5] * S[idx0, 1]
+        z = lam[5] * S[idx0, 2]
+        if m > 1:
+            x += lam[6] * S[idx1, 0]
+            y += lam[6] * S[idx1, 1]
+            z += lam[6] * S[idx1, 2]
+        if m > 2:
+            x += lam[7] * S[idx2, 0]
+            y += lam[7] * S[idx2, 1]
+            z += lam[7] * S[idx2, 2]
+        if m > 3:
+            x += lam[8] * S[idx3, 0]
+            y += lam[8] * S[idx3, 1]
+            z += lam[8] * S[idx3, 2]
+        norm = x * x + y * y + z * z
+        if norm < best_norm:
+            best_norm, best_mask = norm, mask
+            for j in range(m):
+                lam[j] = lam[5 + j]
+    m = 0
+    for i in range(n):  # the chosen rows, in order, to the front (row i >= m: nothing is overwritten before use)
+        if best_mask & (1 << i):
+            for c in range(3):
+                S[m, c] = S[i, c]
+            m += 1
+    return m
+
+
+@nb.njit(cache=True, _nrt=False)
+def distance_bounds(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterations, S, lam):
+    """(lower, upper) bounds (m) on the distance between conv(V[alo:ahi]) placed by PA (3, 4) and conv(V[blo:bhi])
+    placed by PB; stops once lower > above or upper < below, after max_iterations, or when the bounds agree to
+    CONVERGED. upper is 0 when the sets touch or overlap. Scratch S (5, 3), lam (10,)."""
+    ax, ay, az = _support(PA, V, alo, ahi, 1.0, 0.0, 0.0)
+    bx, by, bz = _support(PB, V, blo, bhi, -1.0, 0.0, 0.0)
+    S[0, 0], S[0, 1], S[0, 2] = ax - bx, ay - by, az - bz
+    lam[0] = 1.0
+    n = 1
+    vx, vy, vz = S[0, 0], S[0, 1], S[0, 2]
+    lower = 0.0
+    upper = math.sqrt(vx * vx + vy * vy + vz * vz)
+    for _ in range(max_iterations):
+        if upper == 0.0 or upper < below:
+            return lower, upper
+        ax, ay, az = _support(PA, V, alo, ahi, -vx, -vy, -vz)
+        bx, by, bz = _support(PB, V, blo, bhi, vx, vy, vz)
+        wx, wy, wz = ax - bx, ay - by, az - bz
+        bound = (vx * wx + vy * wy + vz * wz) / upper
+        if bound > lower:
+            lower = bound
+        if lower > above or upper - lower <= CONVERGED:
+            return lower, upper
+        S[n, 0], S[n, 1], S[n, 2] = wx, wy, wz
+        n = _closest(S, n + 1, lam)
+        if n == 4:  # the origin is inside the tetrahedron: the sets overlap
+            return lower, 0.0
+        vx = vy = vz = 0.0
+        for j in range(n):
+            vx += lam[j] * S[j, 0]
+            vy += lam[j] * S[j, 1]
+            vz += lam[j] * S[j, 2]
+        norm = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if not norm < upper:  # no progress (rounding): the bounds are as good as they get
+            return lower, upper
+        upper = norm
+    return lower, upper
+
+
+@nb.njit(cache=True)
+def distance_bounds_one(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterations):
+    """`distance_bounds` with its own scratch (tests, one pair at a time)."""
+    return distance_bounds(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterations, np.empty((5, 3)),
+                           np.empty(10))
