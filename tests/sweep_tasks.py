@@ -24,3 +24,10 @@ def square_but_three(x: int) -> dict:
     if x == 3:
         raise ValueError("task 3 fails")
     return {"x": x, "y": x * x}
+
+
+def square_but_three_dies(x: int) -> dict:
+    """slow_square's record, except that task 3 kills its worker process."""
+    if x == 3:
+        os._exit(3)
+    return {"x": x, "y": x * x}

@@ -110,3 +110,22 @@ def test_a_task_that_raises_loses_only_its_own_record(tmp_path):
     with pytest.raises(WorkbenchError, match=r"1 of 8 tasks raised.*task-3: ValueError: task 3 fails"):
         run_sweep(square_but_three, list(range(8)), key, results, workers=2)
     assert set(read_done(results)) == {f"task-{i}" for i in range(8) if i != 3}
+
+
+def test_a_worker_that_dies_every_time_is_named_not_dropped(tmp_path):
+    """A task whose worker process dies breaks the pool on every attempt: every other task still gets its record (the
+    tasks after it, pending in the broken pool, too), and the sweep then names the one without (before, it returned
+    as if complete, without the dead task's record and those pending with it)."""
+    import sys as _sys
+
+    import pytest
+
+    from workbench.errors import WorkbenchError
+
+    _sys.path.insert(0, str(HERE))
+    from sweep_tasks import key, square_but_three_dies
+
+    results = tmp_path / "r.jsonl"
+    with pytest.raises(WorkbenchError, match=r"1 of 6 tasks raised.*task-3: RuntimeError: its worker process died"):
+        run_sweep(square_but_three_dies, list(range(6)), key, results, workers=1)
+    assert set(read_done(results)) == {f"task-{i}" for i in range(6) if i != 3}

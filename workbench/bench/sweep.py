@@ -88,29 +88,41 @@ def run_sweep(fn: Callable[[Any], dict], tasks: Iterable[Any], key: Callable[[An
         return done
     if executor == "local":
         workers = workers or os.cpu_count() or 1
-        for _attempt in range(3):  # a crashed worker breaks the pool: restart it for what is left, twice at most
+        os.environ.update(SINGLE_THREAD_BLAS)  # inherited at spawn, so set before the workers import numpy
+
+        def run_pool(group: list) -> None:
+            """Run `group` on a fresh pool, recording each result; BrokenProcessPool when a worker dies."""
+            with ProcessPoolExecutor(max_workers=min(workers, len(group)), mp_context=mp.get_context("spawn"),
+                                     max_tasks_per_child=1, initializer=die_with_parent,
+                                     initargs=(os.getpid(),)) as pool:
+                futures = {pool.submit(fn, t): t for t in group}
+                for fut in as_completed(futures):
+                    try:
+                        rec = fut.result()
+                    except BrokenProcessPool:
+                        raise
+                    except Exception as exc:  # the task's own error: the others go on and are kept
+                        raised[key(futures[fut])] = exc
+                        continue
+                    raised.pop(key(futures[fut]), None)
+                    record(futures[fut], rec)
+
+        # A worker that dies breaks the whole pool, and the tasks still pending with it: what is left runs again, the
+        # third time one task per pool, so that a task that kills its worker every time loses only its own record.
+        for attempt in range(3):
             left = [t for t in todo if key(t) not in done]
             if not left:
                 break
-            ctx = mp.get_context("spawn")
-            os.environ.update(SINGLE_THREAD_BLAS)  # inherited at spawn, so set before the workers import numpy
-            try:
-                with ProcessPoolExecutor(max_workers=min(workers, len(left)), mp_context=ctx,
-                                         max_tasks_per_child=1, initializer=die_with_parent,
-                                         initargs=(os.getpid(),)) as pool:
-                    futures = {pool.submit(fn, t): t for t in left}
-                    for fut in as_completed(futures):
-                        try:
-                            rec = fut.result()
-                        except BrokenProcessPool:
-                            raise
-                        except Exception as exc:  # the task's own error: the others go on and are kept
-                            raised[key(futures[fut])] = exc
-                            continue
-                        raised.pop(key(futures[fut]), None)
-                        record(futures[fut], rec)
-            except BrokenProcessPool:
-                continue
+            broken = False
+            for group in ([left] if attempt < 2 else [[t] for t in left]):
+                try:
+                    run_pool(group)
+                except BrokenProcessPool:
+                    broken = True
+                    if attempt == 2:
+                        raised[key(group[0])] = RuntimeError("its worker process died (three times)")
+            if not broken:  # a task that raised is not retried: only a broken pool is
+                break
     elif executor == "ray":
         try:
             import ray
