@@ -150,17 +150,24 @@ def _bisect(chart, x, y, qa, qb, resolution, max_depth, check, frames, limits, s
 
 
 @nb.njit(cache=True)
-def explicit_edge(x, y, qa, qb, resolution, max_depth, check, frames, limits, shoulder, wrist, margin, q_lo, q_hi,
+def explicit_edge(x, y, resolution, max_depth, check, frames, limits, shoulder, wrist, margin, q_lo, q_hi,
                   placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
                   pair_margin, hulls):
-    """The states of the chord x -> y (8,) through phi between their configurations qa, qb (14,), bisected until
-    no joint moves more than `resolution` (rad) between neighbours.
+    """The states of the chord x -> y (8,) through phi, bisected until no joint moves more than `resolution` (rad)
+    between neighbours; the end configurations qa = phi(x), qb = phi(y) are computed here.
 
     Returns (status, T (>= K,) parameters in [0, 1] in the order computed, Q (>= K, 14), cls (>= K,) int8, K) with
     the first K rows filled: status COMPUTED when every state exists (and, with `check`, none is outside the joint
-    limits or certainly colliding: cls 1 certainly free, 0 for the exact checker); CHART_FAILED, TOO_DEEP,
-    OUT_OF_LIMITS or COLLIDES otherwise (with `check`, the end state qb is classified too: row 1). Rows 0 and 1 are
-    x and y."""
+    limits or certainly colliding: cls 1 certainly free, 0 for the exact checker); CHART_FAILED (also when x or y
+    lies outside the chart: K = 0), TOO_DEEP, OUT_OF_LIMITS or COLLIDES otherwise (with `check`, the end state qb is
+    classified too: row 1). Rows 0 and 1 are x and y."""
+    qa = np.empty(14)
+    qb = np.empty(14)
+    work = np.empty((4, 4, 4))
+    sols = np.empty((4, 7))
+    if not (phi_state(x, frames, limits, shoulder, wrist, margin, work, sols, qa)
+            and phi_state(y, frames, limits, shoulder, wrist, margin, work, sols, qb)):
+        return CHART_FAILED, np.empty(0), np.empty((0, 14)), np.empty(0, dtype=np.int8), 0
     none = np.empty((1, 4, 4))
     return _bisect(True, x, y, qa, qb, resolution, max_depth, check, frames, limits, shoulder, wrist, margin, none,
                    none[0], np.zeros(5), q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info,

@@ -59,6 +59,7 @@ class PlanningSpace:
         self._informed_key: tuple | None = None
         self._informed_pending: list[tuple[np.ndarray, np.ndarray]] = []  # (drawn, admitted) points
         self._uniform_pending: list[np.ndarray] = []  # admitted uniform points
+        self._edge_tail: tuple | None = None  # (checker, the compiled edge kernel's arguments after `check`)
 
     def reset(self) -> None:
         """Forget per-run state (sample buffers, counters) so that a run depends only on its seed."""
@@ -134,6 +135,18 @@ class PlanningSpace:
             left, right = np.concatenate([left, mid]), np.concatenate([mid, right])
         order = np.argsort(T, kind="stable")
         return list(zip(T[order].tolist(), Q[order], strict=True))
+
+    def _kernel_head(self) -> tuple:
+        """The representation's arguments of its compiled edge kernel (`kernels.edges`) before the joint box."""
+        raise NotImplementedError
+
+    def _edge_kernel_tail(self) -> tuple:
+        """The compiled edge kernel's arguments after `check`: the representation's, the joint box and the checker's,
+        built once per checker (the bench swaps the checker)."""
+        if self._edge_tail is None or self._edge_tail[0] is not self.checker:
+            lim = self.robot.limits
+            self._edge_tail = (self.checker, (*self._kernel_head(), lim.q_lo, lim.q_hi, *self.checker.classify_args))
+        return self._edge_tail[1]
 
     def _compiled_edge(self, check: bool, status: int, T: np.ndarray, Q: np.ndarray, cls: np.ndarray,
                        n: int) -> list | None:
@@ -294,13 +307,12 @@ class ExplicitSpace(PlanningSpace):
         """The base class's bisection as one compiled call (`kernels.edges.explicit_edge`), see `_compiled_edge`."""
         if not self.checker.fast:
             return super()._bisect(x, y, check, max_depth)
-        qa, qb = self.configuration(x), self.configuration(y)
-        if qa is None or qb is None:
-            return None
-        lim = self.robot.limits
         return self._compiled_edge(check, *edge_kernels.explicit_edge(
-            np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(y, dtype=float), qa, qb, self.resolution,
-            max_depth, check, *self.manifold.kernel_args, lim.q_lo, lim.q_hi, *self.checker.classify_args))
+            np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(y, dtype=float), self.resolution, max_depth,
+            check, *self._edge_kernel_tail()))
+
+    def _kernel_head(self) -> tuple:
+        return self.manifold.kernel_args
 
     def _metric_bounds(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
         if isinstance(self.geometry.metric, Flat):
@@ -377,10 +389,12 @@ class ImplicitSpace(PlanningSpace):
         """The base class's bisection as one compiled call (`kernels.edges.implicit_edge`), see `_compiled_edge`."""
         if not self.checker.fast:
             return super()._bisect(x, y, check, max_depth)
-        lim = self.robot.limits
         return self._compiled_edge(check, *edge_kernels.implicit_edge(
             np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(y, dtype=float), self.resolution, max_depth,
-            check, *self.manifold.projection_kernel_args, lim.q_lo, lim.q_hi, *self.checker.classify_args))
+            check, *self._edge_kernel_tail()))
+
+    def _kernel_head(self) -> tuple:
+        return self.manifold.projection_kernel_args
 
     def _metric_bounds(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
         # The induced length of a curve on Q is its ambient G-length, and a chord is never longer than the curve, so
