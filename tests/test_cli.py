@@ -46,7 +46,7 @@ def test_bench_kernels_cli(tmp_path):
     data = json.loads(out.read_text())
     assert all(data[k]["median_us"] > 0 for k in KERNELS)
     for representation in ("explicit", "implicit"):  # the planner-edge rates of the compiled core
-        assert data[f"edge_states_per_second_{representation}"] > 0
+        assert data[f"edge_states_per_second_{representation}"] > 0 and data[f"edge_microseconds_{representation}"] > 0
         assert 0 <= data[f"coal_fraction_{representation}"] <= 1
 
 

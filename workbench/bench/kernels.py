@@ -120,8 +120,10 @@ def _coarse_to_fine(n: int) -> np.ndarray:
 
 def edge_rates(ws: Workspace, edges: int = 300, seed: int = 0) -> dict[str, float]:
     """States validated per second along planner edges of each representation (Euclidean metric), with the fast
-    checker (`edge_states_per_second_<repr>`) and with coal alone (`..._coal`), and the fraction of validated
-    states that needed coal (`coal_fraction_<repr>`). The same seeded edges are checked both ways.
+    checker (`edge_states_per_second_<repr>`) and with coal alone (`..._coal`), the CPU microseconds per edge with the
+    fast checker (`edge_microseconds_<repr>`: the same seeded edges whatever the checker decides, so comparable
+    across commits where the states examined before an edge's first collision are not), and the fraction of
+    validated states that needed coal (`coal_fraction_<repr>`). The same seeded edges are checked both ways.
 
     `edge_states_per_second_*` times the planning space's edge check (curve points by phi or projection, then
     collision); `edge_collision_states_per_second_*` the collision part alone, `CollisionChecker.edge_valid` on the
@@ -165,6 +167,7 @@ def edge_rates(ws: Workspace, edges: int = 300, seed: int = 0) -> dict[str, floa
             states = checker.fast_stats["states"]
             out[f"edge_states_per_second_{representation}{label}"] = states / elapsed
             if not label:
+                out[f"edge_microseconds_{representation}"] = 1e6 * elapsed / len(pairs)
                 out[f"coal_fraction_{representation}"] = checker.fast_stats["coal"] / max(1, states)
                 out[f"valid_edge_fraction_{representation}"] = valid / len(pairs)
         space.checker = ws.collision
