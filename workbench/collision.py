@@ -99,7 +99,7 @@ class CollisionChecker:
         self._fast_args: tuple = ()
         self._classify_args: tuple = ()
         self._fast_scratch: tuple = ()
-        self._hull_scratch: tuple = ()
+        self._classify_one_args: tuple = ()  # classify_one's arguments after q, built once: a call starts sooner
         self._uncertain = np.empty(0, dtype=np.int64)
         self._members_csr: tuple[np.ndarray, np.ndarray] | None = None
         self.fast_stats = {"states": 0, "colliding": 0, "coal": 0}
@@ -116,7 +116,7 @@ class CollisionChecker:
             self._fast_scratch = (np.empty((len(g.parents), 4, 4)), np.empty((len(g.sph_parent), 4)),
                                   np.empty((len(g.box_parent), 3, 4)), np.empty((3, 3)), np.empty(3),
                                   np.empty(len(g.bodies), dtype=np.bool_))
-            self._hull_scratch = fast_kernels.hull_scratch()
+            self._classify_one_args = (*model.classify_args, *self._fast_scratch, *fast_kernels.hull_scratch())
             self._uncertain = np.empty(len(model.pair_ab), dtype=np.int64)
             self._fast_model = model
         return self._fast_model
@@ -233,7 +233,7 @@ class CollisionChecker:
         if self.fast:
             _ = self.fast_model
             q = np.ascontiguousarray(q, dtype=float)
-            c = fast_kernels.classify_one(q, *self._classify_args, *self._fast_scratch, *self._hull_scratch)
+            c = fast_kernels.classify_one(q, *self._classify_one_args)
             if c:
                 stats["colliding"] += c < 0
                 return c > 0
