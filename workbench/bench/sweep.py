@@ -3,7 +3,8 @@
 Every finished task appends one line `{"key": ..., ...}` to `results.jsonl` (flushed and fsynced), so a rerun skips
 the keys already there and an interruption loses only the tasks in flight; a torn last line (a crash mid-write) is
 ignored and redone. The executors run the same picklable function: `local` uses a spawn process pool (default: all
-cores, one task per worker process so a crash loses one task), `ray` uses the same function as a Ray remote task, so
+cores; a worker process runs up to TASKS_PER_WORKER tasks, so that its start, imports and compiled-kernel loads are
+paid once for several, and is then replaced), `ray` uses the same function as a Ray remote task, so
 a cluster address (`ray.init(address=...)`, or RAY_ADDRESS) is the only change. A task that raises loses only its
 own record: the sweep finishes and keeps every other task's, then raises a WorkbenchError naming the tasks that
 raised (a rerun retries them).
@@ -25,6 +26,7 @@ from workbench.jobs import BLAS_THREAD_VARIABLES, die_with_parent
 
 # BLAS thread counts for workers: one thread each, and the same floating-point results on every executor
 SINGLE_THREAD_BLAS = dict.fromkeys(BLAS_THREAD_VARIABLES, "1")
+TASKS_PER_WORKER = 8  # tasks a local worker process runs before a fresh one replaces it (bounds what one leaves behind)
 
 
 def read_done(path: Path) -> dict[str, dict]:
@@ -93,7 +95,7 @@ def run_sweep(fn: Callable[[Any], dict], tasks: Iterable[Any], key: Callable[[An
         def run_pool(group: list) -> None:
             """Run `group` on a fresh pool, recording each result; BrokenProcessPool when a worker dies."""
             with ProcessPoolExecutor(max_workers=min(workers, len(group)), mp_context=mp.get_context("spawn"),
-                                     max_tasks_per_child=1, initializer=die_with_parent,
+                                     max_tasks_per_child=TASKS_PER_WORKER, initializer=die_with_parent,
                                      initargs=(os.getpid(),)) as pool:
                 futures = {pool.submit(fn, t): t for t in group}
                 for fut in as_completed(futures):
