@@ -343,12 +343,7 @@ def verify_cover(geo: SphereGeometry, checker, tolerance: float = 1e-12) -> None
     of its body's spheres and boxes (within `tolerance` m), in the joint frame: the model's conservativeness."""
     gm = checker.geom_model
     for g, go in enumerate(gm.geometryObjects):
-        geom = go.geometry
-        M = go.placement.homogeneous
-        if isinstance(geom, coal.Box):
-            P = _transform(M, box_corners(np.asarray(geom.halfSide, dtype=float)))
-        else:
-            P = _transform(M, np.asarray(geom.points(), dtype=float))
+        P = _transform(go.placement.homogeneous, geometry_vertices(go.geometry))
         worst = float(np.max(cover_excess(geo, int(geo.geom_body[g]), P)))
         if worst > tolerance:
             raise RuntimeError(f"sphere model does not cover {go.name}: a vertex lies {worst:.3g} m outside")

@@ -314,6 +314,26 @@ def _run_apart(W, body_info, a, b, margin):
     return d2 > reach * reach
 
 
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _pair_open(T, W, WB, C, D, placed, sph_parent, sph_local, body_info, box_parent, box_local, box_half, a, b, m):
+    """Whether the sphere tests leave body pair (a, b) open at margin m (m): the bounding spheres, a lone box
+    against the other body's bounding sphere, then every primitive pair (`_pair_apart`), placing either body's
+    primitives first if `placed` says they are not yet."""
+    if _spheres_apart(W, body_info[a, 4], body_info[b, 4], m):
+        return False
+    kb = _solid_box(body_info, b)
+    if kb >= 0 and _sphere_box_apart(W, body_info[a, 4], WB, box_half, kb, m):
+        return False
+    ka = _solid_box(body_info, a)
+    if ka >= 0 and _sphere_box_apart(W, body_info[b, 4], WB, box_half, ka, m):
+        return False
+    for c in (a, b):
+        if not placed[c]:
+            _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, c)
+            placed[c] = True
+    return not _pair_apart(a, b, m, body_info, W, WB, box_half, C, D)
+
+
 @nb.njit(cache=True, _nrt=False)
 def _state_free(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
                 pair_margin, T, W, WB, C, D, placed):
@@ -338,21 +358,8 @@ def _state_free(q, placements, parents, sph_parent, sph_local, body_info, box_pa
             p = pair_ab[p, 2]
             continue
         p += 1
-        if _spheres_apart(W, body_info[a, 4], body_info[b, 4], m):
-            continue
-        kb = _solid_box(body_info, b)
-        if kb >= 0 and _sphere_box_apart(W, body_info[a, 4], WB, box_half, kb, m):
-            continue
-        ka = _solid_box(body_info, a)
-        if ka >= 0 and _sphere_box_apart(W, body_info[b, 4], WB, box_half, ka, m):
-            continue
-        if not placed[a]:
-            _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, a)
-            placed[a] = True
-        if not placed[b]:
-            _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, b)
-            placed[b] = True
-        if not _pair_apart(a, b, m, body_info, W, WB, box_half, C, D):
+        if _pair_open(T, W, WB, C, D, placed, sph_parent, sph_local, body_info, box_parent, box_local,
+                          box_half, a, b, m):
             return False
     return True
 
@@ -393,19 +400,8 @@ def _hulls_decide(T, W, WB, C, D, placed, sph_parent, sph_local, body_info, box_
             p = pair_ab[p, 2]
             continue
         p += 1
-        if _spheres_apart(W, body_info[a, 4], body_info[b, 4], m):
-            continue
-        kb = _solid_box(body_info, b)
-        if kb >= 0 and _sphere_box_apart(W, body_info[a, 4], WB, box_half, kb, m):
-            continue
-        ka = _solid_box(body_info, a)
-        if ka >= 0 and _sphere_box_apart(W, body_info[b, 4], WB, box_half, ka, m):
-            continue
-        for c in (a, b):
-            if not placed[c]:
-                _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, c)
-                placed[c] = True
-        if _pair_apart(a, b, m, body_info, W, WB, box_half, C, D):
+        if not _pair_open(T, W, WB, C, D, placed, sph_parent, sph_local, body_info, box_parent, box_local,
+                              box_half, a, b, m):
             continue
         for k in range(member_start[p - 1], member_start[p]):
             ga = member_geoms[k, 0]
@@ -516,19 +512,8 @@ def uncertain_pairs(q, placements, parents, sph_parent, sph_local, body_info, bo
             p = pair_ab[p, 2]
             continue
         p += 1
-        if _spheres_apart(W, body_info[a, 4], body_info[b, 4], m):
-            continue
-        kb = _solid_box(body_info, b)  # the tests of `_state_free` before placing the bodies' own primitives
-        if kb >= 0 and _sphere_box_apart(W, body_info[a, 4], WB, box_half, kb, m):
-            continue
-        ka = _solid_box(body_info, a)
-        if ka >= 0 and _sphere_box_apart(W, body_info[b, 4], WB, box_half, ka, m):
-            continue
-        for c in (a, b):
-            if not placed[c]:
-                _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, c)
-                placed[c] = True
-        if not _pair_apart(a, b, m, body_info, W, WB, box_half, C, D):
+        if _pair_open(T, W, WB, C, D, placed, sph_parent, sph_local, body_info, box_parent, box_local,
+                          box_half, a, b, m):
             out[n] = p - 1
             n += 1
     return n
