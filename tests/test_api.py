@@ -75,3 +75,21 @@ def test_the_readme_python_example_runs(tmp_path):
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900, cwd=tmp_path)
     assert done.returncode == 0, done.stdout + done.stderr
     assert (tmp_path / "sessions" / "m_to_t.json").is_file()
+
+
+def test_the_callers_blas_threads_change_nothing(ws):
+    """A notebook's BLAS (one thread per core by default) gives the same motion as the CLI's single thread: the
+    pipeline's stages run with one BLAS thread whatever the caller set (multi-threaded reductions round differently,
+    and the planner's path then differs), and the caller's setting is restored after."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    request = wb.PlanRequest("M", "T", "explicit", "euclidean", budget=600, seed=0, max_iterations=400)
+    with threadpool_limits(1, user_api="blas"):
+        single = wb.plan(request, ws)
+    with threadpool_limits(2, user_api="blas"):
+        before = [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+        threaded = wb.plan(request, ws)
+        after = [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+    assert single.success and threaded.success
+    np.testing.assert_array_equal(single.path, threaded.path)
+    assert after == before

@@ -9,7 +9,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "workbench"
 
 # Lowest first: a module may import workbench modules of its own layer or of layers before it, never after.
 LAYERS = (
-    ("errors", "files", "kernels"),
+    ("errors", "files", "kernels", "blas"),
     ("scene",),
     ("robot",),
     ("spheres", "collision", "clearance"),

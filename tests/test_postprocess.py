@@ -103,9 +103,35 @@ def test_lbfgs_smoothing_keeps_validity_and_shortens(ws, raw_paths, rep):
     assert path_length(space, out) <= 0.9 * path_length(space, seed)
 
 
+def test_an_invalid_round_keeps_its_first_valid_blend_with_the_anchor(ws, raw_paths):
+    """A round's best offsets z whose path cuts into collision between its sample points give way to the path of
+    t * z for the first t in BLENDS whose every edge is valid; the offsets are grown along a random direction until
+    the path fails, so the blend must step back, and the result is re-checked independently."""
+    from workbench.planning import postprocess
+
+    space, obj = _objective(ws, raw_paths, "explicit", "euclidean")
+    assert verify_path(ws.explicit, ws.collision, obj.anchor).valid
+
+    def valid(path):
+        return path is not None and postprocess._path_valid(space, path)
+
+    d = np.random.default_rng(7).standard_normal(obj.shape)
+    scale = 1e-3
+    while valid(obj.path(2.0 * scale * d)):
+        scale *= 2.0
+        assert scale < 10.0
+    z = 2.0 * scale * d  # its path fails, the path of z / 2 does not
+    got = postprocess._valid_blend(space, obj, z)
+    assert got is not None and verify_path(ws.explicit, ws.collision, got).valid
+    tried = [t for t in postprocess.BLENDS if not valid(obj.path(t * z))]
+    first = postprocess.BLENDS[len(tried)]
+    assert tried == list(postprocess.BLENDS[:len(tried)]) and tried[0] == 1.0
+    np.testing.assert_array_equal(got, obj.path(first * z))
+
+
 def test_route_selection_keeps_the_candidate_that_smooths_shortest(ws, raw_paths, monkeypatch):
-    """select_route ranks candidates by their length after one short L-BFGS round and returns that candidate's
-    shortcut path; the spy records what each round got and gave, so the choice is checked against the rule."""
+    """select_route ranks candidates by their length after one short L-BFGS round and returns that round's path,
+    densified; the spy records what each round gave, so the choice is checked against the rule."""
     from workbench.planning import postprocess
 
     space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
@@ -118,14 +144,14 @@ def test_route_selection_keeps_the_candidate_that_smooths_shortest(ws, raw_paths
 
     def spy(space_, path, **kw):
         out = real(space_, path, **kw)
-        rounds.append((path, path_length(space_, out)))
+        rounds.append((out, path_length(space_, out)))
         return out
 
     monkeypatch.setattr(postprocess, "smooth_lbfgs", spy)
     chosen = postprocess.select_route(space, candidates, np.random.default_rng(0))
     assert len(rounds) == 3
     winner = min(rounds, key=lambda r: r[1])[0]
-    np.testing.assert_array_equal(chosen, winner)
+    np.testing.assert_array_equal(chosen, postprocess.densify(space, winner, postprocess.SUBSTEP))
     assert verify_path(ws.explicit, ws.collision, chosen).valid
     np.testing.assert_array_equal(chosen[0], candidates[0][0])
     np.testing.assert_array_equal(chosen[-1], candidates[0][-1])
@@ -152,8 +178,9 @@ def test_route_selection_finishes_only_the_candidates_shortest_after_the_vertex_
         return out
 
     def spy_lbfgs(space_, path, **kw):
-        rounds.append(path)
-        return real_lbfgs(space_, path, **kw)
+        out = real_lbfgs(space_, path, **kw)
+        rounds.append(postprocess.densify(space_, out, postprocess.SUBSTEP))  # as select_route returns a winner
+        return out
 
     monkeypatch.setattr(postprocess, "shortcut", spy_shortcut)
     monkeypatch.setattr(postprocess, "smooth_lbfgs", spy_lbfgs)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from workbench.blas import one_blas_thread
 from workbench.collision import CollisionChecker
 from workbench.errors import SmoothingError, WorkbenchError
 from workbench.geometry.paths import dense_configurations, induced_lengths
@@ -100,6 +101,7 @@ class Motion:
         return None if self.trajectory is None else float(self.trajectory.duration)
 
 
+@one_blas_thread
 def plan(request: PlanRequest, ws: Workspace | None = None, progress: Progress | None = None,
          cancel: Cancel | None = None) -> Motion:
     """Plan, post-process, verify and measure one request; the planner's Motion (no trajectory). PlanningError for
@@ -156,6 +158,7 @@ def postprocess_verified(space: PlanningSpace, collision: CollisionChecker, cand
                             f"planner's path is returned without post-processing"]
 
 
+@one_blas_thread
 def smooth_motion(ws: Workspace, motion: Motion, objective: str | None = None) -> Motion:
     """The SCP-smoothed copy of a successful motion under `objective` (default: the request's metric), verified
     independently and measured; the new Motion's `planned` is `motion`, it has no trajectory yet. SmoothingError
@@ -181,6 +184,7 @@ def smooth_motion(ws: Workspace, motion: Motion, objective: str | None = None) -
                               "objective": float(res.objective)})
 
 
+@one_blas_thread
 def retime_motion(ws: Workspace, motion: Motion) -> Motion:
     """A copy of a successful motion with its TOPP-RA trajectory under the scene's joint limits, densified along the
     path's own local curves; WorkbenchError when retiming fails or the trajectory touches anything. The contact
@@ -216,6 +220,7 @@ def warm_up(ws: Workspace) -> None:
                              max_iterations=WARMUP_ITERATIONS, restarts=1, scene_path=str(ws.scene.path)), ws)
 
 
+@one_blas_thread
 def run(request: PlanRequest, ws: Workspace | None = None, smooth: bool = False, retime: bool = True,
         progress: Progress | None = None, cancel: Cancel | None = None) -> Motion:
     """The whole pipeline for one request: `plan`, then (with `smooth`) `smooth_motion`, then (with `retime`)

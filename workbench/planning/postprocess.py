@@ -252,8 +252,9 @@ def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, points: int = 48, round
     The variables are whitened (`Whitening`), so L-BFGS sees a near-identity Hessian. A vertex that turns invalid
     (collision, limits, chart, projection) is a wall the line search backs off from; the best evaluated iterate is
     kept. Each of `rounds` L-BFGS runs re-anchors the variables and the metric matrices at the previous run's best
-    iterate; a round's result counts when every edge of it is valid. The rounds stop when the objective gains less
-    than 0.1 %.
+    iterate; a round's result counts when every edge of it is valid, or else the first valid blend of it with its
+    anchor (`_valid_blend`), which then anchors the next round. The rounds stop when the objective gains less than
+    0.1 %.
     """
     clearance = ClearanceModel(space.checker, check_distance=PathObjective.check_distance(space))
     result, best_length = path, path_length(space, path)
@@ -287,13 +288,30 @@ def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, points: int = 48, round
         minimize(fun_and_grad, np.zeros(objective.size), jac=True, method="L-BFGS-B",
                  options={"maxiter": iterations})
         anchor = objective.path(best["z"])
-        if _path_valid(space, anchor):
-            length = path_length(space, anchor)
+        valid = _valid_blend(space, objective, best["z"])
+        if valid is not None:
+            anchor = valid
+            length = path_length(space, valid)
             if length < best_length:
-                result, best_length = anchor, length
+                result, best_length = valid, length
         if best["f"] > (1.0 - 1e-3) * at_anchor[0]:
             break
     return result
+
+
+BLENDS = (1.0, 0.5, 0.25)  # fractions of a round's best offsets tried, in order, until the path is valid
+
+
+def _valid_blend(space: PlanningSpace, objective: PathObjective, z: np.ndarray) -> np.ndarray | None:
+    """The path of offsets t * z for the first t in BLENDS whose path is valid at every edge state, or None. The
+    objective sees clearance at the vertices and the chords' midpoints only, so a round's best iterate can cut a
+    corner between them (a book edge through a shelf board between a vertex and its midpoint); moving back toward
+    the anchor keeps part of the round's gain instead of discarding all of it."""
+    for t in BLENDS:
+        path = objective.path(t * z)
+        if path is not None and _path_valid(space, path):
+            return path
+    return None
 
 
 def _path_valid(space: PlanningSpace, path: np.ndarray) -> bool:
@@ -309,24 +327,25 @@ ROUTE_FINALISTS = 3  # candidates that get the fine shortcut and an L-BFGS round
 
 
 def select_route(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np.random.Generator) -> np.ndarray:
-    """The candidate route (independent planner runs' paths) that post-processes shortest. Every candidate is first
-    shortcut on its vertices (~0.05 s each); the ROUTE_FINALISTS shortest of those are shortcut on the densified path
-    and given one short L-BFGS round (32 points, 30 iterations, ~0.15 s), which is enough to tell homotopy classes
-    apart (on B->M under the kinetic metric the short class ranks at ~1.9 and the long one at 4.8-7, while their raw
-    costs overlap). Why finalists: with 8 runs per plan (explicit kinetic B->M and T->B, implicit Euclidean B->M and
-    B->T, 3 seeds each), the candidate that came out shortest after the L-BFGS round was among the three shortest
-    after the vertex shortcut in 11 of 12 plans (in the twelfth the finalists' best was 0.35 % longer), and the
-    selection cost 1.4 s of CPU on average instead of 3.1 s for finishing all 8.
-    Returns the winner's fine-shortcut path, densified to SUBSTEP."""
+    """The candidate route (independent planner runs' paths) that post-processes shortest, with the work that
+    chose it. Every candidate is first shortcut on its vertices (~0.05 s each); the ROUTE_FINALISTS shortest of those
+    are shortcut on the densified path and given one short L-BFGS round (32 points, 30 iterations, ~0.1 s), which is
+    enough to tell homotopy classes apart (on B->M under the kinetic metric the short class ranks at ~1.9 and the
+    long one at 4.8-7, while their raw costs overlap). Why finalists: with 8 runs per plan (explicit kinetic B->M
+    and T->B, implicit Euclidean B->M and B->T, 3 seeds each), the candidate that came out shortest after the L-BFGS
+    round was among the three shortest after the vertex shortcut in 11 of 12 plans (in the twelfth the finalists'
+    best was 0.35 % longer), and the selection cost 1.4 s of CPU on average instead of 3.1 s for finishing all 8.
+    Returns the winner's path after its L-BFGS round (the shortest valid path that round met, its fine-shortcut
+    path when none was shorter), densified to SUBSTEP, so that the stages after it start where the round ended."""
     coarse = [shortcut(space, path, rng) for path in candidates]
     finalists = np.argsort([path_length(space, p) for p in coarse], kind="stable")[:ROUTE_FINALISTS]
     best, best_length = None, np.inf
     for i in finalists:
-        out = _fine_shortcut(space, coarse[i], rng)
-        length = path_length(space, smooth_lbfgs(space, out, points=32, rounds=1, iterations=30))
+        out = smooth_lbfgs(space, _fine_shortcut(space, coarse[i], rng), points=32, rounds=1, iterations=30)
+        length = path_length(space, out)
         if length < best_length:
             best, best_length = out, length
-    return best
+    return densify(space, best, SUBSTEP)
 
 
 def postprocess(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np.random.Generator,
