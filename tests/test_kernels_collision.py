@@ -175,6 +175,49 @@ def test_hull_distance_bounds_on_random_shapes():
     assert 50 < overlapping < 550
 
 
+def test_closest_points_on_random_shapes():
+    """Random hulls and boxes as in the test above: where they are apart, `closest_points` gives coal's distance, and
+    its witness points certify it: they are |b - a| = distance apart, and the plane through each, normal to b - a,
+    supports its own set (no vertex of A beyond a along b - a, none of B before b), which makes them closest points
+    whatever pair of them (on parallel faces there are many) it returns. Touching or overlapping sets give -1."""
+    rng = np.random.default_rng(48)
+    req = coal.DistanceRequest()
+    req.gjk_tolerance = 1e-9
+    apart = 0
+    for trial in range(600):
+        shapes = []
+        for _ in range(2):
+            if rng.random() < 0.5:
+                P = rng.standard_normal((int(rng.integers(4, 60)), 3)) * rng.uniform(0.01, 0.1, 3)
+                points = coal.StdVec_Vec3s()
+                for x in P:
+                    points.append(x)
+                shapes.append((coal.Convex.convexHull(points, False, ""), P))
+            else:
+                h = rng.uniform(0.005, 0.1, 3)
+                shapes.append((coal.Box(*(2 * h)), np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1)
+                                                             for z in (-1, 1)]) * h))
+        (ga, Va), (gb, Vb) = shapes
+        V = np.ascontiguousarray(np.concatenate([Va, Vb]))
+        Ra, Rb = _random_rotation(rng), _random_rotation(rng)
+        ta, tb = rng.uniform(-0.1, 0.1, 3), rng.uniform(-0.1, 0.1, 3)
+        PA, PB = np.column_stack([Ra, ta]), np.column_stack([Rb, tb])
+        d = coal.distance(ga, coal.Transform3s(Ra, ta), gb, coal.Transform3s(Rb, tb), req, coal.DistanceResult())
+        out = np.empty((2, 3))
+        got = hulls.closest_points(PA, V, 0, len(Va), PB, len(Va), len(V), 64, np.empty((5, 6)), np.empty(10), out)
+        if d <= 1e-9:
+            assert got == -1.0, trial
+            continue
+        apart += 1
+        a, b = out
+        assert got == pytest.approx(d, abs=1e-9), trial
+        assert np.linalg.norm(b - a) == pytest.approx(got, abs=1e-12)
+        n = (b - a) / got
+        assert np.max((Va @ Ra.T + ta) @ n) <= a @ n + 1e-9, trial
+        assert np.min((Vb @ Rb.T + tb) @ n) >= b @ n - 1e-9, trial
+    assert 50 < apart < 550
+
+
 def test_cover_of_a_slab_shaped_hull():
     """A long thin box and a flat-ended cylinder: a few primitives cover every vertex; the box is covered exactly
     (its slabs are boxes), the cylinder's primitives reach less than half its radius beyond it."""

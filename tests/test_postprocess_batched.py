@@ -1,12 +1,17 @@
 """The batched code of post-processing equals the per-state code it replaced, on random and planner inputs.
 
 - the sphere checker's uncertain pairs of a batch (one compiled call) = `uncertain_pairs` state by state;
-- the clearance model's witness rows of a batch (`witness_rows_batch`, gradients from the compiled kinematics) =
-  `query(q, support=False)` state by state (pinocchio's Jacobians), and `point_rows` = `normal_rows`;
+- the clearance model's witness rows of a batch (`witness_rows_batch`: witness points by the compiled GJK on the
+  checker's vertex sets, gradients from the compiled kinematics) = `query(q, support=False)` state by state (coal's
+  distance query, pinocchio's Jacobians), and `point_rows` = `normal_rows`;
 - the path objective's value and gradient (clearance of vertices and midpoints in one batch) = the per-state
   implementation it replaced (kept below as the reference).
-Tolerances: exact for index sets, 1e-12 for values (coal's GJK is warm-started from the previous query of a pair, so
-witness points agree to ~1e-14, not bit for bit).
+Tolerances: exact for index sets, 1e-12 for values (two GJK runs, each converged far below its tolerance), and for the
+witness rows' gradients 1e-9, the reference's own GJK tolerance (`ClearanceModel`'s gjk_tolerance): coal stops when
+its bounds agree to that, the compiled GJK at 1e-10 m, so their witness points, and with them the rows' lever arms
+and normals, agree to that order (measured: 8.6e-12 at most, on 18 of 1246 entries above 1e-12); the same bound,
+relative, for the path objective's gradient, whose clearance terms are those rows times 2 PENALTY gap / BUFFER
+(measured: 8.3e-11 absolute, 6e-10 relative to the entry).
 """
 
 import itertools
@@ -85,7 +90,7 @@ def test_witness_rows_batch_equals_queries(ws, near_states):
     np.testing.assert_array_equal(rows.state, np.repeat(np.arange(len(near_states)), [len(r.pairs) for r in ref]))
     np.testing.assert_array_equal(rows.pairs, np.concatenate([r.pairs for r in ref]))
     np.testing.assert_allclose(rows.value, np.concatenate([r.value for r in ref]), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(rows.gradient, np.concatenate([r.gradient for r in ref]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rows.gradient, np.concatenate([r.gradient for r in ref]), rtol=0, atol=1e-9)
 
 
 def test_point_rows_equal_pinocchio_normal_rows(ws):
@@ -182,7 +187,8 @@ def test_objective_equals_the_per_state_reference(ws, raw_paths, rep, metric):
                 continue
             compared += 1
             assert got[0] == pytest.approx(ref[0], rel=1e-12, abs=1e-12)
-            np.testing.assert_allclose(got[1], ref[1], rtol=0, atol=1e-12 * max(1.0, np.abs(ref[1]).max()))
+            # the clearance rows' witness points: compiled GJK against coal's (module docstring: 1e-9)
+            np.testing.assert_allclose(got[1], ref[1], rtol=0, atol=1e-9 * max(1.0, np.abs(ref[1]).max()))
             without = dict(vars(obj))
             obj._clearance_penalty = lambda q: (0.0, np.zeros(14))  # the per-state hook switches clearance off
             penalized += obj.value_and_gradient(z)[0] < got[0]

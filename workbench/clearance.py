@@ -30,9 +30,11 @@ import numpy as np
 import pinocchio as pin
 
 from workbench.collision import CollisionChecker
+from workbench.kernels.hulls import closest_points_batch
 from workbench.kernels.kinematics import point_normal_rows
 
 WITNESS, SUPPORT = 0, 1
+CLOSEST_ITERATIONS = 64  # GJK iterations per pair in `witness_rows_batch` (they converge in ~5-15)
 _GATES: dict[tuple[int, float], tuple[object, CollisionChecker]] = {}
 
 
@@ -201,10 +203,12 @@ class ClearanceModel:
         return Clearance(np.array(pairs, dtype=np.int64), kind, value, grad, N, PA, PB, JA, JB)
 
     def witness_rows_batch(self, Q: np.ndarray) -> WitnessRows:
-        """The witness rows of every configuration of Q (N, 14) (each state's rows equal `query(q, support=False)`'s),
-        in one batch: the sphere checker's uncertain pairs of all states in one compiled call, coal's margin test and
-        distance on those pairs only, and the gradients from the compiled forward kinematics of the states with rows
-        (`point_rows`) instead of pinocchio's Jacobians per state."""
+        """The witness rows of every configuration of Q (N, 14) (each state's rows those of `query(q, support=False)`,
+        up to the choice among equally close witness points), in one batch: the sphere checker's uncertain pairs of
+        all states in one compiled call, their distances and witness points by GJK on the checker's own vertex sets
+        in another (`kernels.hulls.closest_points_batch`, to 1e-10 m), coal's distance query only for the pairs that
+        touch or overlap (a penetration, which GJK alone does not measure), and the gradients from the compiled
+        forward kinematics (`point_rows`) instead of pinocchio's Jacobians per state."""
         Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, 14)
         if self._gate is None:  # no sphere checker: the per-state queries (coal's broad phase), concatenated
             got = [self.query(q, support=False) for q in Q]
@@ -213,37 +217,28 @@ class ClearanceModel:
                                np.concatenate([c.value for c in got]) if got else np.zeros(0),
                                np.concatenate([c.gradient for c in got]) if got else np.zeros((0, 14)))
         counts, members = self._gate.uncertain_pairs_batch(Q)
-        K = len(members)
-        state = np.empty(K, dtype=np.int64)
-        pairs = np.empty(K, dtype=np.int64)
-        value = np.empty(K)
-        normal, point_a, point_b = np.empty((K, 3)), np.empty((K, 3)), np.empty((K, 3))
-        gm, gd, model, data = self.geom_model, self.geom_data, self.model, self.data
-        collide, distance = pin.computeCollision, pin.computeDistance
-        k, start = 0, 0
-        members = members.tolist()
-        for i, n in enumerate(counts.tolist()):
-            if not n:
-                continue
-            pin.updateGeometryPlacements(model, data, gm, gd, Q[i])
-            for pair in members[start:start + n]:
-                if not collide(gm, gd, pair):  # coal's margin test (the check distance), as near_pairs
-                    continue
-                res = distance(gm, gd, pair)
-                state[k], pairs[k], value[k] = i, pair, res.min_distance
-                normal[k] = res.normal  # copied: the result is overwritten at the next state
-                point_a[k] = res.getNearestPoint1()
-                point_b[k] = res.getNearestPoint2()
-                k += 1
-            start += n
-        if not k:
+        geom_info, geom_local, vertices = self._gate.fast_model.hulls[:3]
+        value, points = closest_points_batch(Q, counts, members, self.pair_geoms, self._placements, self._parents,
+                                             geom_info, geom_local, vertices, CLOSEST_ITERATIONS)
+        state = np.repeat(np.arange(len(Q), dtype=np.int64), counts)
+        point_a, point_b = points[:, 0], points[:, 1]
+        normal = point_b - point_a  # from a to b, as coal's; unit below (|b - a| is the distance)
+        for k in np.flatnonzero(value < 0.0).tolist():  # touching or overlapping: coal's distance (EPA) decides
+            pin.updateGeometryPlacements(self.model, self.data, self.geom_model, self.geom_data, Q[state[k]])
+            res = pin.computeDistance(self.geom_model, self.geom_data, int(members[k]))
+            value[k] = res.min_distance
+            point_a[k], point_b[k], normal[k] = res.getNearestPoint1(), res.getNearestPoint2(), res.normal
+        near = np.flatnonzero(value < self.check_distance)
+        if not len(near):
             zi = np.zeros(0, dtype=np.int64)
             return WitnessRows(zi, zi, np.zeros(0), np.zeros((0, 14)))
-        state, pairs, normal = state[:k], pairs[:k], normal[:k]
+        state, pairs, value = state[near], members[near], value[near]
+        point_a, point_b, normal = point_a[near], point_b[near], normal[near]
+        normal /= np.linalg.norm(normal, axis=1)[:, None]
         joints = self.pair_joints[pairs]
-        grad = self.point_rows(Q, state, joints[:, 1], point_b[:k], normal) - self.point_rows(
-            Q, state, joints[:, 0], point_a[:k], normal)
-        return WitnessRows(state, pairs, value[:k].copy(), grad)
+        grad = self.point_rows(Q, state, joints[:, 1], point_b, normal) - self.point_rows(
+            Q, state, joints[:, 0], point_a, normal)
+        return WitnessRows(state, pairs, value, grad)
 
     def point_rows(self, Q: np.ndarray, state: np.ndarray, joints: np.ndarray, points: np.ndarray,
                    normals: np.ndarray) -> np.ndarray:

@@ -15,8 +15,11 @@ margin", "closer than the margin") is as sound as the vertex sets and the floati
 the origin is found by trying every face: the affine projection of the origin onto a face with all barycentric
 coordinates positive is a candidate, and the candidate of least norm is the closest point.
 
-Entry point: `distance_bounds(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterations, S, lam)` -> (lower, upper),
-which stops as soon as lower > above or upper < below. S (5, 3) and lam (10,) are caller-owned scratch.
+Entry points: `distance_bounds(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterations, S, lam)` -> (lower, upper),
+which stops as soon as lower > above or upper < below (S (5, 3) and lam (10,) caller-owned scratch); and the same
+iteration run to convergence with the support points of A kept beside the simplex, which yields the closest points
+(witness points) a in conv A, b in conv B (a - b = v): `closest_points` for one pair and `closest_points_batch` for
+the geometry pairs of many configurations (the clearance model's witness rows).
 """
 
 from __future__ import annotations
@@ -25,6 +28,8 @@ import math
 
 import numba as nb
 import numpy as np
+
+from workbench.kernels.kinematics import joint_transforms_into
 
 CONVERGED = 1e-10  # m: |v| - lower below this ends the iteration (the bounds agree to within it)
 
@@ -105,9 +110,10 @@ def _face_point(S, i0, i1, i2, i3, m, out):
 
 @nb.njit(cache=True, _nrt=False)
 def _closest(S, n, lam):
-    """Reduce the simplex S[:n] (n <= 4 rows) to the face holding its point closest to the origin, in place (rows
-    0..m-1, barycentric coordinates lam[:m]; lam[5:9] is scratch); returns m. m == 4: the origin lies inside the
-    tetrahedron."""
+    """Reduce the simplex S[:n] (n <= 4 rows, the points in columns 0..2; further columns, e.g. the support points
+    of A in `closest_points`, move with their rows) to the face holding its point closest to the origin, in place
+    (rows 0..m-1, barycentric coordinates lam[:m]; lam[5:9] is scratch); returns m. m == 4: the origin lies inside
+    the tetrahedron."""
     best_mask, best_norm = 1, math.inf
     lam[0] = 1.0
     for mask in range(1, 1 << n):
@@ -149,7 +155,7 @@ def _closest(S, n, lam):
     m = 0
     for i in range(n):  # the chosen rows, in order, to the front (row i >= m: nothing is overwritten before use)
         if best_mask & (1 << i):
-            for c in range(3):
+            for c in range(S.shape[1]):
                 S[m, c] = S[i, c]
             m += 1
     return m
@@ -200,3 +206,105 @@ def distance_bounds_one(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterati
     """`distance_bounds` with its own scratch (tests, one pair at a time)."""
     return distance_bounds(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterations, np.empty((5, 3)),
                            np.empty(10))
+
+
+@nb.njit(cache=True, _nrt=False)
+def closest_points(PA, V, alo, ahi, PB, blo, bhi, max_iterations, S, lam, out):
+    """Distance (m) between conv(V[alo:ahi]) placed by PA (3, 4) and conv(V[blo:bhi]) placed by PB, and its witness
+    points: out[0] (3,) in A and out[1] (3,) in B, world frame, |out[1] - out[0]| the returned distance. GJK as in
+    `distance_bounds`, run until the bounds agree to CONVERGED (or max_iterations); S (5, 6) keeps each simplex
+    point w = a - b (columns 0..2) with its support point a (columns 3..5), so the witness points are the same convex
+    combination of the kept a's and b's. Returns -1.0 when the sets touch or overlap (no witness: the caller asks
+    the exact checker, whose penetration query gives one)."""
+    ax, ay, az = _support(PA, V, alo, ahi, 1.0, 0.0, 0.0)
+    bx, by, bz = _support(PB, V, blo, bhi, -1.0, 0.0, 0.0)
+    S[0, 0], S[0, 1], S[0, 2], S[0, 3], S[0, 4], S[0, 5] = ax - bx, ay - by, az - bz, ax, ay, az
+    lam[0] = 1.0
+    n = 1
+    vx, vy, vz = S[0, 0], S[0, 1], S[0, 2]
+    lower = 0.0
+    upper = math.sqrt(vx * vx + vy * vy + vz * vz)
+    for _ in range(max_iterations):
+        if upper == 0.0:
+            return -1.0
+        ax, ay, az = _support(PA, V, alo, ahi, -vx, -vy, -vz)
+        bx, by, bz = _support(PB, V, blo, bhi, vx, vy, vz)
+        wx, wy, wz = ax - bx, ay - by, az - bz
+        bound = (vx * wx + vy * wy + vz * wz) / upper
+        if bound > lower:
+            lower = bound
+        if upper - lower <= CONVERGED:
+            break
+        S[n, 0], S[n, 1], S[n, 2], S[n, 3], S[n, 4], S[n, 5] = wx, wy, wz, ax, ay, az
+        n_new = _closest(S, n + 1, lam)
+        if n_new == 4:  # the origin is inside the tetrahedron: the sets overlap
+            return -1.0
+        px = py = pz = 0.0
+        for j in range(n_new):
+            px += lam[j] * S[j, 0]
+            py += lam[j] * S[j, 1]
+            pz += lam[j] * S[j, 2]
+        norm = math.sqrt(px * px + py * py + pz * pz)
+        n = n_new
+        vx, vy, vz = px, py, pz
+        if not norm < upper:  # no progress (rounding): the simplex is as close as it gets
+            upper = norm
+            break
+        upper = norm
+    if upper <= CONVERGED:
+        return -1.0
+    for c in range(3):
+        a = 0.0
+        w = 0.0
+        for j in range(n):
+            a += lam[j] * S[j, 3 + c]
+            w += lam[j] * S[j, c]
+        out[0, c] = a
+        out[1, c] = a - w
+    return upper
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def geometry_pose(T, geom_info, geom_local, g, out):
+    """World pose (3, 4) of the exact checker's geometry g into out: its parent joint's frame T[j] (the world for
+    j = -1) times its placement geom_local[g] (3, 4)."""
+    j = geom_info[g, 0]
+    for r in range(3):
+        for c in range(4):
+            if j < 0:
+                out[r, c] = geom_local[g, r, c]
+            else:
+                out[r, c] = T[j, r, 0] * geom_local[g, 0, c] + T[j, r, 1] * geom_local[g, 1, c] \
+                    + T[j, r, 2] * geom_local[g, 2, c]
+        if j >= 0:
+            out[r, 3] += T[j, r, 3]
+
+
+@nb.njit(cache=True)
+def closest_points_batch(Q, counts, pairs, pair_geoms, placements, parents, geom_info, geom_local, vertices,
+                         max_iterations):
+    """`closest_points` of geometry pairs at many configurations: configuration i of Q (N, J) rad has the pairs
+    pairs[start_i:start_i + counts[i]] (start_i the sum of the counts before i), each an index into pair_geoms (P, 2)
+    (its two geometries, arrays as in `kernels.spheres`'s hulls). Returns (distance (K,), points (K, 2, 3)) in the
+    order of `pairs`, distance -1.0 where the two touch or overlap."""
+    K = pairs.shape[0]
+    dist = np.empty(K)
+    points = np.empty((K, 2, 3))
+    T = np.empty((placements.shape[0], 4, 4))
+    PP = np.empty((2, 3, 4))
+    S = np.empty((5, 6))
+    lam = np.empty(10)
+    k = 0
+    for i in range(Q.shape[0]):
+        if counts[i] == 0:
+            continue
+        joint_transforms_into(Q[i], placements, parents, T)
+        for _ in range(counts[i]):
+            ga = pair_geoms[pairs[k], 0]
+            gb = pair_geoms[pairs[k], 1]
+            geometry_pose(T, geom_info, geom_local, ga, PP[0])
+            geometry_pose(T, geom_info, geom_local, gb, PP[1])
+            dist[k] = closest_points(PP[0], vertices, geom_info[ga, 1], geom_info[ga, 2], PP[1], geom_info[gb, 1],
+                                     geom_info[gb, 2], max_iterations, S, lam, points[k])
+            k += 1
+    return dist, points

@@ -61,7 +61,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from workbench.kernels.hulls import distance_bounds
+from workbench.kernels.hulls import distance_bounds, geometry_pose
 from workbench.kernels.kinematics import joint_transforms_into
 
 HULL_ITERATIONS = 32  # GJK iterations per geometry pair in `_hulls_decide` (the bounds usually meet in < 10)
@@ -364,22 +364,6 @@ def _state_free(q, placements, parents, sph_parent, sph_local, body_info, box_pa
     return True
 
 
-@nb.njit(cache=True, _nrt=False, inline="always")
-def _geometry_pose(T, geom_info, geom_local, g, out):
-    """World pose (3, 4) of the exact checker's geometry g into out: its parent joint's frame T[j] (the world for
-    j = -1) times its placement geom_local[g] (3, 4)."""
-    j = geom_info[g, 0]
-    for r in range(3):
-        for c in range(4):
-            if j < 0:
-                out[r, c] = geom_local[g, r, c]
-            else:
-                out[r, c] = T[j, r, 0] * geom_local[g, 0, c] + T[j, r, 1] * geom_local[g, 1, c] \
-                    + T[j, r, 2] * geom_local[g, 2, c]
-        if j >= 0:
-            out[r, 3] += T[j, r, 3]
-
-
 @nb.njit(cache=True, _nrt=False)
 def _hulls_decide(T, W, WB, C, D, placed, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
                   pair_margin, hulls, PP, S, lam):
@@ -406,8 +390,8 @@ def _hulls_decide(T, W, WB, C, D, placed, sph_parent, sph_local, body_info, box_
         for k in range(member_start[p - 1], member_start[p]):
             ga = member_geoms[k, 0]
             gb = member_geoms[k, 1]
-            _geometry_pose(T, geom_info, geom_local, ga, PP[0])
-            _geometry_pose(T, geom_info, geom_local, gb, PP[1])
+            geometry_pose(T, geom_info, geom_local, ga, PP[0])
+            geometry_pose(T, geom_info, geom_local, gb, PP[1])
             lower, upper = distance_bounds(PP[0], vertices, geom_info[ga, 1], geom_info[ga, 2], PP[1],
                                            geom_info[gb, 1], geom_info[gb, 2], member_bounds[k, 0],
                                            member_bounds[k, 1], HULL_ITERATIONS, S, lam)
