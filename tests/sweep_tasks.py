@@ -31,3 +31,8 @@ def square_but_three_dies(x: int) -> dict:
     if x == 3:
         os._exit(3)
     return {"x": x, "y": x * x}
+
+
+def pid_square(x: int) -> dict:
+    """The square, and the process that computed it."""
+    return {"x": x, "y": x * x, "pid": os.getpid()}

@@ -129,3 +129,26 @@ def test_a_worker_that_dies_every_time_is_named_not_dropped(tmp_path):
     with pytest.raises(WorkbenchError, match=r"1 of 6 tasks raised.*task-3: RuntimeError: its worker process died"):
         run_sweep(square_but_three_dies, list(range(6)), key, results, workers=1)
     assert set(read_done(results)) == {f"task-{i}" for i in range(6) if i != 3}
+
+
+def test_more_tasks_than_a_worker_runs_all_finish_on_fresh_workers(tmp_path):
+    """With more tasks than workers x TASKS_PER_WORKER, every task finishes (on Python 3.11 the executor's own
+    max_tasks_per_child deadlocks there, CPython gh-115634: this sweep hung after 8 tasks) and no worker process runs
+    more than TASKS_PER_WORKER of them. In a subprocess with a timeout, so that a hang fails the test."""
+    script = textwrap.dedent(f"""
+        import collections, json, sys
+        sys.path.insert(0, {str(HERE)!r})
+        from pathlib import Path
+        from sweep_tasks import key, pid_square
+        from workbench.bench.sweep import TASKS_PER_WORKER, run_sweep
+        n = 2 * TASKS_PER_WORKER + 3
+        done = run_sweep(pid_square, list(range(n)), key, Path({str(tmp_path / "r.jsonl")!r}), workers=1)
+        per_pid = collections.Counter(r["pid"] for r in done.values())
+        print(json.dumps({{"n": n, "done": len(done), "most": max(per_pid.values()), "limit": TASKS_PER_WORKER,
+                          "workers": len(per_pid), "ok": all(r["y"] == r["x"] ** 2 for r in done.values())}}))
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["done"] == got["n"] and got["ok"]
+    assert got["most"] <= got["limit"] and got["workers"] >= 3

@@ -3,11 +3,11 @@
 Every finished task appends one line `{"key": ..., ...}` to `results.jsonl` (flushed and fsynced), so a rerun skips
 the keys already there and an interruption loses only the tasks in flight; a torn last line (a crash mid-write) is
 ignored and redone. The executors run the same picklable function: `local` uses a spawn process pool (default: all
-cores; a worker process runs up to TASKS_PER_WORKER tasks, so that its start, imports and compiled-kernel loads are
-paid once for several, and is then replaced), `ray` uses the same function as a Ray remote task, so
-a cluster address (`ray.init(address=...)`, or RAY_ADDRESS) is the only change. A task that raises loses only its
-own record: the sweep finishes and keeps every other task's, then raises a WorkbenchError naming the tasks that
-raised (a rerun retries them).
+cores; the tasks go to fresh pools in groups of TASKS_PER_WORKER per worker, so that a worker's start, imports and
+compiled-kernel loads are paid once for several tasks and what one leaves behind is bounded), `ray` uses the same
+function as a Ray remote task, so a cluster address (`ray.init(address=...)`, or RAY_ADDRESS) is the only change.
+A task that raises loses only its own record: the sweep finishes and keeps every other task's, then raises a
+WorkbenchError naming the tasks that raised (a rerun retries them).
 """
 
 from __future__ import annotations
@@ -95,8 +95,7 @@ def run_sweep(fn: Callable[[Any], dict], tasks: Iterable[Any], key: Callable[[An
         def run_pool(group: list) -> None:
             """Run `group` on a fresh pool, recording each result; BrokenProcessPool when a worker dies."""
             with ProcessPoolExecutor(max_workers=min(workers, len(group)), mp_context=mp.get_context("spawn"),
-                                     max_tasks_per_child=TASKS_PER_WORKER, initializer=die_with_parent,
-                                     initargs=(os.getpid(),)) as pool:
+                                     initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
                 futures = {pool.submit(fn, t): t for t in group}
                 for fut in as_completed(futures):
                     try:
@@ -109,14 +108,19 @@ def run_sweep(fn: Callable[[Any], dict], tasks: Iterable[Any], key: Callable[[An
                     raised.pop(key(futures[fut]), None)
                     record(futures[fut], rec)
 
-        # A worker that dies breaks the whole pool, and the tasks still pending with it: what is left runs again, the
-        # third time one task per pool, so that a task that kills its worker every time loses only its own record.
+        # Each pool runs at most TASKS_PER_WORKER tasks per worker, then the next group gets fresh workers (not the
+        # executor's max_tasks_per_child: on Python 3.11-3.13 it deadlocks once a worker exits at its limit with
+        # tasks still queued, CPython gh-115634). A worker that dies breaks its pool, and the tasks still pending
+        # with it: what is left runs again, the third time one task per pool, so that a task that kills its worker
+        # every time loses only its own record.
+        size = workers * TASKS_PER_WORKER
         for attempt in range(3):
             left = [t for t in todo if key(t) not in done]
             if not left:
                 break
             broken = False
-            for group in ([left] if attempt < 2 else [[t] for t in left]):
+            groups = [left[i:i + size] for i in range(0, len(left), size)] if attempt < 2 else [[t] for t in left]
+            for group in groups:
                 try:
                     run_pool(group)
                 except BrokenProcessPool:
