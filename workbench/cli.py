@@ -98,7 +98,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         while (result := job.poll()) is None:
             p = job.progress
             cost = "none yet" if p.best_cost == float("inf") else f"{p.best_cost:.3f}"
-            run = f", run {p.extra['run'] + 1}/{request.restarts}" if "run" in p.extra else ""
+            run = f", run {p.extra['run'] + 1}/{p.extra.get('runs', request.restarts)}" if "run" in p.extra else ""
             stage = {"postprocess": " (post-processing)", "smoothing": " (smoothing)", "retiming": " (retiming)"}
             state = (min(round(p.elapsed, 1), bar.total), f"best {cost}, {p.iterations} it{run}"
                      + stage.get(p.stage, ""))

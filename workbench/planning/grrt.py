@@ -431,11 +431,15 @@ def solve_with_restarts(planner: GRRTStar, start: np.ndarray, goal: np.ndarray, 
     the kinetic metric: a raw cost of 24 post-processed to 1.72, one of 11 to 4.6), and one run rarely leaves
     the class of its first solution, so independent runs are the cheap way to see several classes.
 
-    Run k may use what the earlier runs left of the budget, but once it has a solution it stops at its share,
-    remaining / (restarts - k); so a slow first solution borrows from the later runs rather than failing.
+    The runs are at most `restarts` and at most one per `space.min_run_seconds` of the budget (the implicit
+    space's runs need about a second to leave the class of their first solution; `runs` in the progress reports
+    is their number). Run k may use what the earlier runs left of the budget, but once it has a solution it stops
+    at its share, remaining / (runs - k); so a slow first solution borrows from the later runs rather than failing.
     `max_iterations` (exact repeats) is shared the same way. Times, iterations and the cost history are for the whole
     search (history times offset by the earlier runs); `first_solution_time` is the first run's that found one."""
     budget = planner.settings.budget
+    if planner.space.min_run_seconds > 0.0:  # no more runs than the space's least useful run fits in the budget
+        restarts = max(1, min(restarts, int(budget / planner.space.min_run_seconds)))
     results: list[PlanResult] = []
     spent, iterations, best = 0.0, 0, math.inf
     history: list[tuple[float, float]] = []
@@ -456,7 +460,7 @@ def solve_with_restarts(planner: GRRTStar, start: np.ndarray, goal: np.ndarray, 
                 if d["best_cost"] >= best_before:  # an earlier run's path is still the best: keep showing it
                     d = {key: value for key, value in d.items() if key != "best_q"}
                 progress({**d, "elapsed": offset + d["elapsed"], "iterations": done + d["iterations"],
-                          "best_cost": min(best_before, d["best_cost"]), "run": run})
+                          "best_cost": min(best_before, d["best_cost"]), "run": run, "runs": restarts})
 
         result = GRRTStar(planner.space, settings).solve(
             start, goal, run_rng, progress=report, cancel=cancel,

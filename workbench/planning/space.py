@@ -43,6 +43,7 @@ class PlanningSpace:
     informed_batch: int  # informed samples drawn and admitted at a time (`sample_informed`)
     uniform_batch: int  # uniform draws admitted at a time (`sample_uniform`)
     uniform_attempts: int  # batches `sample_uniform` draws before it gives up
+    min_run_seconds = 0.0  # the least budget one of `solve_with_restarts`'s runs gets (fewer runs when it is short)
 
     def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, resolution: float = 0.02,
                  bound_samples: int = 300, bound_safety: float = 0.5, seed: int = 0) -> None:
@@ -375,6 +376,12 @@ class ImplicitSpace(PlanningSpace):
     # classes with half as with all of them (Euclidean short class 2 of 3; kinetic 2.65-2.96 against 2.65-3.02);
     # the projected half keeps all of Q in reach (the chart covers only its own IK branch).
     chart_informed_fraction = 0.5
+    # Measured (2026-12-22, 2 s budgets, seeds 100-103, B->M, B->T, M->B, T->B): with eight runs of 0.25 s the
+    # Euclidean planner's post-processed path was in the long class (6.1-6.8) in 16 of 16 plans, with at most one
+    # run per second (two runs) in the short one (3.1-5.0) in 9 of 16; its runs need that long to leave the class of
+    # their first solution. The explicit planner's runs do not (eight runs of 0.25 s: explicit kinetic-energy B->M
+    # 1.56 in 4 of 4, with two runs 1.71 in 3 of 4), so its space sets no minimum. At 10 s both make eight runs.
+    min_run_seconds = 1.0
 
     def __init__(self, geometry: InducedGeometry, checker: CollisionChecker, sample_displacement: float = 3.0,
                  chart: ExplicitManifold | None = None, **kw) -> None:
