@@ -120,3 +120,19 @@ def test_scaling_sweep_is_fixed_work_and_tabulates():
                                   "wall_s": {"local": {1: 60.0, 2: 31.0}}, "speedup": {"local": 60 / 31},
                                   "identical_results": True})
     assert "| local | 60.0 | 31.0 | 1.94 |" in table and "yes" in table
+
+
+def test_a_resumed_sweep_says_that_it_keeps_earlier_records(tmp_path, capsys):
+    """A results file from an earlier run is resumed, not measured again; the CLI says so on stderr (and nothing for
+    a new file), so that a rerun after a code change does not pass old records off as new."""
+    from workbench.bench.sweep import append_record
+    from workbench.cli import _note_resume
+
+    results = tmp_path / "r.jsonl"
+    _note_resume(results, "--results")
+    assert capsys.readouterr().err == ""
+    for k in range(3):
+        append_record(results, {"key": f"trial-{k}", "x": k})
+    _note_resume(results, "--results")
+    err = capsys.readouterr().err
+    assert f"resuming {results}: its 3 finished records are kept" in err and "--results" in err

@@ -145,15 +145,15 @@ def test_planning_figures_equal_the_planning_json():
     prop = d["table_ii_property"]
     expect(text, rf"the Table II property holds on ({NUMBER}) of ({NUMBER}) problems",
            sum(v is True for v in prop.values()), len(prop))
-    match = re.search(rf"long homotopy class on (.+?) \(({NUMBER})–({NUMBER}) against the explicit planner's "
-                      rf"({NUMBER})–({NUMBER})\)", text)
-    assert match, "the Planning bullet no longer names the implicit planner's long class"
+    match = re.search(rf"On (.+?) the implicit Euclidean planner reaches the explicit planner's class \(within 5 % of "
+                      rf"its median length\) in ({NUMBER}) of ({NUMBER}) trials", text)
+    assert match, "the Planning bullet no longer counts the implicit planner's trials in the explicit planner's class"
     problems = [p.replace("→", "->") for p in re.split(r", | and ", match.group(1))]
-    assert len(problems) == 4 and all(p in res["implicit-euclidean"] for p in problems), problems
-    lo, hi = _range([res["implicit-euclidean"][p] for p in problems], "median_length_euclidean")
-    elo, ehi = _range([res["explicit-euclidean"][p] for p in problems], "median_length_euclidean")
-    for printed, value in zip(match.groups()[1:], (lo, hi, elo, ehi), strict=True):
-        assert printed == as_printed(value, printed), f"README {printed}, file {value!r}"
+    assert problems and all(p in res["implicit-euclidean"] for p in problems), problems
+    trials = [r for r in d["records"] if r["variant"] == "implicit-euclidean" and r["problem"] in problems]
+    reached = sum(r["length_euclidean"] <= 1.05 * res["explicit-euclidean"][r["problem"]]["median_length_euclidean"]
+                  for r in trials)
+    assert (int(match.group(2)), int(match.group(3))) == (reached, len(trials))
 
 
 def test_browser_figures_equal_browser_measure_json():

@@ -210,6 +210,7 @@ def cmd_bench_planning(args: argparse.Namespace) -> int:
         bar.set_postfix_str(f"{record['variant']} {record['problem']} {'ok' if record.get('success') else 'FAIL'}")
 
     results = Path(args.results or f"bench-planning-{args.trials}x{args.budget:g}s.jsonl")
+    _note_resume(results, "--results")
     problems = None if args.problems is None else [p.strip() for p in args.problems.split(",") if p.strip()]
     records = planning.run(args.trials, args.budget, results, workers=args.workers, peers=not args.no_peers,
                            progress=progress, planners_from=args.planners_from, problems=problems,
@@ -252,6 +253,17 @@ def cmd_bench_peers_evidence(args: argparse.Namespace) -> int:
     return 0
 
 
+def _note_resume(results: Path, option: str) -> None:
+    """Say on stderr that a sweep resumes: its records already in `results` are kept, not measured again (they may
+    come from other code: a rerun after a change measures only what is missing)."""
+    from workbench.bench.sweep import read_done
+
+    done = read_done(results)
+    if done:
+        print(f"resuming {results}: its {len(done)} finished records are kept, not measured again (delete the file "
+              f"or give another {option} to measure everything at this commit)", file=sys.stderr)
+
+
 def cmd_bench_paper(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -263,6 +275,7 @@ def cmd_bench_paper(args: argparse.Namespace) -> int:
         todo = paper.trials_for(args.trials, args.budget, scene_path=args.scene)
     out_dir = Path(args.out or ("bench-paper-quick" if args.quick else "bench-paper"))
     out_dir.mkdir(parents=True, exist_ok=True)
+    _note_resume(out_dir / "results.jsonl", "--out")
     bar = tqdm(desc="paper trials", unit="trial", file=sys.stderr)
 
     def progress(done: int, total: int, record: dict) -> None:
