@@ -6,7 +6,7 @@ is the world-frame linear velocity Jacobian of a point p fixed to its body's par
 from the joint's LOCAL_WORLD_ALIGNED Jacobian (J_v; J_w) with origin o. Geometry fixed to the world (the shelf,
 joint 0) has J_p = 0.
 
-- WITNESS rows: the pair's signed distance itself, with coal's witness points p_a on a, p_b on b and the normal n
+- WITNESS rows: the pair's signed distance itself, with its witness points p_a on a, p_b on b and the normal n
   from a to b (the distance's gradient wherever the closest features are unique).
 - SUPPORT rows: a flat box contact (the book above a shelf board) makes the witness linearization blind to the
   corners that rotate towards the plane, so each corner of a moving box in a pair gets a row of its own: its
@@ -16,10 +16,12 @@ joint 0) has J_p = 0.
 
 Only pairs closer than `check_distance` get rows: the conservative sphere checker (a `CollisionChecker` whose every
 pair has that margin) rules out the configurations where no pair is that close and, elsewhere, the pairs it can
-clear; coal's narrow phase with that security margin flags the near pairs among the others (without the sphere
-checker: coal's dynamic AABB tree through pinocchio over all pairs), and coal's exact distance query (GJK/EPA to
-`gjk_tolerance`) gives the witness points. This owns its own pinocchio Data and GeometryData, so it never
-disturbs the workspace's collision checker.
+clear; among the others, `query` flags the near pairs by coal's narrow phase with that security margin and takes the
+witness points from coal's exact distance query (GJK/EPA to `gjk_tolerance`); `witness_rows_batch` (the path
+objective's) runs GJK compiled on the checker's own vertex sets instead (`kernels.hulls.closest_points_batch`) and
+asks coal only for pairs that touch or overlap. Without the sphere checker: coal's dynamic AABB tree through
+pinocchio over all pairs. This owns its own pinocchio Data and GeometryData, so it never disturbs the workspace's
+collision checker.
 """
 
 from __future__ import annotations
