@@ -139,6 +139,28 @@ def test_hull_vertex_sets_are_the_checkers_geometry(ws):
     assert checked == 240
 
 
+def _random_shape_pair(rng: np.random.Generator, req) -> tuple:
+    """Two random convex shapes at random poses, each a hull of 4-59 random points or a box (half of each): their
+    vertex sets Va, Vb (local), V = both stacked, the poses (R, t) of each and coal's distance under `req`."""
+    shapes = []
+    for _ in range(2):
+        if rng.random() < 0.5:
+            P = rng.standard_normal((int(rng.integers(4, 60)), 3)) * rng.uniform(0.01, 0.1, 3)
+            points = coal.StdVec_Vec3s()
+            for x in P:
+                points.append(x)
+            shapes.append((coal.Convex.convexHull(points, False, ""), P))
+        else:
+            h = rng.uniform(0.005, 0.1, 3)
+            shapes.append((coal.Box(*(2 * h)), np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1)
+                                                         for z in (-1, 1)]) * h))
+    (ga, Va), (gb, Vb) = shapes
+    Ra, Rb = _random_rotation(rng), _random_rotation(rng)
+    ta, tb = rng.uniform(-0.1, 0.1, 3), rng.uniform(-0.1, 0.1, 3)
+    d = coal.distance(ga, coal.Transform3s(Ra, ta), gb, coal.Transform3s(Rb, tb), req, coal.DistanceResult())
+    return Va, Vb, np.ascontiguousarray(np.concatenate([Va, Vb])), (Ra, ta), (Rb, tb), d
+
+
 def test_hull_distance_bounds_on_random_shapes():
     """Convex point clouds and boxes at random poses, apart, touching and overlapping: lower <= coal's distance <=
     upper at every iterate where the iteration stops, and the bounds meet when it runs to convergence."""
@@ -146,24 +168,8 @@ def test_hull_distance_bounds_on_random_shapes():
     req = coal.DistanceRequest()
     overlapping = 0
     for trial in range(600):
-        shapes = []
-        for _ in range(2):
-            if rng.random() < 0.5:
-                P = rng.standard_normal((int(rng.integers(4, 60)), 3)) * rng.uniform(0.01, 0.1, 3)
-                points = coal.StdVec_Vec3s()
-                for x in P:
-                    points.append(x)
-                shapes.append((coal.Convex.convexHull(points, False, ""), P))
-            else:
-                h = rng.uniform(0.005, 0.1, 3)
-                shapes.append((coal.Box(*(2 * h)), np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1)
-                                                             for z in (-1, 1)]) * h))
-        (ga, Va), (gb, Vb) = shapes
-        V = np.ascontiguousarray(np.concatenate([Va, Vb]))
-        Ra, Rb = _random_rotation(rng), _random_rotation(rng)
-        ta, tb = rng.uniform(-0.1, 0.1, 3), rng.uniform(-0.1, 0.1, 3)
+        Va, _, V, (Ra, ta), (Rb, tb), d = _random_shape_pair(rng, req)
         PA, PB = np.column_stack([Ra, ta]), np.column_stack([Rb, tb])
-        d = coal.distance(ga, coal.Transform3s(Ra, ta), gb, coal.Transform3s(Rb, tb), req, coal.DistanceResult())
         overlapping += d <= 0
         d = max(d, 0.0)
         lower, upper = hulls.distance_bounds_one(PA, V, 0, len(Va), PB, len(Va), len(V), np.inf, -np.inf, 64)
@@ -185,24 +191,8 @@ def test_closest_points_on_random_shapes():
     req.gjk_tolerance = 1e-9
     apart = 0
     for trial in range(600):
-        shapes = []
-        for _ in range(2):
-            if rng.random() < 0.5:
-                P = rng.standard_normal((int(rng.integers(4, 60)), 3)) * rng.uniform(0.01, 0.1, 3)
-                points = coal.StdVec_Vec3s()
-                for x in P:
-                    points.append(x)
-                shapes.append((coal.Convex.convexHull(points, False, ""), P))
-            else:
-                h = rng.uniform(0.005, 0.1, 3)
-                shapes.append((coal.Box(*(2 * h)), np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1)
-                                                             for z in (-1, 1)]) * h))
-        (ga, Va), (gb, Vb) = shapes
-        V = np.ascontiguousarray(np.concatenate([Va, Vb]))
-        Ra, Rb = _random_rotation(rng), _random_rotation(rng)
-        ta, tb = rng.uniform(-0.1, 0.1, 3), rng.uniform(-0.1, 0.1, 3)
+        Va, Vb, V, (Ra, ta), (Rb, tb), d = _random_shape_pair(rng, req)
         PA, PB = np.column_stack([Ra, ta]), np.column_stack([Rb, tb])
-        d = coal.distance(ga, coal.Transform3s(Ra, ta), gb, coal.Transform3s(Rb, tb), req, coal.DistanceResult())
         out = np.empty((2, 3))
         got = hulls.closest_points(PA, V, 0, len(Va), PB, len(Va), len(V), 64, np.empty((5, 6)), np.empty(10), out)
         if d <= 1e-9:

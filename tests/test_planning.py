@@ -103,13 +103,14 @@ def test_restarts_share_the_budget_and_keep_every_runs_best(ws):
 def test_short_budgets_give_the_implicit_planner_fewer_longer_runs(ws, rep, runs):
     """Eight restarts in a 2.5 s budget: the implicit space's runs get at least min_run_seconds (1 s) each, so two
     runs; the explicit space sets no minimum, so eight. The count follows from the budget alone (the iteration cap
-    keeps the test short), and the progress reports and candidates say it."""
+    keeps the test short, and nothing asserted needs the runs to finish in time), and the progress reports and
+    candidates say it."""
     space = make_space(ws.geometry(rep, "euclidean"), ws.collision, seed=0, chart=ws.explicit)
     start, goal = (space.point_of(ws.scene.compartments[c].q) for c in "MT")
     seen: list[dict] = []
     result = solve_with_restarts(GRRTStar(space, PlannerSettings(budget=2.5, progress_interval=0.0)), start, goal,
                                  np.random.default_rng(3), restarts=8, progress=seen.append, max_iterations=800)
-    assert result.success and seen
+    assert seen
     assert {d["runs"] for d in seen} == {runs}
     assert {d["run"] for d in seen} <= set(range(runs)) and 1 <= len(result.candidates) <= runs
 

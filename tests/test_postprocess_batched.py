@@ -6,12 +6,14 @@
   distance query, pinocchio's Jacobians), and `point_rows` = `normal_rows`;
 - the path objective's value and gradient (clearance of vertices and midpoints in one batch) = the per-state
   implementation it replaced (kept below as the reference).
-Tolerances: exact for index sets, 1e-12 for values (two GJK runs, each converged far below its tolerance), and for the
-witness rows' gradients 1e-9, the reference's own GJK tolerance (`ClearanceModel`'s gjk_tolerance): coal stops when
-its bounds agree to that, the compiled GJK at 1e-10 m, so their witness points, and with them the rows' lever arms
-and normals, agree to that order (measured: 8.6e-12 at most, on 18 of 1246 entries above 1e-12); the same bound,
-relative, for the path objective's gradient, whose clearance terms are those rows times 2 PENALTY gap / BUFFER
-(measured: 8.3e-11 absolute, 6e-10 relative to the entry).
+Tolerances: exact for index sets; for the witness rows' values and gradients 1e-9, the reference's own GJK tolerance
+(`ClearanceModel`'s gjk_tolerance): coal stops when its bounds agree to that, the compiled GJK at 1e-10 m, so their
+distances, witness points, and with them the rows' lever arms and normals, agree to that order (measured: values
+2.7e-11 at most, gradients 8.6e-12; the states depend on the planner's paths, which depend on coal's warm starts and
+so on the tests run before); 1e-9 relative for the path objective's value; for its gradient, whose clearance
+terms are those rows times 2 PENALTY gap / BUFFER, so that a distance error e moves them by 2 PENALTY e / BUFFER^2
+times the row (the gradient's bound: 2e-7 relative; measured 8.5e-9 absolute, 4e-9 relative to the largest entry).
+`point_rows` against `normal_rows`: 1e-12 (the same kinematics, two implementations).
 """
 
 import itertools
@@ -27,6 +29,8 @@ from workbench.planning.path_objective import BUFFER, JOINT_BUFFER, PENALTY, Pat
 from workbench.planning.postprocess import densify
 from workbench.planning.request import PlanRequest
 from workbench.planning.space import make_space
+
+GJK_TOLERANCE = 1e-9  # m: the reference's (ClearanceModel's gjk_tolerance default)
 
 
 def _rough_path(ws, rep: str) -> np.ndarray:
@@ -89,7 +93,7 @@ def test_witness_rows_batch_equals_queries(ws, near_states):
     assert len(rows.value) >= 10 and len(set(rows.state.tolist())) >= 5  # the states come near something
     np.testing.assert_array_equal(rows.state, np.repeat(np.arange(len(near_states)), [len(r.pairs) for r in ref]))
     np.testing.assert_array_equal(rows.pairs, np.concatenate([r.pairs for r in ref]))
-    np.testing.assert_allclose(rows.value, np.concatenate([r.value for r in ref]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rows.value, np.concatenate([r.value for r in ref]), rtol=0, atol=1e-9)
     np.testing.assert_allclose(rows.gradient, np.concatenate([r.gradient for r in ref]), rtol=0, atol=1e-9)
 
 
@@ -186,9 +190,11 @@ def test_objective_equals_the_per_state_reference(ws, raw_paths, rep, metric):
             if ref is None:
                 continue
             compared += 1
-            assert got[0] == pytest.approx(ref[0], rel=1e-12, abs=1e-12)
-            # the clearance rows' witness points: compiled GJK against coal's (module docstring: 1e-9)
-            np.testing.assert_allclose(got[1], ref[1], rtol=0, atol=1e-9 * max(1.0, np.abs(ref[1]).max()))
+            assert got[0] == pytest.approx(ref[0], rel=1e-9, abs=1e-12)
+            # compiled GJK against coal's (module docstring): a distance error e moves a row's gap by e / BUFFER and
+            # its gradient term, 2 PENALTY gap / BUFFER times the row, by 2 PENALTY e / BUFFER^2 times the row
+            bound = 2.0 * PENALTY / BUFFER**2 * GJK_TOLERANCE
+            np.testing.assert_allclose(got[1], ref[1], rtol=0, atol=bound * max(1.0, np.abs(ref[1]).max()))
             without = dict(vars(obj))
             obj._clearance_penalty = lambda q: (0.0, np.zeros(14))  # the per-state hook switches clearance off
             penalized += obj.value_and_gradient(z)[0] < got[0]

@@ -161,22 +161,28 @@ def _closest(S, n, lam):
     return m
 
 
-@nb.njit(cache=True, _nrt=False)
-def distance_bounds(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterations, S, lam):
-    """(lower, upper) bounds (m) on the distance between conv(V[alo:ahi]) placed by PA (3, 4) and conv(V[blo:bhi])
-    placed by PB; stops once lower > above or upper < below, after max_iterations, or when the bounds agree to
-    CONVERGED. upper is 0 when the sets touch or overlap. Scratch S (5, 3), lam (10,)."""
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _gjk(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterations, S, lam):
+    """The GJK iteration behind both entry points: (lower, upper, n), the bounds and the final simplex S[:n] with its
+    barycentric coordinates lam[:n] (n == 0: the sets touch or overlap, upper 0). Stops once lower > above or upper <
+    below, after max_iterations, or when the bounds agree to CONVERGED. With S (5, 6) each simplex row also keeps
+    the support point a of A it came from (columns 3..5); S (5, 3) keeps w = a - b only."""
+    keep_a = S.shape[1] >= 6
     ax, ay, az = _support(PA, V, alo, ahi, 1.0, 0.0, 0.0)
     bx, by, bz = _support(PB, V, blo, bhi, -1.0, 0.0, 0.0)
     S[0, 0], S[0, 1], S[0, 2] = ax - bx, ay - by, az - bz
+    if keep_a:
+        S[0, 3], S[0, 4], S[0, 5] = ax, ay, az
     lam[0] = 1.0
     n = 1
     vx, vy, vz = S[0, 0], S[0, 1], S[0, 2]
     lower = 0.0
     upper = math.sqrt(vx * vx + vy * vy + vz * vz)
     for _ in range(max_iterations):
-        if upper == 0.0 or upper < below:
-            return lower, upper
+        if upper == 0.0:
+            return lower, upper, 0
+        if upper < below:
+            return lower, upper, n
         ax, ay, az = _support(PA, V, alo, ahi, -vx, -vy, -vz)
         bx, by, bz = _support(PB, V, blo, bhi, vx, vy, vz)
         wx, wy, wz = ax - bx, ay - by, az - bz
@@ -184,11 +190,13 @@ def distance_bounds(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterations,
         if bound > lower:
             lower = bound
         if lower > above or upper - lower <= CONVERGED:
-            return lower, upper
+            return lower, upper, n
         S[n, 0], S[n, 1], S[n, 2] = wx, wy, wz
+        if keep_a:
+            S[n, 3], S[n, 4], S[n, 5] = ax, ay, az
         n = _closest(S, n + 1, lam)
         if n == 4:  # the origin is inside the tetrahedron: the sets overlap
-            return lower, 0.0
+            return lower, 0.0, 0
         vx = vy = vz = 0.0
         for j in range(n):
             vx += lam[j] * S[j, 0]
@@ -196,8 +204,17 @@ def distance_bounds(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterations,
             vz += lam[j] * S[j, 2]
         norm = math.sqrt(vx * vx + vy * vy + vz * vz)
         if not norm < upper:  # no progress (rounding): the bounds are as good as they get
-            return lower, upper
+            return lower, upper, n
         upper = norm
+    return lower, upper, n
+
+
+@nb.njit(cache=True, _nrt=False)
+def distance_bounds(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterations, S, lam):
+    """(lower, upper) bounds (m) on the distance between conv(V[alo:ahi]) placed by PA (3, 4) and conv(V[blo:bhi])
+    placed by PB; stops once lower > above or upper < below, after max_iterations, or when the bounds agree to
+    CONVERGED. upper is 0 when the sets touch or overlap. Scratch S (5, 3), lam (10,)."""
+    lower, upper, _ = _gjk(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterations, S, lam)
     return lower, upper
 
 
@@ -216,43 +233,10 @@ def closest_points(PA, V, alo, ahi, PB, blo, bhi, max_iterations, S, lam, out):
     point w = a - b (columns 0..2) with its support point a (columns 3..5), so the witness points are the same convex
     combination of the kept a's and b's. Returns -1.0 when the sets touch or overlap (no witness: the caller asks
     the exact checker, whose penetration query gives one)."""
-    ax, ay, az = _support(PA, V, alo, ahi, 1.0, 0.0, 0.0)
-    bx, by, bz = _support(PB, V, blo, bhi, -1.0, 0.0, 0.0)
-    S[0, 0], S[0, 1], S[0, 2], S[0, 3], S[0, 4], S[0, 5] = ax - bx, ay - by, az - bz, ax, ay, az
-    lam[0] = 1.0
-    n = 1
-    vx, vy, vz = S[0, 0], S[0, 1], S[0, 2]
-    lower = 0.0
-    upper = math.sqrt(vx * vx + vy * vy + vz * vz)
-    for _ in range(max_iterations):
-        if upper == 0.0:
-            return -1.0
-        ax, ay, az = _support(PA, V, alo, ahi, -vx, -vy, -vz)
-        bx, by, bz = _support(PB, V, blo, bhi, vx, vy, vz)
-        wx, wy, wz = ax - bx, ay - by, az - bz
-        bound = (vx * wx + vy * wy + vz * wz) / upper
-        if bound > lower:
-            lower = bound
-        if upper - lower <= CONVERGED:
-            break
-        S[n, 0], S[n, 1], S[n, 2], S[n, 3], S[n, 4], S[n, 5] = wx, wy, wz, ax, ay, az
-        n_new = _closest(S, n + 1, lam)
-        if n_new == 4:  # the origin is inside the tetrahedron: the sets overlap
-            return -1.0
-        px = py = pz = 0.0
-        for j in range(n_new):
-            px += lam[j] * S[j, 0]
-            py += lam[j] * S[j, 1]
-            pz += lam[j] * S[j, 2]
-        norm = math.sqrt(px * px + py * py + pz * pz)
-        n = n_new
-        vx, vy, vz = px, py, pz
-        if not norm < upper:  # no progress (rounding): the simplex is as close as it gets
-            upper = norm
-            break
-        upper = norm
-    if upper <= CONVERGED:
+    _, upper, n = _gjk(PA, V, alo, ahi, PB, blo, bhi, math.inf, -math.inf, max_iterations, S, lam)
+    if n == 0 or upper <= CONVERGED:
         return -1.0
+    d2 = 0.0
     for c in range(3):
         a = 0.0
         w = 0.0
@@ -261,7 +245,8 @@ def closest_points(PA, V, alo, ahi, PB, blo, bhi, max_iterations, S, lam, out):
             w += lam[j] * S[j, c]
         out[0, c] = a
         out[1, c] = a - w
-    return upper
+        d2 += w * w
+    return math.sqrt(d2)
 
 
 @nb.njit(cache=True, _nrt=False, inline="always")

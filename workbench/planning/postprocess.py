@@ -287,10 +287,9 @@ def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, points: int = 48, round
 
         minimize(fun_and_grad, np.zeros(objective.size), jac=True, method="L-BFGS-B",
                  options={"maxiter": iterations})
-        anchor = objective.path(best["z"])
         valid = _valid_blend(space, objective, best["z"])
+        anchor = valid if valid is not None else objective.path(best["z"])
         if valid is not None:
-            anchor = valid
             length = path_length(space, valid)
             if length < best_length:
                 result, best_length = valid, length
