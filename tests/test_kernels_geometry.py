@@ -262,6 +262,16 @@ def test_jlog6_matches_finite_differences_and_pinocchio(theta):
             assert np.max(np.abs(j - pin.Jlog6(pin.SE3(m)))) <= 1e-9
 
 
+@pytest.mark.parametrize("theta", ANGLES)
+def test_jlog6_maps_the_logarithm_to_itself(theta):
+    """Jlog6(M) log6(M) = log6(M) (exp(x + t x) = exp(x) exp(t x)): the identity that lets the projection's Newton
+    step skip Jlog6 (`project_state`)."""
+    rng = np.random.default_rng(int(1e6 * theta) % 2**32 + 2)
+    M = _transforms(rng, theta, 20)
+    for j, x in zip(kp.jlog6_batch(M), kp.log6_batch(M), strict=True):
+        assert np.max(np.abs(j @ x - x)) <= 1e-12 * max(1.0, np.max(np.abs(x)))
+
+
 # ------------------------------------------------------------------------------------------ h, H, projection
 @pytest.fixture(scope="module")
 def manifold_points(ws):
@@ -299,6 +309,23 @@ def test_constraint_jacobian_matches_finite_differences(ws, manifold_points):
         hm, _ = im.constraint_batch(x - steps)
         fd = ((hp - hm) / (2 * eps)).T
         assert np.max(np.abs(fd - H)) <= 1e-7 * max(1.0, np.max(np.abs(H)))
+
+
+def test_newton_step_on_the_body_jacobian_equals_the_step_on_h(ws, manifold_points):
+    """H^T (H H^T)^-1 h = K^T (K K^T)^-1 h with H = Jlog6(E) K and E's body Jacobian K = [-Ad(rel^-1) J_L, J_R],
+    on pinocchio's h, Jlog6 and Jacobians: the step `project_state` takes without forming Jlog6."""
+    im = ws.implicit
+    rng = np.random.default_rng(14)
+    for x in manifold_points[:40] + 0.05 * rng.standard_normal((40, 14)):
+        XL, XR, JL, JR = im.robot.tcp_poses_and_full_jacobians(x)
+        rel = XL.actInv(XR)
+        E = im.grasp_inv * rel
+        h = pin.log6(E).vector
+        K = JR - rel.inverse().action @ JL
+        H = pin.Jlog6(E) @ K
+        step_h = H.T @ np.linalg.solve(H @ H.T, h)
+        step_k = K.T @ np.linalg.solve(K @ K.T, h)
+        assert np.max(np.abs(step_k - step_h)) <= 1e-10 * max(1e-3, np.max(np.abs(step_h)))
 
 
 @pytest.mark.parametrize(("sigma", "tolerance", "max_iterations"),

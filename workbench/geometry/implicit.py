@@ -12,7 +12,7 @@ tests/test_kernels_geometry.py. The metric-weighted projection stays in numpy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -23,10 +23,10 @@ from workbench.kernels import projection as _proj
 from workbench.robot import BimanualPanda
 
 
-@dataclass(frozen=True)
-class ProjectionResult:
+class ProjectionResult(NamedTuple):
     """Outcome of a Newton projection: the final q (14,), whether |h| reached the tolerance, the iterations
-    used and the final residual max|h| (m and rad mixed, as h is)."""
+    used and the final residual max|h| (m and rad mixed, as h is). A named tuple: a projection costs a few
+    microseconds, a frozen dataclass's construction almost one more."""
 
     q: np.ndarray
     converged: bool
@@ -95,7 +95,9 @@ class ImplicitManifold:
     # ------------------------------------------------------------------------------------------ projection
     def project(self, q: np.ndarray, metric=None, tolerance: float | None = None,
                 max_iterations: int | None = None) -> ProjectionResult:
-        """Newton projection onto Q: q <- q - H^+ h with the damped pseudoinverse H^+ = H^T (H H^T + lambda I)^-1.
+        """Newton projection onto Q: q <- q - H^+ h with the pseudoinverse H^+ = H^T (H H^T)^-1, damped by
+        lambda = `damping` (the compiled kernel damps K K^T for E's body Jacobian K, H = Jlog6(E) K, which gives
+        the same step up to the damping: `workbench.kernels.projection.project_state`).
 
         With `metric` (an AmbientMetric), the metric-weighted step q <- q - G^-1 H^T (H G^-1 H^T)^-1 h is used
         instead, whose correction is G-orthogonal to the tangent space. Steps longer than `max_step` (rad) are
@@ -132,29 +134,35 @@ class ImplicitManifold:
             float(self.damping), float(self.max_step), float(self.max_displacement))
         return Q, converged, residual
 
+    def _midpoint_args(self, X: np.ndarray, Y: np.ndarray, tolerance: float, max_iterations: int) -> tuple:
+        """The arguments of the compiled midpoint kernels for pairs X, Y (N, 14)."""
+        proj = np.array([self.tolerance, self.max_iterations, self.damping, self.max_step, self.max_displacement],
+                        dtype=float)
+        return (np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 14),
+                np.ascontiguousarray(Y, dtype=np.float64).reshape(-1, 14), *self._kin, proj, float(tolerance),
+                int(max_iterations))
+
     def midpoint_tangents_batch(self, X: np.ndarray, Y: np.ndarray, tolerance: float = 1e-8,
                                 max_iterations: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The implicit midpoint distance's ingredients (paper eq. 12) for pairs of rows of X, Y (N, 14) on Q, in one
         compiled call: mid = R_x(R_x^-1(y) / 2) (N, 14), d = R_mid^-1(y) - R_mid^-1(x) (N, 14) and ok (N,) bool
         (False where a retraction or inverse retraction fails: NaN rows). `tolerance` (rad, max-abs) and
         `max_iterations` are those of `inverse_retract`; the tangent projector is I - H^T (H H^T)^-1 H (= B B^T)."""
-        proj = np.array([self.tolerance, self.max_iterations, self.damping, self.max_step, self.max_displacement],
-                        dtype=float)
-        return _proj.midpoint_tangents_batch(
-            np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 14),
-            np.ascontiguousarray(Y, dtype=np.float64).reshape(-1, 14), *self._kin, proj, float(tolerance),
-            int(max_iterations))
+        return _proj.midpoint_tangents_batch(*self._midpoint_args(X, Y, tolerance, max_iterations))
 
     def midpoint_distance_batch(self, X: np.ndarray, Y: np.ndarray, metric=None,
                                 tolerance: float = 1e-8) -> np.ndarray:
         """Midpoint distances (N,) between rows of X and Y (N, 14) on Q: sqrt(d^T G(mid) d) with `midpoint_tangents_
         batch`, G from `metric` (an AmbientMetric; None: Euclidean); inf where a retraction fails. Equals
-        InducedGeometry.distance_reference of the implicit representation."""
-        mid, d, ok = self.midpoint_tangents_batch(X, Y, tolerance)
-        out = np.full(len(ok), np.inf)
+        InducedGeometry.distance_reference of the implicit representation. Euclidean: one compiled call that
+        returns the distances (`midpoint_distances_batch`)."""
         if metric is None:
-            out[ok] = np.sqrt(np.einsum("ij,ij->i", d[ok], d[ok]))
-        elif ok.any():
+            return _proj.midpoint_distances_batch(*self._midpoint_args(X, Y, tolerance, 20))
+        mid, d, ok = self.midpoint_tangents_batch(X, Y, tolerance)
+        if ok.all():  # the usual case, without masked copies
+            return np.sqrt(np.einsum("ij,ijk,ik->i", d, metric.matrix_batch(mid), d))
+        out = np.full(len(ok), np.inf)
+        if ok.any():
             G = metric.matrix_batch(mid[ok])
             out[ok] = np.sqrt(np.einsum("ij,ijk,ik->i", d[ok], G, d[ok]))
         return out

@@ -104,7 +104,7 @@ def _bisect(chart, x, y, qa, qb, resolution, max_depth, check, frames, limits, s
     PP, S, lam = hull_scratch()
     work = np.empty((4, 4, 4))
     sols = np.empty((4, 7))
-    pT, pX, pJ, pW, pL, pK, pH, ph, pS = _scratch()
+    pT, pX, pJ, pW, pK, pH, ph, pS = _scratch()
     u = np.empty(x.shape[0])
     if check:
         status, c = _check(qb, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
@@ -131,7 +131,7 @@ def _bisect(chart, x, y, qa, qb, resolution, max_depth, check, frames, limits, s
                 ok = phi_state(u, frames, limits, shoulder, wrist, margin, work, sols, Q[n + i])
             else:
                 ok = project_state(u, placements, parents, kin_tcp, grasp_inv, proj[0], int(proj[1]), proj[2],
-                                   proj[3], proj[4], pT, pX, pJ, pW, pL, pK, pH, ph, pS, Q[n + i])[0]
+                                   proj[3], proj[4], pT, pX, pJ, pW, pK, pH, ph, pS, Q[n + i])[0]
             if not ok:
                 return CHART_FAILED, T, Q, cls, n + i
             T[n + i] = t

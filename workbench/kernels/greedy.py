@@ -108,9 +108,9 @@ def steer_projected(x, y, eta, placements, parents, tcp, grasp_inv, proj, residu
         return True, True
     s = eta / n
     u = x + d * s
-    pT, pX, pJ, pW, pL, pK, pH, ph, pS = scratch
+    pT, pX, pJ, pW, pK, pH, ph, pS = scratch
     ok, _, residual = project_state(u, placements, parents, tcp, grasp_inv, proj[0], int(proj[1]), proj[2], proj[3],
-                                    proj[4], pT, pX, pJ, pW, pL, pK, pH, ph, pS, z)
+                                    proj[4], pT, pX, pJ, pW, pK, pH, ph, pS, z)
     if ok and residual <= residual_max:
         qz[:] = z
         return True, False
@@ -178,7 +178,7 @@ def greedy_connect(chart, X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, 
     work = np.empty((4, 4, 4))
     sols = np.empty((4, 7))
     scratch = _scratch()
-    pT, pX, pJ, pW, pL, pK, pH, ph, pS = scratch
+    pT, pX, pJ, pW, pK, pH, ph, pS = scratch
     Tw = np.empty((placements.shape[0], 4, 4))
     W = np.empty((sph_parent.shape[0], 4))
     WB = np.empty((box_parent.shape[0], 3, 4))
@@ -208,7 +208,7 @@ def greedy_connect(chart, X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, 
                 else:
                     found = project_state(samples[k - 1], placements, parents, tcp, grasp_inv, sample_proj[0],
                                           int(sample_proj[1]), sample_proj[2], sample_proj[3], sample_proj[4], pT, pX,
-                                          pJ, pW, pL, pK, pH, ph, pS, q_rand)[0] and within_box(q_rand, q_lo, q_hi)
+                                          pJ, pW, pK, pH, ph, pS, q_rand)[0] and within_box(q_rand, q_lo, q_hi)
                     if found:
                         x_rand[:] = q_rand
                 if found:

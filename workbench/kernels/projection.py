@@ -167,14 +167,15 @@ def _inverse_times(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
 
 
 @nb.njit(cache=True)
-def constraint_state(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray,
-                     grasp_inv: np.ndarray, with_jacobian: bool, poses_ready: bool, T: np.ndarray, X: np.ndarray,
-                     J: np.ndarray, W: np.ndarray, L: np.ndarray, K: np.ndarray, h: np.ndarray, H: np.ndarray) -> None:
-    """h(q) (6,) into h and, when `with_jacobian`, H = Dh(q) (6, 14) into H, for q (14,) rad.
+def grasp_error_state(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray,
+                      grasp_inv: np.ndarray, with_jacobian: bool, poses_ready: bool, T: np.ndarray, X: np.ndarray,
+                      J: np.ndarray, W: np.ndarray, K: np.ndarray, h: np.ndarray) -> None:
+    """h(q) = log6(E) (6,) into h and, when `with_jacobian`, E's body Jacobian K (6, 14) into K, for q (14,) rad.
 
-    grasp_inv (4, 4): X_grasp^-1. Scratch: T (14, 4, 4), X (2, 4, 4), J (2, 6, 7), W (2, 4, 4) (X_L^-1 X_R and E),
-    L (6, 6) (Jlog6(E)), K (6, 14) ([-Ad(X_R^-1 X_L) J_L^b, J_R^b]). `poses_ready`: T, X, W and h already hold this
-    q's values (a previous call at the same q), so only H is computed.
+    E = X_grasp^-1 X_L^-1 X_R moves as E exp(K dq) under a joint step dq, K = [-Ad(X_R^-1 X_L) J_L^b, J_R^b];
+    the constraint's Jacobian is H = Jlog6(E) K. grasp_inv (4, 4): X_grasp^-1. Scratch: T (14, 4, 4), X (2, 4, 4),
+    J (2, 6, 7), W (2, 4, 4) (X_L^-1 X_R and E). `poses_ready`: T, X, W and h already hold this q's values (a
+    previous call at the same q), so only K is computed.
     """
     rel = W[0]
     E = W[1]
@@ -186,7 +187,6 @@ def constraint_state(q: np.ndarray, placements: np.ndarray, parents: np.ndarray,
     if not with_jacobian:
         return
     body_jacobians_into(T, X, J)
-    jlog6_into(E, L)
     # translation of rel^-1 = (R^T, -R^T p), R = rel[:3, :3], p = rel[:3, 3]
     mp0 = -(rel[0, 0] * rel[0, 3] + rel[1, 0] * rel[1, 3] + rel[2, 0] * rel[2, 3])
     mp1 = -(rel[0, 1] * rel[0, 3] + rel[1, 1] * rel[1, 3] + rel[2, 1] * rel[2, 3])
@@ -209,6 +209,20 @@ def constraint_state(q: np.ndarray, placements: np.ndarray, parents: np.ndarray,
         K[5, c] = -rw2
         for r in range(6):
             K[r, 7 + c] = J[1, r, c]
+
+
+@nb.njit(cache=True)
+def constraint_state(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray,
+                     grasp_inv: np.ndarray, with_jacobian: bool, poses_ready: bool, T: np.ndarray, X: np.ndarray,
+                     J: np.ndarray, W: np.ndarray, L: np.ndarray, K: np.ndarray, h: np.ndarray, H: np.ndarray) -> None:
+    """h(q) (6,) into h and, when `with_jacobian`, H = Dh(q) = Jlog6(E) K (6, 14) into H, for q (14,) rad.
+
+    As `grasp_error_state`, with scratch L (6, 6) (Jlog6(E)) and K (6, 14) (E's body Jacobian).
+    """
+    grasp_error_state(q, placements, parents, tcp, grasp_inv, with_jacobian, poses_ready, T, X, J, W, K, h)
+    if not with_jacobian:
+        return
+    jlog6_into(W[1], L)
     for r in range(6):
         for c in range(14):
             s = 0.0
@@ -224,7 +238,8 @@ def constraint_batch(Q: np.ndarray, placements: np.ndarray, parents: np.ndarray,
     n = Q.shape[0]
     h = np.empty((n, 6))
     H = np.empty((n if with_jacobian else 0, 6, 14))
-    T, X, J, W, L, K, Hs, _, _ = _scratch()
+    T, X, J, W, K, Hs, _, _ = _scratch()
+    L = np.empty((6, 6))
     for i in range(n):
         constraint_state(Q[i], placements, parents, tcp, grasp_inv, with_jacobian, False, T, X, J, W, L, K, h[i],
                          H[i] if with_jacobian else Hs)
@@ -233,9 +248,12 @@ def constraint_batch(Q: np.ndarray, placements: np.ndarray, parents: np.ndarray,
 
 @nb.njit(cache=True)
 def _scratch():
-    """Scratch arrays T, X, J, W, L, K, H, h, S of `constraint_state` and `project_state`."""
-    return (np.empty((14, 4, 4)), np.empty((2, 4, 4)), np.empty((2, 6, 7)), np.empty((2, 4, 4)), np.empty((6, 6)),
-            np.empty((6, 14)), np.empty((6, 14)), np.empty(6), np.empty((6, 6)))
+    """Scratch arrays T (14, 4, 4), X (2, 4, 4), J (2, 6, 7), W (2, 4, 4), K (6, 14), H (6, 14), h (6,), S (6, 6)
+    of `project_state` (and of `constraint_state` but its L), views into one allocation."""
+    buf = np.empty(224 + 32 + 84 + 32 + 84 + 84 + 6 + 36)
+    return (buf[0:224].reshape((14, 4, 4)), buf[224:256].reshape((2, 4, 4)), buf[256:340].reshape((2, 6, 7)),
+            buf[340:372].reshape((2, 4, 4)), buf[372:456].reshape((6, 14)), buf[456:540].reshape((6, 14)),
+            buf[540:546], buf[546:582].reshape((6, 6)))
 
 
 @nb.njit(cache=True)
@@ -284,17 +302,20 @@ def cholesky_solve_into(A: np.ndarray, b: np.ndarray) -> bool:
 def project_state(q0: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray,
                   grasp_inv: np.ndarray, tolerance: float, max_iterations: int, damping: float, max_step: float,
                   max_displacement: float, T: np.ndarray, X: np.ndarray, J: np.ndarray, W: np.ndarray,
-                  L: np.ndarray, K: np.ndarray, H: np.ndarray, h: np.ndarray, S: np.ndarray,
-                  q: np.ndarray) -> tuple[bool, int, float]:
+                  K: np.ndarray, H: np.ndarray, h: np.ndarray, S: np.ndarray, q: np.ndarray) -> tuple[bool, int, float]:
     """Damped Newton projection of q0 (14,) rad onto h = 0, into q (14,): (converged, iterations, residual).
 
-    The iteration of `ImplicitManifold.project` without a metric: q <- q - H^T (H H^T + damping I)^-1 h; a step
-    whose largest entry exceeds `max_step` (rad) is scaled down to it; convergence when max |h| <= `tolerance`,
-    tested on h after each step before H is formed; failure at `max_iterations` steps, when max |h| is not < 10
-    (NaN included), or when the summed step sizes exceed `max_displacement` and some joint has moved further than
-    `max_displacement` (rad) from q0. Scratch as in `constraint_state` plus H (6, 14), h (6,), S (6, 6). A damped
-    normal matrix that is not numerically positive definite ends the iteration unconverged.
+    The iteration of `ImplicitManifold.project` without a metric, q <- q - K^T (K K^T + damping I)^-1 h with E's
+    body Jacobian K (`grasp_error_state`): the Newton step H^+ h = K^T (K K^T)^-1 Jlog6(E)^-1 h for H = Jlog6(E) K,
+    where Jlog6(E)^-1 h = h (the right Jacobian of exp maps the twist h = log6(E) to itself), so Jlog6 is never
+    formed. A step whose largest entry exceeds `max_step` (rad) is scaled down to it; convergence when
+    max |h| <= `tolerance`, tested on h after each step before K is formed; failure at `max_iterations` steps, when
+    max |h| is not < 10 (NaN included), or when the summed step sizes exceed `max_displacement` and some joint has
+    moved further than `max_displacement` (rad) from q0. Scratch as in `grasp_error_state` plus H (6, 14) (the
+    step, in its first row), h (6,), S (6, 6). A damped normal matrix that is not numerically positive
+    definite ends the iteration unconverged.
     """
+    step = H[0]
     for i in range(14):
         q[i] = q0[i]
     residual = np.inf
@@ -302,12 +323,12 @@ def project_state(q0: np.ndarray, placements: np.ndarray, parents: np.ndarray, t
     k = 0
     for k in range(max_iterations + 1):
         if k:
-            constraint_state(q, placements, parents, tcp, grasp_inv, False, False, T, X, J, W, L, K, h, H)
+            grasp_error_state(q, placements, parents, tcp, grasp_inv, False, False, T, X, J, W, K, h)
             residual = _max_abs(h)
             if residual <= tolerance:
                 return True, k, residual
-        # H at the same q (after a step, h and the poses are those just computed)
-        constraint_state(q, placements, parents, tcp, grasp_inv, True, k > 0, T, X, J, W, L, K, h, H)
+        # K at the same q (after a step, h and the poses are those just computed)
+        grasp_error_state(q, placements, parents, tcp, grasp_inv, True, k > 0, T, X, J, W, K, h)
         residual = _max_abs(h)
         if residual <= tolerance:
             return True, k, residual
@@ -317,7 +338,7 @@ def project_state(q0: np.ndarray, placements: np.ndarray, parents: np.ndarray, t
             for c in range(r + 1):
                 s = 0.0
                 for j in range(14):
-                    s += H[r, j] * H[c, j]
+                    s += K[r, j] * K[c, j]
                 S[r, c] = s
                 S[c, r] = s
             S[r, r] += damping
@@ -327,19 +348,19 @@ def project_state(q0: np.ndarray, placements: np.ndarray, parents: np.ndarray, t
         for j in range(14):
             s = 0.0
             for r in range(6):
-                s += H[r, j] * h[r]
-            K[0, j] = s  # the step, in K's first row (K is free until the next Jacobian)
+                s += K[r, j] * h[r]
+            step[j] = s
             a = abs(s)
             if a > norm or j == 0:
                 norm = a
         if norm > max_step:
             f = max_step / norm
             for j in range(14):
-                K[0, j] *= f
+                step[j] *= f
             norm = max_step
         far = 0.0
         for j in range(14):
-            q[j] -= K[0, j]
+            q[j] -= step[j]
             d = abs(q[j] - q0[j])
             if d > far or d != d:  # NaN propagates, as numpy's max does
                 far = d
@@ -354,9 +375,9 @@ def project_one(q0: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp
                 grasp_inv: np.ndarray, tolerance: float, max_iterations: int, damping: float, max_step: float,
                 max_displacement: float, q: np.ndarray) -> tuple[bool, int, float]:
     """`project_state` with its own scratch: the projection of q0 (14,) into q (14,)."""
-    T, X, J, W, L, K, H, h, S = _scratch()
+    T, X, J, W, K, H, h, S = _scratch()
     return project_state(q0, placements, parents, tcp, grasp_inv, tolerance, max_iterations, damping, max_step,
-                         max_displacement, T, X, J, W, L, K, H, h, S, q)
+                         max_displacement, T, X, J, W, K, H, h, S, q)
 
 
 @nb.njit(cache=True)
@@ -370,10 +391,10 @@ def project_batch(Q0: np.ndarray, placements: np.ndarray, parents: np.ndarray, t
     converged = np.zeros(n, dtype=np.bool_)
     iterations = np.zeros(n, dtype=np.int64)
     residual = np.empty(n)
-    T, X, J, W, L, K, H, h, S = _scratch()
+    T, X, J, W, K, H, h, S = _scratch()
     for i in range(n):
         c, k, r = project_state(Q0[i], placements, parents, tcp, grasp_inv, tolerance, max_iterations, damping,
-                                max_step, max_displacement, T, X, J, W, L, K, H, h, S, Q[i])
+                                max_step, max_displacement, T, X, J, W, K, H, h, S, Q[i])
         converged[i] = c
         iterations[i] = k
         residual[i] = r
@@ -430,8 +451,8 @@ def tangent_projector_into(H: np.ndarray, S: np.ndarray, M: np.ndarray, P: np.nd
 @nb.njit(cache=True)
 def _inverse_retract(q: np.ndarray, target: np.ndarray, P: np.ndarray, tolerance: float, max_iterations: int,
                      placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray, grasp_inv: np.ndarray,
-                     proj: np.ndarray, T: np.ndarray, X: np.ndarray, J: np.ndarray, W: np.ndarray, L: np.ndarray,
-                     K: np.ndarray, H: np.ndarray, h: np.ndarray, S: np.ndarray, z: np.ndarray, zq: np.ndarray,
+                     proj: np.ndarray, T: np.ndarray, X: np.ndarray, J: np.ndarray, W: np.ndarray, K: np.ndarray,
+                     H: np.ndarray, h: np.ndarray, S: np.ndarray, z: np.ndarray, zq: np.ndarray,
                      v: np.ndarray) -> bool:
     """R_q^-1(target) into v (14,): v <- P (target - q), then v <- v + P (target - R_q(v)) until
     max |target - R_q(v)| <= tolerance; `ImplicitManifold.inverse_retract`. proj (5,): the projection's tolerance,
@@ -450,7 +471,7 @@ def _inverse_retract(q: np.ndarray, target: np.ndarray, P: np.ndarray, tolerance
         for i in range(n):
             z[i] = q[i] + v[i]
         converged, _, _ = project_state(z, placements, parents, tcp, grasp_inv, inner, int(proj[1]), proj[2],
-                                        proj[3], proj[4], T, X, J, W, L, K, H, h, S, zq)
+                                        proj[3], proj[4], T, X, J, W, K, H, h, S, zq)
         if not converged:
             return False
         for i in range(n):
@@ -466,6 +487,50 @@ def _inverse_retract(q: np.ndarray, target: np.ndarray, P: np.ndarray, tolerance
 
 
 @nb.njit(cache=True)
+def _midpoint_tangent(x: np.ndarray, y: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray,
+                      grasp_inv: np.ndarray, proj: np.ndarray, tolerance: float, max_iterations: int, T: np.ndarray,
+                      X: np.ndarray, J: np.ndarray, W: np.ndarray, K: np.ndarray, H: np.ndarray, h: np.ndarray,
+                      S: np.ndarray, M: np.ndarray, P: np.ndarray, z: np.ndarray, zq: np.ndarray, va: np.ndarray,
+                      vb: np.ndarray, m: np.ndarray) -> bool:
+    """mid = R_x(R_x^-1(y) / 2) into m and d = R_mid^-1(y) - R_mid^-1(x) into va, for manifold points x, y (14,);
+    False when a retraction or an inverse retraction fails. The tangent projectors I - K^T (K K^T)^-1 K use E's
+    body Jacobian K (`grasp_error_state`), whose kernel is H's (H = Jlog6(E) K, Jlog6(E) invertible). Scratch as
+    in `project_state` and `_inverse_retract`, plus M (6, 14), P (14, 14), vb (14,)."""
+    grasp_error_state(x, placements, parents, tcp, grasp_inv, True, False, T, X, J, W, K, h)
+    if not tangent_projector_into(K, S, M, P):
+        return False
+    if not _inverse_retract(x, y, P, tolerance, max_iterations, placements, parents, tcp, grasp_inv, proj,
+                            T, X, J, W, K, H, h, S, z, zq, va):
+        return False
+    for j in range(14):
+        z[j] = x[j] + 0.5 * va[j]
+    converged, _, _ = project_state(z, placements, parents, tcp, grasp_inv, proj[0], int(proj[1]), proj[2],
+                                    proj[3], proj[4], T, X, J, W, K, H, h, S, m)
+    if not converged:
+        return False
+    grasp_error_state(m, placements, parents, tcp, grasp_inv, True, False, T, X, J, W, K, h)
+    if not tangent_projector_into(K, S, M, P):
+        return False
+    if not _inverse_retract(m, y, P, tolerance, max_iterations, placements, parents, tcp, grasp_inv, proj,
+                            T, X, J, W, K, H, h, S, z, zq, va):
+        return False
+    if not _inverse_retract(m, x, P, tolerance, max_iterations, placements, parents, tcp, grasp_inv, proj,
+                            T, X, J, W, K, H, h, S, z, zq, vb):
+        return False
+    for j in range(14):
+        va[j] -= vb[j]
+    return True
+
+
+@nb.njit(cache=True)
+def _midpoint_scratch():
+    """Scratch M (6, 14), P (14, 14), z, zq, va, vb, m (14,) of `_midpoint_tangent` (besides `_scratch`)."""
+    buf = np.empty(84 + 196 + 5 * 14)
+    return (buf[0:84].reshape((6, 14)), buf[84:280].reshape((14, 14)), buf[280:294], buf[294:308], buf[308:322],
+            buf[322:336], buf[336:350])
+
+
+@nb.njit(cache=True)
 def midpoint_tangents_batch(Xa: np.ndarray, Xb: np.ndarray, placements: np.ndarray, parents: np.ndarray,
                             tcp: np.ndarray, grasp_inv: np.ndarray, proj: np.ndarray, tolerance: float,
                             max_iterations: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -478,39 +543,32 @@ def midpoint_tangents_batch(Xa: np.ndarray, Xb: np.ndarray, placements: np.ndarr
     mid = np.full((n, 14), np.nan)
     d = np.full((n, 14), np.nan)
     ok = np.zeros(n, dtype=np.bool_)
-    T, X, J, W, L, K, H, h, S = _scratch()
-    M = np.empty((6, 14))
-    P = np.empty((14, 14))
-    z = np.empty(14)
-    zq = np.empty(14)
-    va = np.empty(14)
-    vb = np.empty(14)
-    m = np.empty(14)
+    T, X, J, W, K, H, h, S = _scratch()
+    M, P, z, zq, va, vb, m = _midpoint_scratch()
     for i in range(n):
-        x, y = Xa[i], Xb[i]
-        constraint_state(x, placements, parents, tcp, grasp_inv, True, False, T, X, J, W, L, K, h, H)
-        if not tangent_projector_into(H, S, M, P):
-            continue
-        if not _inverse_retract(x, y, P, tolerance, max_iterations, placements, parents, tcp, grasp_inv, proj,
-                                T, X, J, W, L, K, H, h, S, z, zq, va):
-            continue
-        for j in range(14):
-            z[j] = x[j] + 0.5 * va[j]
-        converged, _, _ = project_state(z, placements, parents, tcp, grasp_inv, proj[0], int(proj[1]), proj[2],
-                                        proj[3], proj[4], T, X, J, W, L, K, H, h, S, m)
-        if not converged:
-            continue
-        constraint_state(m, placements, parents, tcp, grasp_inv, True, False, T, X, J, W, L, K, h, H)
-        if not tangent_projector_into(H, S, M, P):
-            continue
-        if not _inverse_retract(m, y, P, tolerance, max_iterations, placements, parents, tcp, grasp_inv, proj,
-                                T, X, J, W, L, K, H, h, S, z, zq, va):
-            continue
-        if not _inverse_retract(m, x, P, tolerance, max_iterations, placements, parents, tcp, grasp_inv, proj,
-                                T, X, J, W, L, K, H, h, S, z, zq, vb):
-            continue
-        for j in range(14):
-            mid[i, j] = m[j]
-            d[i, j] = va[j] - vb[j]
-        ok[i] = True
+        if _midpoint_tangent(Xa[i], Xb[i], placements, parents, tcp, grasp_inv, proj, tolerance, max_iterations,
+                             T, X, J, W, K, H, h, S, M, P, z, zq, va, vb, m):
+            mid[i] = m
+            d[i] = va
+            ok[i] = True
     return mid, d, ok
+
+
+@nb.njit(cache=True)
+def midpoint_distances_batch(Xa: np.ndarray, Xb: np.ndarray, placements: np.ndarray, parents: np.ndarray,
+                             tcp: np.ndarray, grasp_inv: np.ndarray, proj: np.ndarray, tolerance: float,
+                             max_iterations: int) -> np.ndarray:
+    """The implicit midpoint distances |d| (N,) under the Euclidean metric of `midpoint_tangents_batch`'s pairs
+    (inf where it fails), without its (N, 14) outputs."""
+    n = Xa.shape[0]
+    out = np.full(n, np.inf)
+    T, X, J, W, K, H, h, S = _scratch()
+    M, P, z, zq, va, vb, m = _midpoint_scratch()
+    for i in range(n):
+        if _midpoint_tangent(Xa[i], Xb[i], placements, parents, tcp, grasp_inv, proj, tolerance, max_iterations,
+                             T, X, J, W, K, H, h, S, M, P, z, zq, va, vb, m):
+            s = 0.0
+            for j in range(14):
+                s += va[j] * va[j]
+            out[i] = math.sqrt(s)
+    return out
