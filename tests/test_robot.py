@@ -1,6 +1,7 @@
 import frankik
 import numpy as np
 import pinocchio as pin
+import pytest
 
 from workbench.geometry.explicit import _TCP_TO_IK
 from workbench.robot import BimanualPanda
@@ -34,9 +35,25 @@ def test_mass_matrix_block_diagonal_spd(ws, chart_points):
         M = ws.robot.mass_matrix(q)
         np.testing.assert_array_equal(M, M.T)
         crba = pin.crba(ws.robot.model, ws.robot.model.createData(), q)  # pinocchio fills the upper triangle
-        np.testing.assert_array_equal(np.triu(M), np.triu(crba))
+        assert np.max(np.abs(np.triu(M) - np.triu(crba))) <= 1e-12 * np.max(np.abs(crba))
         assert np.all(M[:7, 7:] == 0)
         assert np.linalg.eigvalsh(M)[0] > 0
+
+
+@pytest.mark.parametrize("book_inertia_on_leader", [False, True])
+def test_compiled_mass_matrix_matches_pinocchio_crba(ws, book_inertia_on_leader):
+    """The compiled CRBA (`workbench.kernels.dynamics`) against pinocchio's on 500 seeded configurations across the
+    joint box (the book's inertia on the leader's last body too), to 1e-12 of M's largest entry; the batch equals
+    the single calls."""
+    robot = BimanualPanda(ws.scene, book_inertia_on_leader=True) if book_inertia_on_leader else ws.robot
+    rng = np.random.default_rng(5)
+    Q = rng.uniform(robot.limits.q_lo, robot.limits.q_hi, size=(500, 14))
+    M = robot.mass_matrix_batch(Q)
+    for q, Mk in zip(Q, M, strict=True):
+        ref = robot.mass_matrix_pinocchio(q)
+        assert np.max(np.abs(Mk - ref)) <= 1e-12 * np.max(np.abs(ref))
+    np.testing.assert_array_equal(robot.mass_matrix(Q[3]), M[3])
+    assert robot.mass_matrix_batch(np.empty((0, 14))).shape == (0, 14, 14)
 
 
 def test_book_inertia_on_leader_adds_to_left_block(ws, chart_points):

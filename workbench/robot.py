@@ -3,19 +3,22 @@
 The scene's `robot.model` picks the limits: "panda" (Franka Emika Panda, FER) or "fr3" (Franka Research 3: the same
 kinematics and meshes here, its own joint ranges and rate limits). Both arms come from the example-robot-data URDF,
 renamed with `left_`/`right_` prefixes and fixed to the world at the scene's base poses, so one forward-kinematics
-call serves both arms and CRBA returns the block-diagonal mass matrix of the pair. Joint vector q (14,): left arm
+call serves both arms and CRBA returns the block-diagonal mass matrix of the pair (compiled,
+`workbench.kernels.dynamics`, with pinocchio's CRBA as its reference). Joint vector q (14,): left arm
 0-6, then right arm 7-13, radians. Hand frame: `panda_hand_tcp`. The book is a frame (`book`, at its centre) carried
 by the left hand.
 """
 
 from __future__ import annotations
 
+import functools
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
 
+from workbench.kernels.dynamics import mass_matrix_batch
 from workbench.scene import Scene, robots_dir
 
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
@@ -268,8 +271,29 @@ class BimanualPanda:
         return np.ascontiguousarray(placements), parents
 
     # ----------------------------------------------------------------------------------------------- dynamics
+    def inertia_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The bodies of the model as arrays for `workbench.kernels.dynamics` (array index j is joint j + 1, as in
+        `kinematic_arrays`): mass (14,) kg, centre of mass (14, 3) m and inertia about it (14, 3, 3) kg m^2 in the
+        joint's frame, armature (14,) kg m^2."""
+        inertias = [self.model.inertias[j] for j in range(1, self.model.njoints)]
+        return (np.array([i.mass for i in inertias]), np.array([i.lever for i in inertias]),
+                np.array([i.inertia for i in inertias]), np.array(self.model.armature, dtype=float))
+
+    @functools.cached_property
+    def _mass_matrix_args(self) -> tuple[np.ndarray, ...]:
+        return (*self.kinematic_arrays(), *self.inertia_arrays())
+
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        """Joint-space mass matrix M(q) (14x14, kg m^2), block diagonal over the two arms (CRBA)."""
+        """Joint-space mass matrix M(q) (14x14, kg m^2), block diagonal over the two arms (the compiled CRBA of
+        `workbench.kernels.dynamics`; `mass_matrix_pinocchio` is its reference)."""
+        return self.mass_matrix_batch(np.asarray(q, dtype=np.float64).reshape(1, 14))[0]
+
+    def mass_matrix_batch(self, Q: np.ndarray) -> np.ndarray:
+        """M(q) (N, 14, 14) for configurations Q (N, 14) rad, in one compiled call."""
+        return mass_matrix_batch(np.ascontiguousarray(Q, dtype=np.float64).reshape(-1, 14), *self._mass_matrix_args)
+
+    def mass_matrix_pinocchio(self, q: np.ndarray) -> np.ndarray:
+        """`mass_matrix` from pinocchio's CRBA (the reference of the compiled one)."""
         M = np.array(pin.crba(self.model, self.data, q))  # CRBA fills the upper triangle
         M[_LOWER_14] = M.T[_LOWER_14]
         return M

@@ -51,12 +51,8 @@ class KineticEnergy:
         return self.robot.mass_matrix(q)
 
     def matrix_batch(self, Q: np.ndarray) -> np.ndarray:
-        """M(q) (N, 14, 14) of each row of Q (N, 14); (0, 14, 14) for no rows."""
-        Q = np.asarray(Q, dtype=float).reshape(-1, 14)
-        out = np.empty((len(Q), 14, 14))
-        for i, q in enumerate(Q):
-            out[i] = self.robot.mass_matrix(q)
-        return out
+        """M(q) (N, 14, 14) of each row of Q (N, 14); (0, 14, 14) for no rows. One compiled call."""
+        return self.robot.mass_matrix_batch(Q)
 
 
 class Flat:
