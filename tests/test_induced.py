@@ -155,6 +155,23 @@ def test_pair_distances_equal_the_single_pair_distance(ws, representation, metri
 
 
 @pytest.mark.parametrize("metric", ["euclidean", "kinetic"])
+def test_compiled_chart_distances_match_the_numpy_reference(ws, metric):
+    """The explicit midpoint distance in one compiled call (`workbench.kernels.midpoint`) against phi, Dphi and
+    the metric's matrix in numpy, pair by pair, to 1e-12 relative, on seeded pairs at planner-edge lengths and at
+    lengths whose midpoints often leave the chart (inf exactly where the reference's is)."""
+    geo = ws.geometry("explicit", metric)
+    rng = np.random.default_rng(23)
+    U = ws.explicit.sample(rng, 200)
+    V = U + np.where(np.arange(200)[:, None] < 100, 0.05, 1.5) * rng.standard_normal(U.shape) / np.sqrt(8)
+    got = geo.pair_distances(U, V)
+    ref = np.array([geo.chart_distance_reference(u, v) for u, v in zip(U, V, strict=True)])
+    np.testing.assert_array_equal(np.isfinite(got), np.isfinite(ref))
+    fin = np.isfinite(ref)
+    assert fin[:100].sum() >= 90 and 10 <= fin[100:].sum() <= 90  # both kinds of pair are exercised
+    assert np.max(np.abs(got[fin] - ref[fin]) / ref[fin]) <= 1e-12
+
+
+@pytest.mark.parametrize("metric", ["euclidean", "kinetic"])
 def test_ambient_metric_batches_equal_the_single_matrices(ws, chart_points, metric):
     """matrix_batch (N, 14, 14) row by row equals matrix(q), and no rows give (0, 14, 14)."""
     G = ws.geometry("implicit", metric).metric

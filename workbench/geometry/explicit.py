@@ -205,6 +205,11 @@ class ExplicitManifold:
         """The chart's arguments for the compiled kernels after u: (frames, limits, shoulder, wrist, margin)."""
         return self._frames, self._limits, self._shoulder_int, self._wrist_int, float(self.singularity_margin)
 
+    @property
+    def dphi_kernel_args(self) -> tuple:
+        """Dphi's arguments for the compiled kernels after q: (placements, parents, tcp, ad_grasp_inv)."""
+        return (*self._kin, self._ad_grasp_inv)
+
     def phi_batch(self, U: np.ndarray, margin: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """phi of each row of U (N, 8): configurations (N, 14) (NaN rows outside the chart) and a (N,) bool mask
         (`margin` as in `try_phi`). One call of the compiled chart for the whole batch."""

@@ -15,6 +15,7 @@ from workbench.errors import WorkbenchError
 from workbench.geometry.explicit import ExplicitManifold
 from workbench.geometry.implicit import ImplicitManifold
 from workbench.geometry.metrics import Flat
+from workbench.kernels import midpoint as _midpoint
 
 
 class InducedGeometry:
@@ -32,6 +33,12 @@ class InducedGeometry:
         # max-abs error (rad) of the implicit inverse retractions inside a midpoint distance: far below the midpoint
         # rule's own O(h^3) error, and each factor of 10 saves ~2 projections per retraction at planner edge lengths
         self.inverse_retraction_tolerance = inverse_retraction_tolerance
+        self._chart_metric_args: tuple | None = None
+        if self.explicit and not self.flat:
+            kinetic = metric.name == "kinetic"
+            bodies = self.robot.inertia_arrays() if kinetic else (np.zeros(14), np.zeros((14, 3)),
+                                                                  np.zeros((14, 3, 3)), np.zeros(14))
+            self._chart_metric_args = (*manifold.dphi_kernel_args, kinetic, *bodies)
 
     @property
     def name(self) -> str:
@@ -66,19 +73,40 @@ class InducedGeometry:
 
     # ------------------------------------------------------------------------------------------ distance
     def distance(self, x: np.ndarray, y: np.ndarray) -> float:
-        """Midpoint distance c(x, y) (paper eq. 12); inf when the retraction or chart fails on the way. Implicit: one
-        row of the compiled `pair_distances` (`distance_reference` computes the same in numpy)."""
-        if self.explicit:
+        """Midpoint distance c(x, y) (paper eq. 12); inf when the retraction or chart fails on the way. One row of the
+        compiled `pair_distances` (`chart_distance_reference` and `distance_reference` compute the same in numpy)."""
+        if self.explicit and self.flat:
             d = y - x
-            if self.flat:
-                return float(np.sqrt(d @ d))
-            mid = 0.5 * (x + y)
-            q = self.manifold.try_phi(mid)
-            if q is None:
-                return np.inf
-            Dd = self.manifold.dphi_at(q) @ d
-            return float(np.sqrt(Dd @ self.metric.matrix(q) @ Dd))
+            return float(np.sqrt(d @ d))
         return float(self.pair_distances(np.asarray(x, dtype=float)[None], np.asarray(y, dtype=float)[None])[0])
+
+    def _chart_distances(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """Explicit midpoint distances (N,) of paired rows of X, Y (N, 8) under the ambient metric, in one compiled
+        call (`workbench.kernels.midpoint`): |Dphi(m) d|_G(phi(m)); where the follower's J6 is exactly singular at
+        phi(m), Dphi from LAPACK (`dphi_at`) instead."""
+        out, singular = _midpoint.chart_distances_batch(
+            np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 8),
+            np.ascontiguousarray(Y, dtype=np.float64).reshape(-1, 8), *self.manifold.kernel_args,
+            *self._chart_metric_args)
+        if not singular:
+            return out
+        for k in np.flatnonzero(np.isnan(out)):
+            q = self.manifold.phi(0.5 * (X[k] + Y[k]))
+            Dd = self.manifold.dphi_at(q) @ (Y[k] - X[k])
+            out[k] = np.sqrt(Dd @ self.metric.matrix(q) @ Dd)
+        return out
+
+    def chart_distance_reference(self, x: np.ndarray, y: np.ndarray) -> float:
+        """The explicit midpoint distance of one pair in numpy (`try_phi`, `dphi_at`, the metric's matrix): the
+        reference of the compiled one."""
+        d = y - x
+        if self.flat:
+            return float(np.sqrt(d @ d))
+        q = self.manifold.try_phi(0.5 * (x + y))
+        if q is None:
+            return np.inf
+        Dd = self.manifold.dphi_at(q) @ d
+        return float(np.sqrt(Dd @ self.metric.matrix(q) @ Dd))
 
     def distance_reference(self, x: np.ndarray, y: np.ndarray) -> float:
         """The implicit midpoint distance (paper eq. 12) of one pair on the manifold's numpy retractions
@@ -117,12 +145,7 @@ class InducedGeometry:
             D = Y - X
             if self.flat:
                 return np.sqrt(np.einsum("ij,ij->i", D, D))
-            out = np.full(len(X), np.inf)
-            Q, ok = self.manifold.phi_batch(0.5 * (X + Y))
-            if ok.any():
-                Dd = np.einsum("nij,nj->ni", self.manifold.dphi_batch(Q[ok]), D[ok])
-                out[ok] = np.sqrt(np.einsum("ni,nij,nj->n", Dd, self.metric.matrix_batch(Q[ok]), Dd))
-            return out
+            return self._chart_distances(X, Y)
         metric = None if self.metric.name == "euclidean" else self.metric
         return self.manifold.midpoint_distance_batch(X, Y, metric, tolerance=self.inverse_retraction_tolerance)
 

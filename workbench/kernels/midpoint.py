@@ -1,0 +1,72 @@
+"""The explicit chart's midpoint distance, compiled with numba: c(u, v) = |Dphi(m) (v - u)|_G(phi(m)) at the chord
+midpoint m = (u + v) / 2, G the identity (Euclidean) or the mass matrix (kinetic-energy) at phi(m).
+
+One call per batch of pairs runs phi (`chart.phi_state`), Dphi (`chart.dphi_state`) and, for the kinetic-energy
+metric, M (`dynamics.mass_matrix_into`) at each midpoint. Arguments: the chart's (frames, limits, shoulder, wrist,
+margin: `ExplicitManifold.kernel_args`), the kinematics (placements, parents, tcp) and ad_grasp_inv of Dphi, then
+kinetic (bool) and the bodies (mass, com, inertia, armature: `BimanualPanda.inertia_arrays`; unread when not kinetic).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from workbench.kernels.chart import dphi_state, phi_state
+from workbench.kernels.dynamics import mass_matrix_into
+
+
+@nb.njit(cache=True)
+def chart_distances_batch(U: np.ndarray, V: np.ndarray, frames: np.ndarray, limits: np.ndarray, shoulder: int,
+                          wrist: int, margin: float, placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray,
+                          ad_grasp_inv: np.ndarray, kinetic: bool, mass: np.ndarray, com: np.ndarray,
+                          inertia: np.ndarray, armature: np.ndarray) -> tuple[np.ndarray, int]:
+    """Midpoint distances (N,) of the pairs of rows of U, V (N, 8) rad, inf where phi(m) does not exist and NaN where
+    the follower's J6 is exactly singular at phi(m) (the caller falls back to LAPACK there), and the number of
+    those NaN rows."""
+    n = U.shape[0]
+    out = np.empty(n)
+    singular = 0
+    buf = np.empty(8 + 8 + 14 + 14 + 112 + 196 + 64 + 28 + 224 + 32 + 84 + 36 + 48 + 182)
+    m, d, q, Dd = buf[0:8], buf[8:16], buf[16:30], buf[30:44]
+    D = buf[44:156].reshape((14, 8))
+    G = buf[156:352].reshape((14, 14))
+    work = buf[352:416].reshape((4, 4, 4))
+    sols = buf[416:444].reshape((4, 7))
+    T = buf[444:668].reshape((14, 4, 4))
+    X = buf[668:700].reshape((2, 4, 4))
+    J = buf[700:784].reshape((2, 6, 7))
+    A = buf[784:820].reshape((6, 6))
+    rhs = buf[820:868].reshape((6, 8))
+    composite = buf[868:1050].reshape((14, 13))
+    for k in range(n):
+        for i in range(8):
+            m[i] = 0.5 * (U[k, i] + V[k, i])
+            d[i] = V[k, i] - U[k, i]
+        if not phi_state(m, frames, limits, shoulder, wrist, margin, work, sols, q):
+            out[k] = np.inf
+            continue
+        if not dphi_state(q, placements, parents, tcp, ad_grasp_inv, T, X, J, A, rhs, D):
+            out[k] = np.nan
+            singular += 1
+            continue
+        for r in range(14):
+            s = 0.0
+            for c in range(8):
+                s += D[r, c] * d[c]
+            Dd[r] = s
+        total = 0.0
+        if kinetic:
+            mass_matrix_into(q, placements, parents, mass, com, inertia, armature, T, composite, G)
+            for r in range(14):
+                s = 0.0
+                for c in range(14):
+                    s += G[r, c] * Dd[c]
+                total += Dd[r] * s
+        else:
+            for r in range(14):
+                total += Dd[r] * Dd[r]
+        out[k] = math.sqrt(total)
+    return out, singular
