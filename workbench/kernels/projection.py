@@ -1,12 +1,13 @@
 """The implicit grasp constraint h(q) = 0, its Jacobian and the damped Newton projection onto it, compiled with numba.
 
 Pure functions over arrays; nothing here imports from `workbench` outside `workbench.kernels.chart` (whose kinematics
-these kernels call: numba's on-disk cache does not notice edits to chart.py here, so delete
-`workbench/kernels/__pycache__` after editing it).
+these kernels call; the package keys numba's cache on every kernel file, see `workbench.kernels`).
 
 h(q) = log6(E) (6,), E = X_grasp^-1 X_L(q)^-1 X_R(q), (v; w) order (m; rad), X_L, X_R the world poses of the two
-`panda_hand_tcp` frames; H = Dh(q) (6, 14) = Jlog6(E) [-Ad(X_R^-1 X_L) J_L^b, J_R^b] with the body (LOCAL)
-Jacobians J^b. The model arrays (placements (14, 4, 4), parents (14,), tcp (2, 4, 4)) are those of
+`panda_hand_tcp` frames; H = Dh(q) (6, 14) = Jlog6(E) K with E's body Jacobian K = [-Ad(X_R^-1 X_L) J_L^b, J_R^b]
+(E moves as E exp(K dq)) and the body (LOCAL) Jacobians J^b. Since Jlog6(E) is invertible and Jlog6(E) h = h, the
+Newton step H^+ h is K^+ h: the projection and the tangent projectors work on K (`grasp_error_state`) and never form
+Jlog6. The model arrays (placements (14, 4, 4), parents (14,), tcp (2, 4, 4)) are those of
 `workbench.kernels.chart.tcp_poses_into`.
 
 SE(3) logarithm, written from the math (T = (R, p), w = log3(R), theta = |w|):
