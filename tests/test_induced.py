@@ -3,6 +3,7 @@ import itertools
 import numpy as np
 import pytest
 
+from workbench.geometry.induced import InducedGeometry
 from workbench.geometry.metrics import Euclidean, KineticEnergy
 
 METRICS = ("euclidean", "kinetic")
@@ -169,6 +170,42 @@ def test_compiled_chart_distances_match_the_numpy_reference(ws, metric):
     fin = np.isfinite(ref)
     assert fin[:100].sum() >= 90 and 10 <= fin[100:].sum() <= 90  # both kinds of pair are exercised
     assert np.max(np.abs(got[fin] - ref[fin]) / ref[fin]) <= 1e-12
+
+
+class _DoubledKinetic:
+    """A user's AmbientMetric that the compiled kernels do not know: G(q) = 2 M(q)."""
+
+    name = "doubled-kinetic"
+
+    def __init__(self, robot) -> None:
+        self.robot = robot
+
+    def matrix(self, q: np.ndarray) -> np.ndarray:
+        return 2.0 * self.robot.mass_matrix(q)
+
+    def matrix_batch(self, Q: np.ndarray) -> np.ndarray:
+        return 2.0 * self.robot.mass_matrix_batch(Q)
+
+
+@pytest.mark.parametrize("representation", ["explicit", "implicit"])
+def test_a_metric_the_kernels_do_not_know_is_not_taken_for_another(ws, representation):
+    """An AmbientMetric other than Euclidean and KineticEnergy gets its own matrix in the midpoint distance, not
+    the compiled Euclidean or kinetic one: G = 2 M gives sqrt(2) times the kinetic distances, pair by pair, and the
+    numpy references agree."""
+    kinetic = ws.geometry(representation, "kinetic")
+    doubled = InducedGeometry(kinetic.manifold, _DoubledKinetic(ws.robot))
+    rng = np.random.default_rng(5)
+    U = ws.explicit.sample(rng, 16)
+    V = U + 0.05 * rng.standard_normal(U.shape) / np.sqrt(8)
+    (QU, oku), (QV, okv) = ws.explicit.phi_batch(U), ws.explicit.phi_batch(V)
+    keep = oku & okv & ws.explicit.phi_batch(0.5 * (U + V))[1]
+    assert keep.sum() >= 8
+    X, Y = (U[keep], V[keep]) if representation == "explicit" else (QU[keep], QV[keep])
+    got = doubled.pair_distances(X, Y)
+    assert np.all(np.isfinite(got))
+    np.testing.assert_allclose(got, np.sqrt(2.0) * kinetic.pair_distances(X, Y), rtol=1e-9)
+    reference = doubled.chart_distance_reference if representation == "explicit" else doubled.distance_reference
+    np.testing.assert_allclose(got, [reference(x, y) for x, y in zip(X, Y, strict=True)], rtol=1e-9)
 
 
 @pytest.mark.parametrize("metric", ["euclidean", "kinetic"])

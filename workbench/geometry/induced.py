@@ -14,7 +14,7 @@ import numpy as np
 from workbench.errors import WorkbenchError
 from workbench.geometry.explicit import ExplicitManifold
 from workbench.geometry.implicit import ImplicitManifold
-from workbench.geometry.metrics import Flat
+from workbench.geometry.metrics import Euclidean, Flat, KineticEnergy
 from workbench.kernels import midpoint as _midpoint
 
 
@@ -33,11 +33,12 @@ class InducedGeometry:
         # max-abs error (rad) of the implicit inverse retractions inside a midpoint distance: far below the midpoint
         # rule's own O(h^3) error, and each factor of 10 saves ~2 projections per retraction at planner edge lengths
         self.inverse_retraction_tolerance = inverse_retraction_tolerance
+        # the compiled explicit distance knows G = I and G = M(q) only; any other AmbientMetric takes the numpy path
         self._chart_metric_args: tuple | None = None
-        if self.explicit and not self.flat:
-            kinetic = metric.name == "kinetic"
-            bodies = self.robot.inertia_arrays() if kinetic else (np.zeros(14), np.zeros((14, 3)),
-                                                                  np.zeros((14, 3, 3)), np.zeros(14))
+        if self.explicit and isinstance(metric, (Euclidean, KineticEnergy)):
+            kinetic = isinstance(metric, KineticEnergy)
+            bodies = metric.robot.inertia_arrays() if kinetic else (np.zeros(14), np.zeros((14, 3)),
+                                                                    np.zeros((14, 3, 3)), np.zeros(14))
             self._chart_metric_args = (*manifold.dphi_kernel_args, kinetic, *bodies)
 
     @property
@@ -83,7 +84,10 @@ class InducedGeometry:
     def _chart_distances(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """Explicit midpoint distances (N,) of paired rows of X, Y (N, 8) under the ambient metric, in one compiled
         call (`workbench.kernels.midpoint`): |Dphi(m) d|_G(phi(m)); where the follower's J6 is exactly singular at
-        phi(m), Dphi from LAPACK (`dphi_at`) instead."""
+        phi(m), Dphi from LAPACK (`dphi_at`) instead. A metric the kernel does not know: `phi_batch`, `dphi_batch`
+        and the metric's `matrix_batch`."""
+        if self._chart_metric_args is None:
+            return self._chart_distances_numpy(X, Y)
         out, singular = _midpoint.chart_distances_batch(
             np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 8),
             np.ascontiguousarray(Y, dtype=np.float64).reshape(-1, 8), *self.manifold.kernel_args,
@@ -94,6 +98,18 @@ class InducedGeometry:
             q = self.manifold.phi(0.5 * (X[k] + Y[k]))
             Dd = self.manifold.dphi_at(q) @ (Y[k] - X[k])
             out[k] = np.sqrt(Dd @ self.metric.matrix(q) @ Dd)
+        return out
+
+    def _chart_distances_numpy(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """`_chart_distances` for any AmbientMetric, on the batched chart and the metric's `matrix_batch`."""
+        Q, ok = self.manifold.phi_batch(0.5 * (X + Y))
+        out = np.full(len(ok), np.inf)
+        if not ok.any():
+            return out
+        Dd = np.einsum("kij,kj->ki", self.manifold.dphi_batch(Q[ok]), Y[ok] - X[ok])
+        for j in np.flatnonzero(np.isnan(Dd).any(axis=1)):  # J6 exactly singular: LAPACK's Dphi
+            Dd[j] = self.manifold.dphi_at(Q[ok][j]) @ (Y[ok][j] - X[ok][j])
+        out[ok] = np.sqrt(np.einsum("ki,kij,kj->k", Dd, self.metric.matrix_batch(Q[ok]), Dd))
         return out
 
     def chart_distance_reference(self, x: np.ndarray, y: np.ndarray) -> float:
@@ -146,7 +162,7 @@ class InducedGeometry:
             if self.flat:
                 return np.sqrt(np.einsum("ij,ij->i", D, D))
             return self._chart_distances(X, Y)
-        metric = None if self.metric.name == "euclidean" else self.metric
+        metric = None if isinstance(self.metric, Euclidean) else self.metric
         return self.manifold.midpoint_distance_batch(X, Y, metric, tolerance=self.inverse_retraction_tolerance)
 
     def length(self, path: np.ndarray) -> float:
