@@ -1,6 +1,9 @@
+import math
+
 import numpy as np
 
 from workbench.geometry.metrics import KineticEnergy
+from workbench.kernels.projection import INVERSE_RETRACTION_SLACK, inverse_retraction_hopeless
 
 
 def test_dh_matches_finite_differences(ws, chart_points, rng):
@@ -70,3 +73,58 @@ def test_retraction_identities(ws, chart_points, rng):
         assert w is not None
         np.testing.assert_allclose(im.retract(q, w).q, q2, atol=1e-10)
         np.testing.assert_allclose(B @ (B.T @ w), w, atol=1e-12)  # w is tangent at q
+
+
+def test_inverse_retraction_hopeless_extrapolates_the_last_contraction():
+    """error (e_k / e_(k-1))^(left + slack) > tolerance, and never after the first step."""
+    slack = INVERSE_RETRACTION_SLACK
+    assert not inverse_retraction_hopeless(1e-3, math.inf, 0, 1e-8)
+    assert inverse_retraction_hopeless(1e-3, 2e-3, 3, 1e-8)  # 1e-3 / 2^(3 + slack) > 1e-8
+    assert not inverse_retraction_hopeless(1e-3, 2e-3, 30, 1e-8)
+    left = 10  # exactly at the boundary: 1e-3 (1/2)^(left + slack) against tolerances just above and below it
+    bound = 1e-3 * 0.5 ** (left + slack)
+    assert inverse_retraction_hopeless(1e-3, 2e-3, left, 0.99 * bound)
+    assert not inverse_retraction_hopeless(1e-3, 2e-3, left, 1.01 * bound)
+    assert inverse_retraction_hopeless(1e-3, 0.9e-3, 40, 1e-8)  # a growing error
+
+
+def test_inverse_retraction_stops_a_hopeless_pair_before_its_iterations_run_out(ws, chart_points, monkeypatch):
+    """Far pairs whose fixed-point iteration contracts too slowly return None after fewer than max_iterations
+    retractions (each converged), and the plain iteration from the same start is still above the tolerance after
+    all of them; near pairs give the same v as the plain iteration."""
+    im = ws.implicit
+    tolerance, cap = 1e-8, 20
+    Q = ws.explicit.configurations(chart_points[:40])
+    calls: list[bool] = []
+    project = im.project
+
+    def counting_project(q, *args, **kwargs):
+        res = project(q, *args, **kwargs)
+        calls.append(res.converged)
+        return res
+
+    def plain(q, target):
+        B = im.tangent_basis(q)
+        P = B @ B.T
+        v = P @ (target - q)
+        for _ in range(cap):
+            err = target - project(q + v, tolerance=0.1 * tolerance).q
+            if np.max(np.abs(err)) <= tolerance:
+                return v
+            v = v + P @ err
+        return None
+
+    monkeypatch.setattr(im, "project", counting_project)
+    stopped = 0
+    for a, b in zip(Q[:20], Q[20:], strict=True):
+        calls.clear()
+        v = im.inverse_retract(a, b, tolerance=tolerance, max_iterations=cap)
+        if v is None and len(calls) < cap and all(calls):
+            stopped += 1
+            assert plain(a, b) is None
+    for q in Q[:10]:
+        target = project(q + 0.05 * im.tangent_basis(q) @ np.linspace(-1, 1, 8)).q
+        v = im.inverse_retract(q, target, tolerance=tolerance, max_iterations=cap)
+        assert v is not None
+        np.testing.assert_array_equal(v, plain(q, target))
+    assert stopped >= 3

@@ -12,6 +12,7 @@ tests/test_kernels_geometry.py. The metric-weighted projection stays in numpy.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -294,17 +295,24 @@ class ImplicitManifold:
                         max_iterations: int = 20, basis: np.ndarray | None = None) -> np.ndarray | None:
         """R_q^-1(q'): the tangent vector v (14,) at q with R_q(v) = q', by the paper's iteration
         v <- P (q' - q), then v <- v + P (q' - R_q(v)), with P = B B^T the tangent projector at q.
-        Returns None when a retraction fails or the iteration does not reach `tolerance` (max-abs, rad)."""
+        Returns None when a retraction fails or the iteration does not reach `tolerance` (max-abs, rad) in
+        `max_iterations`, or cannot at its last step's contraction (`kernels.projection.inverse_retraction_hopeless`).
+        """
         B = self.tangent_basis(q) if basis is None else basis
         P = B @ B.T
         v = P @ (q_target - q)
         inner = min(self.tolerance, 0.1 * tolerance)  # each retraction only needs to be finer than the target
-        for _ in range(max_iterations):
+        previous = math.inf
+        for k in range(max_iterations):
             res = self.project(q + v, tolerance=inner)
             if not res.converged:
                 return None
             err = q_target - res.q
-            if max(map(abs, err.tolist())) <= tolerance:
+            error = max(map(abs, err.tolist()))
+            if error <= tolerance:
                 return v
+            if _proj.inverse_retraction_hopeless(error, previous, max_iterations - 1 - k, tolerance):
+                return None
+            previous = error
             v += P @ err
         return None

@@ -32,6 +32,9 @@ from workbench.kernels.chart import body_jacobians_into, mul_homogeneous, tcp_po
 
 _SMALL = 0.05  # theta below which the SE(3) coefficients use their Taylor series
 _NEAR_PI_COS = -0.999  # cos(theta) below which log3 reads the axis off the symmetric part of R
+# steps of slack in `inverse_retraction_hopeless`: of the 118,571 midpoint distances six 3,000-iteration implicit
+# plans asked for, 35 turn from finite to inf with 4 (93 with 2, 19 with 6), and the others are unchanged to the bit
+INVERSE_RETRACTION_SLACK = 4
 
 
 # ------------------------------------------------------------------------------------------ SO(3), SE(3)
@@ -450,6 +453,17 @@ def tangent_projector_into(H: np.ndarray, S: np.ndarray, M: np.ndarray, P: np.nd
 
 
 @nb.njit(cache=True)
+def inverse_retraction_hopeless(error: float, previous: float, left: int, tolerance: float) -> bool:
+    """True when the inverse retraction's fixed-point iteration, contracting its max-abs error (rad) from `previous`
+    to `error` in the last step, would still be above `tolerance` after `left` more steps plus
+    INVERSE_RETRACTION_SLACK at that rate: error (e_k / e_(k-1))^(left + slack) > tolerance. The iteration
+    contracts linearly (by 0.3-0.6 a step at planner edge lengths), so a far pair that would run out of iterations
+    stops after a few; False after the first step (previous = inf)."""
+    rate = error / previous
+    return error * rate ** (left + INVERSE_RETRACTION_SLACK) > tolerance
+
+
+@nb.njit(cache=True)
 def _inverse_retract(q: np.ndarray, target: np.ndarray, P: np.ndarray, tolerance: float, max_iterations: int,
                      placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray, grasp_inv: np.ndarray,
                      proj: np.ndarray, T: np.ndarray, X: np.ndarray, J: np.ndarray, W: np.ndarray, K: np.ndarray,
@@ -458,8 +472,11 @@ def _inverse_retract(q: np.ndarray, target: np.ndarray, P: np.ndarray, tolerance
     """R_q^-1(target) into v (14,): v <- P (target - q), then v <- v + P (target - R_q(v)) until
     max |target - R_q(v)| <= tolerance; `ImplicitManifold.inverse_retract`. proj (5,): the projection's tolerance,
     max_iterations, damping, max_step, max_displacement; each retraction is projected to
-    min(proj tolerance, 0.1 tolerance). False when a retraction fails or the iteration runs out."""
+    min(proj tolerance, 0.1 tolerance). False when a retraction fails, the iteration runs out, or the error's last
+    contraction e_k / e_(k-1) cannot bring it under `tolerance` in the iterations left plus
+    INVERSE_RETRACTION_SLACK (`inverse_retraction_hopeless`)."""
     n = q.shape[0]
+    previous = math.inf
     for i in range(n):
         z[i] = target[i] - q[i]
     for i in range(n):
@@ -468,7 +485,7 @@ def _inverse_retract(q: np.ndarray, target: np.ndarray, P: np.ndarray, tolerance
             s += P[i, j] * z[j]
         v[i] = s
     inner = min(proj[0], 0.1 * tolerance)
-    for _ in range(max_iterations):
+    for it in range(max_iterations):
         for i in range(n):
             z[i] = q[i] + v[i]
         converged, _, _ = project_state(z, placements, parents, tcp, grasp_inv, inner, int(proj[1]), proj[2],
@@ -477,8 +494,12 @@ def _inverse_retract(q: np.ndarray, target: np.ndarray, P: np.ndarray, tolerance
             return False
         for i in range(n):
             z[i] = target[i] - zq[i]
-        if _max_abs(z) <= tolerance:
+        error = _max_abs(z)
+        if error <= tolerance:
             return True
+        if inverse_retraction_hopeless(error, previous, max_iterations - 1 - it, tolerance):
+            return False
+        previous = error
         for i in range(n):
             s = 0.0
             for j in range(n):
