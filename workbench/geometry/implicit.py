@@ -20,8 +20,12 @@ import pinocchio as pin
 from scipy.linalg.lapack import dposv
 
 from workbench.errors import ProjectionError
+from workbench.geometry.metrics import Euclidean, KineticEnergy
 from workbench.kernels import projection as _proj
 from workbench.robot import BimanualPanda
+
+INVERSE_RETRACTION_ITERATIONS = 20  # fixed-point steps of `inverse_retract` (and the compiled midpoint distances)
+_NO_BODIES = (np.zeros(14), np.zeros((14, 3)), np.zeros((14, 3, 3)), np.zeros(14))  # unread: not kinetic
 
 
 class ProjectionResult(NamedTuple):
@@ -135,7 +139,8 @@ class ImplicitManifold:
             float(self.damping), float(self.max_step), float(self.max_displacement))
         return Q, converged, residual
 
-    def _midpoint_args(self, X: np.ndarray, Y: np.ndarray, tolerance: float, max_iterations: int) -> tuple:
+    def _midpoint_args(self, X: np.ndarray, Y: np.ndarray, tolerance: float,
+                       max_iterations: int = INVERSE_RETRACTION_ITERATIONS) -> tuple:
         """The arguments of the compiled midpoint kernels for pairs X, Y (N, 14)."""
         proj = np.array([self.tolerance, self.max_iterations, self.damping, self.max_step, self.max_displacement],
                         dtype=float)
@@ -144,7 +149,8 @@ class ImplicitManifold:
                 int(max_iterations))
 
     def midpoint_tangents_batch(self, X: np.ndarray, Y: np.ndarray, tolerance: float = 1e-8,
-                                max_iterations: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                                max_iterations: int = INVERSE_RETRACTION_ITERATIONS
+                                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The implicit midpoint distance's ingredients (paper eq. 12) for pairs of rows of X, Y (N, 14) on Q, in one
         compiled call: mid = R_x(R_x^-1(y) / 2) (N, 14), d = R_mid^-1(y) - R_mid^-1(x) (N, 14) and ok (N,) bool
         (False where a retraction or inverse retraction fails: NaN rows). `tolerance` (rad, max-abs) and
@@ -155,10 +161,13 @@ class ImplicitManifold:
                                 tolerance: float = 1e-8) -> np.ndarray:
         """Midpoint distances (N,) between rows of X and Y (N, 14) on Q: sqrt(d^T G(mid) d) with `midpoint_tangents_
         batch`, G from `metric` (an AmbientMetric; None: Euclidean); inf where a retraction fails. Equals
-        InducedGeometry.distance_reference of the implicit representation. Euclidean: one compiled call that
-        returns the distances (`midpoint_distances_batch`)."""
-        if metric is None:
-            return _proj.midpoint_distances_batch(*self._midpoint_args(X, Y, tolerance, 20))
+        InducedGeometry.distance_reference of the implicit representation. Euclidean and kinetic-energy: one
+        compiled call that returns the distances (`midpoint_distances_batch`, the mass matrix at each midpoint in
+        it); any other metric: the tangents' batch and the metric's `matrix_batch`."""
+        if metric is None or isinstance(metric, Euclidean):
+            return _proj.midpoint_distances_batch(*self._midpoint_args(X, Y, tolerance), False, *_NO_BODIES)
+        if isinstance(metric, KineticEnergy):
+            return _proj.midpoint_distances_batch(*self._midpoint_args(X, Y, tolerance), True, *metric.bodies)
         mid, d, ok = self.midpoint_tangents_batch(X, Y, tolerance)
         if ok.all():  # the usual case, without masked copies
             return np.sqrt(np.einsum("ij,ijk,ik->i", d, metric.matrix_batch(mid), d))
@@ -292,7 +301,8 @@ class ImplicitManifold:
         return self.project(q + v)
 
     def inverse_retract(self, q: np.ndarray, q_target: np.ndarray, tolerance: float = 1e-10,
-                        max_iterations: int = 20, basis: np.ndarray | None = None) -> np.ndarray | None:
+                        max_iterations: int = INVERSE_RETRACTION_ITERATIONS,
+                        basis: np.ndarray | None = None) -> np.ndarray | None:
         """R_q^-1(q'): the tangent vector v (14,) at q with R_q(v) = q', by the paper's iteration
         v <- P (q' - q), then v <- v + P (q' - R_q(v)), with P = B B^T the tangent projector at q.
         Returns None when a retraction fails or the iteration does not reach `tolerance` (max-abs, rad) in

@@ -37,8 +37,8 @@ class InducedGeometry:
         self._chart_metric_args: tuple | None = None
         if self.explicit and isinstance(metric, (Euclidean, KineticEnergy)):
             kinetic = isinstance(metric, KineticEnergy)
-            bodies = metric.robot.inertia_arrays() if kinetic else (np.zeros(14), np.zeros((14, 3)),
-                                                                    np.zeros((14, 3, 3)), np.zeros(14))
+            bodies = metric.bodies if kinetic else (np.zeros(14), np.zeros((14, 3)), np.zeros((14, 3, 3)),
+                                                    np.zeros(14))
             self._chart_metric_args = (*manifold.dphi_kernel_args, kinetic, *bodies)
 
     @property

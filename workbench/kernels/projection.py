@@ -29,6 +29,7 @@ import numba as nb
 import numpy as np
 
 from workbench.kernels.chart import body_jacobians_into, mul_homogeneous, tcp_poses_into
+from workbench.kernels.dynamics import mass_matrix_into
 
 _SMALL = 0.05  # theta below which the SE(3) coefficients use their Taylor series
 _NEAR_PI_COS = -0.999  # cos(theta) below which log3 reads the axis off the symmetric part of R
@@ -579,18 +580,32 @@ def midpoint_tangents_batch(Xa: np.ndarray, Xb: np.ndarray, placements: np.ndarr
 @nb.njit(cache=True)
 def midpoint_distances_batch(Xa: np.ndarray, Xb: np.ndarray, placements: np.ndarray, parents: np.ndarray,
                              tcp: np.ndarray, grasp_inv: np.ndarray, proj: np.ndarray, tolerance: float,
-                             max_iterations: int) -> np.ndarray:
-    """The implicit midpoint distances |d| (N,) under the Euclidean metric of `midpoint_tangents_batch`'s pairs
-    (inf where it fails), without its (N, 14) outputs."""
+                             max_iterations: int, kinetic: bool, mass: np.ndarray, com: np.ndarray,
+                             inertia: np.ndarray, armature: np.ndarray) -> np.ndarray:
+    """The implicit midpoint distances sqrt(d^T G(mid) d) (N,) of `midpoint_tangents_batch`'s pairs (inf where it
+    fails), without its (N, 14) outputs: G the identity, or with `kinetic` the mass matrix at mid
+    (`dynamics.mass_matrix_into` on the bodies mass, com, inertia, armature of `BimanualPanda.inertia_arrays`,
+    unread when not kinetic)."""
     n = Xa.shape[0]
     out = np.full(n, np.inf)
     T, X, J, W, K, H, h, S = _scratch()
     M, P, z, zq, va, vb, m = _midpoint_scratch()
+    frames = np.empty((14, 4, 4))
+    composite = np.empty((14, 13))
+    G = np.empty((14, 14))
     for i in range(n):
         if _midpoint_tangent(Xa[i], Xb[i], placements, parents, tcp, grasp_inv, proj, tolerance, max_iterations,
                              T, X, J, W, K, H, h, S, M, P, z, zq, va, vb, m):
-            s = 0.0
-            for j in range(14):
-                s += va[j] * va[j]
-            out[i] = math.sqrt(s)
+            total = 0.0
+            if kinetic:
+                mass_matrix_into(m, placements, parents, mass, com, inertia, armature, frames, composite, G)
+                for r in range(14):
+                    s = 0.0
+                    for c in range(14):
+                        s += G[r, c] * va[c]
+                    total += va[r] * s
+            else:
+                for j in range(14):
+                    total += va[j] * va[j]
+            out[i] = math.sqrt(total)
     return out
