@@ -15,6 +15,8 @@ M[j, j] gains armature[j], and M[i, j] = 0 where neither joint carries the other
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 import numpy as np
 
@@ -94,3 +96,24 @@ def mass_matrix_batch(Q: np.ndarray, placements: np.ndarray, parents: np.ndarray
     for k in range(Q.shape[0]):
         mass_matrix_into(Q[k], placements, parents, mass, com, inertia, armature, T, composite, out[k])
     return out
+
+
+@nb.njit(cache=True)
+def metric_norm(q: np.ndarray, v: np.ndarray, kinetic: bool, placements: np.ndarray, parents: np.ndarray,
+                mass: np.ndarray, com: np.ndarray, inertia: np.ndarray, armature: np.ndarray, T: np.ndarray,
+                composite: np.ndarray, G: np.ndarray) -> float:
+    """|v|_G(q) = sqrt(v^T G(q) v) for a joint velocity v (J,) at q (J,): G the identity, or with `kinetic` the mass
+    matrix M(q) (`mass_matrix_into` on the bodies, unread when not kinetic; scratch T, composite as there, G (J, J))."""
+    n = v.shape[0]
+    total = 0.0
+    if kinetic:
+        mass_matrix_into(q, placements, parents, mass, com, inertia, armature, T, composite, G)
+        for r in range(n):
+            s = 0.0
+            for c in range(n):
+                s += G[r, c] * v[c]
+            total += v[r] * s
+    else:
+        for r in range(n):
+            total += v[r] * v[r]
+    return math.sqrt(total)

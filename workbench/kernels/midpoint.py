@@ -2,20 +2,18 @@
 midpoint m = (u + v) / 2, G the identity (Euclidean) or the mass matrix (kinetic-energy) at phi(m).
 
 One call per batch of pairs runs phi (`chart.phi_state`), Dphi (`chart.dphi_state`) and, for the kinetic-energy
-metric, M (`dynamics.mass_matrix_into`) at each midpoint. Arguments: the chart's (frames, limits, shoulder, wrist,
+metric, M (`dynamics.metric_norm`) at each midpoint. Arguments: the chart's (frames, limits, shoulder, wrist,
 margin: `ExplicitManifold.kernel_args`), the kinematics (placements, parents, tcp) and ad_grasp_inv of Dphi, then
 kinetic (bool) and the bodies (mass, com, inertia, armature: `BimanualPanda.inertia_arrays`; unread when not kinetic).
 """
 
 from __future__ import annotations
 
-import math
-
 import numba as nb
 import numpy as np
 
 from workbench.kernels.chart import dphi_state, phi_state
-from workbench.kernels.dynamics import mass_matrix_into
+from workbench.kernels.dynamics import metric_norm
 
 
 @nb.njit(cache=True)
@@ -57,16 +55,5 @@ def chart_distances_batch(U: np.ndarray, V: np.ndarray, frames: np.ndarray, limi
             for c in range(8):
                 s += D[r, c] * d[c]
             Dd[r] = s
-        total = 0.0
-        if kinetic:
-            mass_matrix_into(q, placements, parents, mass, com, inertia, armature, T, composite, G)
-            for r in range(14):
-                s = 0.0
-                for c in range(14):
-                    s += G[r, c] * Dd[c]
-                total += Dd[r] * s
-        else:
-            for r in range(14):
-                total += Dd[r] * Dd[r]
-        out[k] = math.sqrt(total)
+        out[k] = metric_norm(q, Dd, kinetic, placements, parents, mass, com, inertia, armature, T, composite, G)
     return out, singular

@@ -29,7 +29,7 @@ import numba as nb
 import numpy as np
 
 from workbench.kernels.chart import body_jacobians_into, mul_homogeneous, tcp_poses_into
-from workbench.kernels.dynamics import mass_matrix_into
+from workbench.kernels.dynamics import metric_norm
 
 _SMALL = 0.05  # theta below which the SE(3) coefficients use their Taylor series
 _NEAR_PI_COS = -0.999  # cos(theta) below which log3 reads the axis off the symmetric part of R
@@ -510,6 +510,16 @@ def _inverse_retract(q: np.ndarray, target: np.ndarray, P: np.ndarray, tolerance
 
 
 @nb.njit(cache=True)
+def _tangent_projector_at(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray,
+                          grasp_inv: np.ndarray, T: np.ndarray, X: np.ndarray, J: np.ndarray, W: np.ndarray,
+                          K: np.ndarray, h: np.ndarray, S: np.ndarray, M: np.ndarray, P: np.ndarray) -> bool:
+    """P (14, 14) = I - K^T (K K^T)^-1 K at the manifold point q (14,), K the grasp error's body Jacobian
+    (`grasp_error_state`, `tangent_projector_into`); False when K K^T is not numerically positive definite."""
+    grasp_error_state(q, placements, parents, tcp, grasp_inv, True, False, T, X, J, W, K, h)
+    return tangent_projector_into(K, S, M, P)
+
+
+@nb.njit(cache=True)
 def _midpoint_tangent(x: np.ndarray, y: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray,
                       grasp_inv: np.ndarray, proj: np.ndarray, tolerance: float, max_iterations: int, T: np.ndarray,
                       X: np.ndarray, J: np.ndarray, W: np.ndarray, K: np.ndarray, H: np.ndarray, h: np.ndarray,
@@ -519,8 +529,7 @@ def _midpoint_tangent(x: np.ndarray, y: np.ndarray, placements: np.ndarray, pare
     False when a retraction or an inverse retraction fails. The tangent projectors I - K^T (K K^T)^-1 K use E's
     body Jacobian K (`grasp_error_state`), whose kernel is H's (H = Jlog6(E) K, Jlog6(E) invertible). Scratch as
     in `project_state` and `_inverse_retract`, plus M (6, 14), P (14, 14), vb (14,)."""
-    grasp_error_state(x, placements, parents, tcp, grasp_inv, True, False, T, X, J, W, K, h)
-    if not tangent_projector_into(K, S, M, P):
+    if not _tangent_projector_at(x, placements, parents, tcp, grasp_inv, T, X, J, W, K, h, S, M, P):
         return False
     if not _inverse_retract(x, y, P, tolerance, max_iterations, placements, parents, tcp, grasp_inv, proj,
                             T, X, J, W, K, H, h, S, z, zq, va):
@@ -531,8 +540,7 @@ def _midpoint_tangent(x: np.ndarray, y: np.ndarray, placements: np.ndarray, pare
                                     proj[3], proj[4], T, X, J, W, K, H, h, S, m)
     if not converged:
         return False
-    grasp_error_state(m, placements, parents, tcp, grasp_inv, True, False, T, X, J, W, K, h)
-    if not tangent_projector_into(K, S, M, P):
+    if not _tangent_projector_at(m, placements, parents, tcp, grasp_inv, T, X, J, W, K, h, S, M, P):
         return False
     if not _inverse_retract(m, y, P, tolerance, max_iterations, placements, parents, tcp, grasp_inv, proj,
                             T, X, J, W, K, H, h, S, z, zq, va):
@@ -584,8 +592,8 @@ def midpoint_distances_batch(Xa: np.ndarray, Xb: np.ndarray, placements: np.ndar
                              inertia: np.ndarray, armature: np.ndarray) -> np.ndarray:
     """The implicit midpoint distances sqrt(d^T G(mid) d) (N,) of `midpoint_tangents_batch`'s pairs (inf where it
     fails), without its (N, 14) outputs: G the identity, or with `kinetic` the mass matrix at mid
-    (`dynamics.mass_matrix_into` on the bodies mass, com, inertia, armature of `BimanualPanda.inertia_arrays`,
-    unread when not kinetic)."""
+    (`dynamics.metric_norm` on the bodies mass, com, inertia, armature of `BimanualPanda.inertia_arrays`, unread
+    when not kinetic)."""
     n = Xa.shape[0]
     out = np.full(n, np.inf)
     T, X, J, W, K, H, h, S = _scratch()
@@ -596,16 +604,6 @@ def midpoint_distances_batch(Xa: np.ndarray, Xb: np.ndarray, placements: np.ndar
     for i in range(n):
         if _midpoint_tangent(Xa[i], Xb[i], placements, parents, tcp, grasp_inv, proj, tolerance, max_iterations,
                              T, X, J, W, K, H, h, S, M, P, z, zq, va, vb, m):
-            total = 0.0
-            if kinetic:
-                mass_matrix_into(m, placements, parents, mass, com, inertia, armature, frames, composite, G)
-                for r in range(14):
-                    s = 0.0
-                    for c in range(14):
-                        s += G[r, c] * va[c]
-                    total += va[r] * s
-            else:
-                for j in range(14):
-                    total += va[j] * va[j]
-            out[i] = math.sqrt(total)
+            out[i] = metric_norm(m, va, kinetic, placements, parents, mass, com, inertia, armature, frames, composite,
+                                 G)
     return out
