@@ -271,17 +271,18 @@ class BimanualPanda:
         return np.ascontiguousarray(placements), parents
 
     # ----------------------------------------------------------------------------------------------- dynamics
+    @functools.cached_property
     def inertia_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The bodies of the model as arrays for `workbench.kernels.dynamics` (array index j is joint j + 1, as in
         `kinematic_arrays`): mass (14,) kg, centre of mass (14, 3) m and inertia about it (14, 3, 3) kg m^2 in the
-        joint's frame, armature (14,) kg m^2."""
+        joint's frame, armature (14,) kg m^2. Read once."""
         inertias = [self.model.inertias[j] for j in range(1, self.model.njoints)]
         return (np.array([i.mass for i in inertias]), np.array([i.lever for i in inertias]),
                 np.array([i.inertia for i in inertias]), np.array(self.model.armature, dtype=float))
 
     @functools.cached_property
     def _mass_matrix_args(self) -> tuple[np.ndarray, ...]:
-        return (*self.kinematic_arrays(), *self.inertia_arrays())
+        return (*self.kinematic_arrays(), *self.inertia_arrays)
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space mass matrix M(q) (14x14, kg m^2), block diagonal over the two arms (the compiled CRBA of

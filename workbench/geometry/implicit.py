@@ -22,10 +22,10 @@ from scipy.linalg.lapack import dposv
 from workbench.errors import ProjectionError
 from workbench.geometry.metrics import Euclidean, KineticEnergy
 from workbench.kernels import projection as _proj
+from workbench.kernels.dynamics import NO_BODIES
 from workbench.robot import BimanualPanda
 
 INVERSE_RETRACTION_ITERATIONS = 20  # fixed-point steps of `inverse_retract` (and the compiled midpoint distances)
-_NO_BODIES = (np.zeros(14), np.zeros((14, 3)), np.zeros((14, 3, 3)), np.zeros(14))  # unread: not kinetic
 
 
 class ProjectionResult(NamedTuple):
@@ -142,8 +142,7 @@ class ImplicitManifold:
     def _midpoint_args(self, X: np.ndarray, Y: np.ndarray, tolerance: float,
                        max_iterations: int = INVERSE_RETRACTION_ITERATIONS) -> tuple:
         """The arguments of the compiled midpoint kernels for pairs X, Y (N, 14)."""
-        proj = np.array([self.tolerance, self.max_iterations, self.damping, self.max_step, self.max_displacement],
-                        dtype=float)
+        proj = self.projection_kernel_args[2]
         return (np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 14),
                 np.ascontiguousarray(Y, dtype=np.float64).reshape(-1, 14), *self._kin, proj, float(tolerance),
                 int(max_iterations))
@@ -165,9 +164,10 @@ class ImplicitManifold:
         compiled call that returns the distances (`midpoint_distances_batch`, the mass matrix at each midpoint in
         it); any other metric: the tangents' batch and the metric's `matrix_batch`."""
         if metric is None or isinstance(metric, Euclidean):
-            return _proj.midpoint_distances_batch(*self._midpoint_args(X, Y, tolerance), False, *_NO_BODIES)
+            return _proj.midpoint_distances_batch(*self._midpoint_args(X, Y, tolerance), False, *NO_BODIES)
         if isinstance(metric, KineticEnergy):
-            return _proj.midpoint_distances_batch(*self._midpoint_args(X, Y, tolerance), True, *metric.bodies)
+            return _proj.midpoint_distances_batch(*self._midpoint_args(X, Y, tolerance), True,
+                                                  *metric.robot.inertia_arrays)
         mid, d, ok = self.midpoint_tangents_batch(X, Y, tolerance)
         if ok.all():  # the usual case, without masked copies
             return np.sqrt(np.einsum("ij,ijk,ik->i", d, metric.matrix_batch(mid), d))

@@ -16,6 +16,7 @@ from workbench.geometry.explicit import ExplicitManifold
 from workbench.geometry.implicit import ImplicitManifold
 from workbench.geometry.metrics import Euclidean, Flat, KineticEnergy
 from workbench.kernels import midpoint as _midpoint
+from workbench.kernels.dynamics import NO_BODIES
 
 
 class InducedGeometry:
@@ -37,8 +38,7 @@ class InducedGeometry:
         self._chart_metric_args: tuple | None = None
         if self.explicit and isinstance(metric, (Euclidean, KineticEnergy)):
             kinetic = isinstance(metric, KineticEnergy)
-            bodies = metric.bodies if kinetic else (np.zeros(14), np.zeros((14, 3)), np.zeros((14, 3, 3)),
-                                                    np.zeros(14))
+            bodies = metric.robot.inertia_arrays if kinetic else NO_BODIES
             self._chart_metric_args = (*manifold.dphi_kernel_args, kinetic, *bodies)
 
     @property

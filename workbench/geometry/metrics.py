@@ -7,7 +7,6 @@ parameters u of the explicit chart, the baseline that ignores the geometry, and 
 
 from __future__ import annotations
 
-import functools
 from typing import Protocol
 
 import numpy as np
@@ -47,12 +46,6 @@ class KineticEnergy:
 
     def __init__(self, robot: BimanualPanda) -> None:
         self.robot = robot
-
-    @functools.cached_property
-    def bodies(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The robot's bodies for the compiled distances that form M in the kernel (mass, com, inertia, armature:
-        `BimanualPanda.inertia_arrays`), read once."""
-        return self.robot.inertia_arrays()
 
     def matrix(self, q: np.ndarray) -> np.ndarray:
         return self.robot.mass_matrix(q)

@@ -22,6 +22,9 @@ import numpy as np
 
 from workbench.kernels.kinematics import joint_transforms_into
 
+# bodies (mass, com, inertia, armature) to pass where a kernel's `kinetic` flag is False: never read
+NO_BODIES = (np.zeros(14), np.zeros((14, 3)), np.zeros((14, 3, 3)), np.zeros(14))
+
 
 @nb.njit(cache=True)
 def mass_matrix_into(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, mass: np.ndarray, com: np.ndarray,
