@@ -124,15 +124,23 @@ def test_scaling_sweep_is_fixed_work_and_tabulates():
 
 def test_a_resumed_sweep_says_that_it_keeps_earlier_records(tmp_path, capsys):
     """A results file from an earlier run is resumed, not measured again; the CLI says so on stderr (and nothing for
-    a new file), so that a rerun after a code change does not pass old records off as new."""
-    from workbench.bench.sweep import append_record
+    a new file), and says what becomes of the records of other code, so that a rerun after a code change does not
+    pass old records off as new."""
+    from workbench.bench.sweep import append_record, code_version
     from workbench.cli import _note_resume
 
     results = tmp_path / "r.jsonl"
     _note_resume(results, "--results")
     assert capsys.readouterr().err == ""
     for k in range(3):
-        append_record(results, {"key": f"trial-{k}", "x": k})
+        append_record(results, {"key": f"trial-{k}", "x": k, "code": code_version()})
     _note_resume(results, "--results")
     err = capsys.readouterr().err
-    assert f"resuming {results}: its 3 finished records are kept" in err and "--results" in err
+    assert f"resuming {results}: its 3 finished records of this code are kept" in err and "--results" in err
+    append_record(results, {"key": "trial-3", "x": 3})  # measured by a version that named no code
+    _note_resume(results, "--results")  # "refuse": the sweep itself stops with its message
+    assert "other code" not in capsys.readouterr().err
+    _note_resume(results, "--results", "keep")
+    assert "its 1 records of other code are kept too" in capsys.readouterr().err
+    _note_resume(results, "--results", "remeasure")
+    assert "its 1 records of other code are measured again" in capsys.readouterr().err

@@ -10,7 +10,7 @@ from pathlib import Path
 from sweep_tasks import GATE_FIRST  # tests/ is on sys.path (pytest's rootdir-relative import of test modules)
 
 from workbench.bench import paper
-from workbench.bench.sweep import append_record, read_done, run_sweep
+from workbench.bench.sweep import append_record, code_version, read_done, run_sweep
 
 HERE = Path(__file__).resolve().parent
 
@@ -91,9 +91,41 @@ def test_run_sweep_skips_done_keys(tmp_path):
     from sweep_tasks import key, slow_square
 
     results = tmp_path / "r.jsonl"
-    append_record(results, {"key": "task-0", "x": 0, "y": 0, "marker": True})
+    append_record(results, {"key": "task-0", "x": 0, "y": 0, "marker": True, "code": code_version()})
     done = run_sweep(slow_square, [0, 1], key, results, workers=1)
     assert done["task-0"]["marker"] is True and done["task-1"]["y"] == 1
+    assert done["task-1"]["code"] == code_version()  # stamped by the worker that measured it
+
+
+def test_records_of_other_code_are_refused_kept_or_measured_again(tmp_path):
+    """A results file whose records came from other code (or from a version that named none) is not silently
+    resumed: the sweep refuses before running anything, unless told to keep those records or measure them again."""
+    import sys as _sys
+
+    import pytest
+
+    from workbench.errors import WorkbenchError
+
+    _sys.path.insert(0, str(HERE))
+    from sweep_tasks import key, pid_square
+
+    results = tmp_path / "r.jsonl"
+    append_record(results, {"key": "task-0", "x": 0, "y": -1})  # no code named: an older version's record
+    append_record(results, {"key": "task-1", "x": 1, "y": -1, "code": "0123456789abcdef"})
+    append_record(results, {"key": "task-2", "x": 2, "y": -1, "code": code_version()})
+    before = results.read_text()
+    with pytest.raises(WorkbenchError, match=r"holds 2 of this sweep's records measured by other code"):
+        run_sweep(pid_square, [0, 1, 2, 3], key, results, workers=1)
+    assert results.read_text() == before  # nothing ran, nothing written
+    assert set(run_sweep(pid_square, [2, 3], key, results, workers=1)) == {f"task-{i}" for i in range(4)}
+    kept = run_sweep(pid_square, [0, 1, 2, 3], key, results, workers=1, other_code="keep")
+    assert [kept[f"task-{i}"]["y"] for i in range(4)] == [-1, -1, -1, 9]
+    again = run_sweep(pid_square, [0, 1, 2, 3], key, results, workers=1, other_code="remeasure")
+    assert [again[f"task-{i}"]["y"] for i in range(4)] == [0, 1, -1, 9]
+    assert {r["code"] for r in read_done(results).values()} == {code_version()}  # the new lines supersede the old
+    assert results.read_text().startswith(before)  # the old lines are still there
+    with pytest.raises(WorkbenchError, match="other_code must be one of"):
+        run_sweep(pid_square, [0], key, results, workers=1, other_code="ignore")
 
 
 def test_a_task_that_raises_loses_only_its_own_record(tmp_path):

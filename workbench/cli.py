@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from workbench.bench.sweep import OTHER_CODE
 from workbench.errors import SmoothingError, WorkbenchError
 from workbench.geometry.names import METRICS, REPRESENTATIONS
 from workbench.planning import DEFAULT_RESTARTS
@@ -210,11 +211,11 @@ def cmd_bench_planning(args: argparse.Namespace) -> int:
         bar.set_postfix_str(f"{record['variant']} {record['problem']} {'ok' if record.get('success') else 'FAIL'}")
 
     results = Path(args.results or f"bench-planning-{args.trials}x{args.budget:g}s.jsonl")
-    _note_resume(results, "--results")
+    _note_resume(results, "--results", args.other_code)
     problems = None if args.problems is None else [p.strip() for p in args.problems.split(",") if p.strip()]
     records = planning.run(args.trials, args.budget, results, workers=args.workers, peers=not args.no_peers,
                            progress=progress, planners_from=args.planners_from, problems=problems,
-                           variants=not args.no_variants)
+                           variants=not args.no_variants, other_code=args.other_code)
     bar.close()
     summary = planning.aggregate(records)
     print(planning.format_tables(summary))
@@ -244,24 +245,32 @@ def cmd_bench_peers_evidence(args: argparse.Namespace) -> int:
         bar.total = total
         bar.update(1)
 
-    result = planning.evidence(cells, args.trials, args.budget, Path(args.results or "bench-peers-evidence.jsonl"),
-                               max_iterations=args.max_iterations, samples=args.samples, workers=args.workers,
-                               progress=progress)
+    results = Path(args.results or "bench-peers-evidence.jsonl")
+    _note_resume(results, "--results", args.other_code)
+    result = planning.evidence(cells, args.trials, args.budget, results, max_iterations=args.max_iterations,
+                               samples=args.samples, workers=args.workers, progress=progress,
+                               other_code=args.other_code)
     bar.close()
     print(planning.format_evidence(result))
     _write_json(args.json, {**result, "finished": planning.timestamp()})
     return 0
 
 
-def _note_resume(results: Path, option: str) -> None:
-    """Say on stderr that a sweep resumes: its records already in `results` are kept, not measured again (they may
-    come from other code: a rerun after a change measures only what is missing)."""
-    from workbench.bench.sweep import read_done
+def _note_resume(results: Path, option: str, other_code: str = "refuse") -> None:
+    """Say on stderr that a sweep resumes: which records already in `results` are kept, not measured again (those
+    of this code; those of other code too with `other_code` "keep"), and which are measured again (other code's,
+    with "remeasure"). With "refuse" and records of other code the sweep itself stops with its message."""
+    from workbench.bench.sweep import resume_counts
 
-    done = read_done(results)
-    if done:
-        print(f"resuming {results}: its {len(done)} finished records are kept, not measured again (delete the file "
-              f"or give another {option} to measure everything at this commit)", file=sys.stderr)
+    same, other = resume_counts(results)
+    parts = [f"its {same} finished records of this code are kept, not measured again"] if same else []
+    if other and other_code == "keep":
+        parts.append(f"its {other} records of other code are kept too (--other-code keep)")
+    elif other and other_code == "remeasure":
+        parts.append(f"its {other} records of other code are measured again (--other-code remeasure)")
+    if parts:
+        print(f"resuming {results}: {', and '.join(parts)} (delete the file or give another {option} to measure "
+              "everything at this commit)", file=sys.stderr)
 
 
 def cmd_bench_paper(args: argparse.Namespace) -> int:
@@ -275,7 +284,7 @@ def cmd_bench_paper(args: argparse.Namespace) -> int:
         todo = paper.trials_for(args.trials, args.budget, scene_path=args.scene)
     out_dir = Path(args.out or ("bench-paper-quick" if args.quick else "bench-paper"))
     out_dir.mkdir(parents=True, exist_ok=True)
-    _note_resume(out_dir / "results.jsonl", "--out")
+    _note_resume(out_dir / "results.jsonl", "--out", args.other_code)
     bar = tqdm(desc="paper trials", unit="trial", file=sys.stderr)
 
     def progress(done: int, total: int, record: dict) -> None:
@@ -283,7 +292,8 @@ def cmd_bench_paper(args: argparse.Namespace) -> int:
         bar.update(1)
         bar.set_postfix_str(f"{record['problem']} #{record['trial']}")
 
-    records = paper.run(todo, out_dir, workers=args.workers, executor=args.executor, progress=progress)
+    records = paper.run(todo, out_dir, workers=args.workers, executor=args.executor, progress=progress,
+                        other_code=args.other_code)
     bar.close()
     print(paper.report(out_dir, records))
     print(f"wrote {out_dir / 'tables.md'}, {out_dir / 'summary.json'}, plots and {out_dir / 'results.jsonl'}")
@@ -303,8 +313,9 @@ def cmd_bench_smoothing(args: argparse.Namespace) -> int:
         bar.total = total
         bar.update(1)
 
+    _note_resume(out_dir / "results.jsonl", "--out", args.other_code)
     records = paper.run(paper.trials_for(args.trials, args.budget, scene_path=args.scene), out_dir,
-                        workers=args.workers, progress=progress)
+                        workers=args.workers, progress=progress, other_code=args.other_code)
     bar.close()
     summary = paper.smoothing_summary(records)
     print(paper.format_markdown(paper.aggregate(records)))
@@ -437,6 +448,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "run only the OMPL peers here")
     bp.add_argument("--problems", default=None, metavar="LIST",
                     help='comma-separated problems to run, e.g. "M->T" or "B->M,M->T" (default: all six)')
+    bp.add_argument("--other-code", choices=OTHER_CODE, default="refuse",
+                    help="what to do with records in the results file measured by other code (default: refuse to "
+                         "resume; keep them; remeasure them)")
     bp.set_defaults(func=cmd_bench_planning)
 
     bpe = bench.add_parser("peers-evidence", help="OMPL peers that score zero: runs without the shelf, samplers")
@@ -451,6 +465,9 @@ def build_parser() -> argparse.ArgumentParser:
     bpe.add_argument("--workers", type=int, default=1)
     bpe.add_argument("--results", help="JSON-lines file of finished tasks (resumed on rerun)")
     bpe.add_argument("--json", help="write the evidence as JSON to this file")
+    bpe.add_argument("--other-code", choices=OTHER_CODE, default="refuse",
+                     help="what to do with records in the results file measured by other code (default: refuse to "
+                          "resume; keep them; remeasure them)")
     bpe.set_defaults(func=cmd_bench_peers_evidence)
 
     bpp = bench.add_parser("paper", help="the paper's Tables I-IV as a resumable sweep")
@@ -460,6 +477,9 @@ def build_parser() -> argparse.ArgumentParser:
     bpp.add_argument("--executor", choices=["local", "ray"], default="local")
     bpp.add_argument("--out", help="output folder (results.jsonl is resumed on rerun)")
     bpp.add_argument("--quick", action="store_true", help="smoke run: 2 trials of M->T and T->M, 1 s budgets")
+    bpp.add_argument("--other-code", choices=OTHER_CODE, default="refuse",
+                     help="what to do with records in the results file measured by other code (default: refuse to "
+                          "resume; keep them; remeasure them)")
     bpp.set_defaults(func=cmd_bench_paper)
 
     bs = bench.add_parser("smoothing", help="the smoother on planner seeds: Tables II (optimizer rows), III, IV")
@@ -468,6 +488,9 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--workers", type=int, default=None)
     bs.add_argument("--out", help="output folder (results.jsonl is resumed on rerun)")
     bs.add_argument("--json", help="write the summary as JSON to this file")
+    bs.add_argument("--other-code", choices=OTHER_CODE, default="refuse",
+                    help="what to do with records in the results file measured by other code (default: refuse to "
+                         "resume; keep them; remeasure them)")
     bs.set_defaults(func=cmd_bench_smoothing)
 
     bsc = bench.add_parser("scaling", help="wall time of a fixed sweep with 1 and N workers, local and Ray")

@@ -144,10 +144,11 @@ def trials_for(n: int, budget: float, problems: tuple[str, ...] = PROBLEM_NAMES,
 
 
 def run(trials: list[PaperTrial], out_dir: Path, workers: int | None = None, executor: str = "local",
-        progress=None) -> list[dict]:
-    """Run the trials not yet in `out_dir/results.jsonl`; returns the records of `trials`."""
+        progress=None, other_code: str = "refuse") -> list[dict]:
+    """Run the trials not yet in `out_dir/results.jsonl` (records of other code: `other_code`, see
+    `sweep.run_sweep`); returns the records of `trials`."""
     done = run_sweep(run_trial, trials, trial_key, out_dir / "results.jsonl", workers=workers, executor=executor,
-                     progress=progress)
+                     progress=progress, other_code=other_code)
     return [done[t.key] for t in trials if t.key in done]
 
 

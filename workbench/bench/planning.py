@@ -138,13 +138,16 @@ def trial_key(t: Trial) -> str:
 
 def run(n: int, budget: float, results: Path, workers: int = 1, peers: bool = True,
         progress: Callable[[int, int, dict], None] | None = None, planners_from: Path | None = None,
-        problems: list[str] | tuple[str, ...] | None = None, variants: bool = True) -> list[dict]:
-    """Run every trial not yet in `results` (JSON lines) in spawned workers; returns this sweep's records. With
+        problems: list[str] | tuple[str, ...] | None = None, variants: bool = True,
+        other_code: str = "refuse") -> list[dict]:
+    """Run every trial not yet in `results` (JSON lines; records of other code: `other_code`, see
+    `sweep.run_sweep`) in spawned workers; returns this sweep's records. With
     `planners_from` (a `bench paper` output directory) the five variants' records come from that sweep and only the
     OMPL peers run here; `variants` False runs only the peers (no ratios then). `problems` (e.g. ['M->T'])
     restricts the run to those problems."""
     todo = trials(n, budget, peers, variants=variants and planners_from is None, problems=problems)
-    done = run_sweep(run_trial, todo, trial_key, results, workers=workers, progress=progress) if todo else {}
+    done = run_sweep(run_trial, todo, trial_key, results, workers=workers, progress=progress,
+                     other_code=other_code) if todo else {}
     records = [done[trial_key(t)] for t in todo if trial_key(t) in done]
     if planners_from is not None:
         paper = load_records(Path(planners_from))
@@ -321,12 +324,13 @@ def zero_cells(summary: dict) -> dict[str, list[str]]:
 
 def evidence(cells: dict[str, list[str]], n: int, budget: float, results: Path, max_iterations: int | None = None,
              samples: int = 200, workers: int = 1, seed: int = 0,
-             progress: Callable[[int, int, dict], None] | None = None) -> dict:
+             progress: Callable[[int, int, dict], None] | None = None, other_code: str = "refuse") -> dict:
     """The evidence that a peer scoring zero is set up right (issue 12): each peer of `cells` ({peer: problems})
     runs `n` seeds on each of its problems in the scene without the shelf (`budget` s, `max_iterations`), and the
     sampler of each space involved is measured on `samples` draws (`sampler_evidence`: how often OMPL's projection
     converges from the peer's own samples, and how often they land in bounds, on the manifold, collision-free).
-    Every task runs in its own spawned process (OMPL seeds once per process); `results` (JSON lines) resumes."""
+    Every task runs in its own spawned process (OMPL seeds once per process); `results` (JSON lines) resumes
+    (records of other code: `other_code`, see `sweep.run_sweep`)."""
     unknown = sorted(set(cells) - set(PEER_NAMES))
     if unknown:
         raise WorkbenchError(f"unknown peer(s) {', '.join(unknown)}; choose from {', '.join(PEER_NAMES)}")
@@ -334,9 +338,10 @@ def evidence(cells: dict[str, list[str]], n: int, budget: float, results: Path, 
     todo = [EvidenceTask("sampler", s, seed=seed, samples=samples) for s in spaces]
     todo += [EvidenceTask("noshelf", name, p, seed + k, budget, max_iterations)
              for name, problems in cells.items() for p in problem_names(problems) for k in range(n)]
-    done = run_sweep(run_evidence_task, todo, evidence_key, results, workers=workers, progress=progress)
+    done = run_sweep(run_evidence_task, todo, evidence_key, results, workers=workers, progress=progress,
+                     other_code=other_code)
     records = [done[evidence_key(t)] for t in todo if evidence_key(t) in done]
-    samplers = {r["space"]: {k: v for k, v in r.items() if k not in ("kind", "key")}
+    samplers = {r["space"]: {k: v for k, v in r.items() if k not in ("kind", "key", "code")}
                 for r in records if r["kind"] == "sampler"}
     without: dict[str, dict[str, dict]] = {}
     for name, problems in cells.items():
