@@ -147,3 +147,45 @@ def test_warm_up_plans_once_per_representation(ws, monkeypatch):
     assert [(r, m) for r, m, _ in seen] == [("explicit", motion.WARMUP_ITERATIONS),
                                             ("implicit", motion.WARMUP_ITERATIONS)]
     assert all(0 < it <= motion.WARMUP_ITERATIONS for _, _, it in seen)  # each really ran the planner
+
+
+WARM_PROCESS = """
+import importlib, pkgutil, sys
+import numba
+import workbench.kernels as kernels
+from workbench.motion import load_kernels, plan, warm_up
+from workbench.planning.request import PlanRequest
+from workbench.workspace import Workspace
+
+ws = Workspace.load(None)
+warm_up(ws) if sys.argv[1] == "warm_up" else None
+dispatchers = {}
+for info in pkgutil.iter_modules(kernels.__path__):
+    module = importlib.import_module(f"workbench.kernels.{info.name}")
+    dispatchers.update({f"{info.name}.{k}": v for k, v in vars(module).items()
+                        if isinstance(v, numba.core.registry.CPUDispatcher)})
+before = {k: len(d.signatures) for k, d in dispatchers.items()}
+for representation, metric in (("explicit", "flat"), ("explicit", "euclidean"), ("explicit", "kinetic"),
+                               ("implicit", "euclidean"), ("implicit", "kinetic")):
+    motion = plan(PlanRequest("M", "T", representation, metric, 600.0, 0, max_iterations=400, restarts=2), ws)
+    assert motion.success and motion.verification.endswith("states ok"), (representation, metric)
+print(" ".join(sorted(k for k, d in dispatchers.items() if len(d.signatures) > before[k])))
+"""
+
+
+@pytest.mark.parametrize("prepare", ["warm_up", "nothing"])
+def test_warm_up_loads_every_kernel_a_plan_calls(prepare):
+    """After `warm_up`, whole plans (greedy phase, improvement, post-processing, verification) in every
+    representation and metric load no compiled kernel: no numba dispatcher gains a signature, so none is loaded (or,
+    in a fresh checkout, compiled) on a request's clock. Without it the same plans do load kernels (the check can
+    fail). In a fresh process, since this one has loaded the kernels already."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", WARM_PROCESS, prepare], capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    gained = out.stdout.split()
+    if prepare == "warm_up":
+        assert gained == []
+    else:
+        assert "projection.midpoint_distances_batch" in gained and "hulls.closest_points_batch" in gained

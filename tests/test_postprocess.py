@@ -26,7 +26,7 @@ def raw_paths(ws):
 def _objective(ws, raw_paths, rep, metric, points=32):
     space = make_space(ws.geometry(rep, metric), ws.collision, seed=0)
     path = space.geometry.reparameterize(densify(space, raw_paths[rep], 0.1), points)
-    clearance = ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(space))
+    clearance = ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(space.checker))
     return space, PathObjective(space, path, clearance)
 
 

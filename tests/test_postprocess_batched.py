@@ -39,7 +39,7 @@ def _rough_path(ws, rep: str) -> np.ndarray:
     within the clearance model's reach of an obstacle, so that the clearance rows matter. A fixed seed of a fully
     optimized run is not used: each improvement of the planner shortened that path until it had neither."""
     space = make_space(ws.geometry(rep, "euclidean"), ws.collision, seed=0)
-    clearance = ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(space))
+    clearance = ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(space.checker))
     for seed in range(20):
         o = plan(PlanRequest("M", "T", rep, "euclidean", budget=600, seed=seed, postprocess=False,
                              max_iterations=400, restarts=1), ws)
@@ -69,7 +69,7 @@ def near_states(ws, raw_paths):
 
 def _clearance(ws):
     space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
-    return ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(space))
+    return ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(space.checker))
 
 
 def test_uncertain_pairs_batch_equals_per_state(ws, near_states):
@@ -178,7 +178,7 @@ def test_objective_equals_the_per_state_reference(ws, raw_paths, rep, metric):
     space = make_space(ws.geometry(rep, metric), ws.collision, seed=0)
     anchor = space.geometry.reparameterize(densify(space, raw_paths[rep], 0.1), 32)
     obj = PathObjective(space, anchor, ClearanceModel(ws.collision,
-                                                       check_distance=PathObjective.check_distance(space)))
+                                                       check_distance=PathObjective.check_distance(space.checker)))
     rng = np.random.default_rng(2)
     compared = penalized = 0
     for scale in (0.0, 1e-3, 1e-2, 3e-2):
@@ -202,7 +202,7 @@ def test_objective_equals_the_per_state_reference(ws, raw_paths, rep, metric):
             vars(obj).update(without)
     assert compared >= 8
     assert penalized >= 1  # the paths come close enough to the shelf for the clearance rows to matter
-    assert path_objective.PathObjective.check_distance(space) > BUFFER
+    assert path_objective.PathObjective.check_distance(space.checker) > BUFFER
 
 
 # ------------------------------------------------------------------------------------------ shortcuts

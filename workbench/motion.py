@@ -16,10 +16,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from workbench.blas import one_blas_thread
+from workbench.clearance import ClearanceModel
 from workbench.collision import CollisionChecker
 from workbench.errors import SmoothingError, WorkbenchError
 from workbench.geometry.paths import dense_configurations, induced_lengths
 from workbench.planning.grrt import GRRTStar, PlannerSettings, solve_with_restarts
+from workbench.planning.path_objective import PathObjective
 from workbench.planning.postprocess import postprocess
 from workbench.planning.request import PlanRequest, endpoint_point
 from workbench.planning.space import PlanningSpace, make_space
@@ -203,13 +205,14 @@ def retime_motion(ws: Workspace, motion: Motion) -> Motion:
                                                       "duration": float(traj.duration)})
 
 
-WARMUP_ITERATIONS = 30  # a capped plan per representation loads every compiled kernel the planner calls
+WARMUP_ITERATIONS = 30  # a capped plan per representation loads the compiled kernels of the greedy phase
 
 
 def warm_up(ws: Workspace) -> None:
     """Load the compiled kernels and the workspace's cached models in this process, off the clock of the first real
     request: one tiny capped plan per representation between the scene's first two compartments, its result
-    dropped. The first plan call in a process otherwise spends ~0.3-0.6 s loading numba's cache inside its budget."""
+    dropped, then `load_kernels`. The first plan call in a process otherwise spends ~0.3-0.6 s loading numba's cache
+    inside its budget (in a fresh checkout, tens of seconds compiling)."""
     from workbench.geometry.names import REPRESENTATIONS
 
     ws.collision, ws.explicit, ws.implicit  # noqa: B018 - build the cached models now
@@ -218,6 +221,43 @@ def warm_up(ws: Workspace) -> None:
         with contextlib.suppress(WorkbenchError):  # a warm-up only: the real request reports its own errors
             plan(PlanRequest(a, b, representation, "euclidean", 60.0, 0, postprocess=False,
                              max_iterations=WARMUP_ITERATIONS, restarts=1, scene_path=str(ws.scene.path)), ws)
+    load_kernels(ws)
+
+
+def load_kernels(ws: Workspace) -> None:
+    """Call once each, on two states at the scene's first resolved compartment, the compiled kernels that a plan
+    reaches after the greedy phase (the improvement phase's distances and projections, post-processing's charts,
+    projections, mass matrices, clearance rows and edge checks, the verification), with the argument kinds the
+    pipeline passes, so that numba loads (or compiles) them now. The results are dropped."""
+    from workbench.geometry.names import METRICS, REPRESENTATIONS
+
+    q = next((c.q for c in ws.scene.compartments.values() if c.q is not None), None)
+    if q is None:
+        return
+    ex, im = ws.explicit, ws.implicit
+    u = ex.chart(q)
+    U = np.stack([u, u + 1e-3])
+    Q, ok = ex.phi_batch(U)
+    if not ok.all():
+        return
+    ex.dphi_batch(Q)
+    im.project(Q[1])
+    im.project_batch(Q)
+    im.constraint_batch(Q, jacobian=True)
+    for representation in REPRESENTATIONS:
+        X = U if representation == "explicit" else Q
+        for metric in METRICS if representation == "explicit" else ("euclidean", "kinetic"):  # flat: the chart's
+            geometry = ws.geometry(representation, metric)
+            geometry.pair_distances(X[:1], X[1:])
+            geometry.distances(X[0], X[1:])
+            if metric != "flat":
+                geometry.metric.matrix_batch(Q)
+    ws.collision.edge_valid(Q)
+    ws.collision.uncertain_pairs(Q[0])  # the pairs coal decides for a state the spheres leave undecided
+    clearance = ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(ws.collision))
+    clearance.witness_rows_batch(Q)
+    one = np.ones(1, dtype=np.int64)  # the witness rows' gradients, which a state with no near pair never reaches
+    clearance.point_rows(Q, one - 1, one, Q[:1, :3], np.array([[0.0, 0.0, 1.0]]))
 
 
 @one_blas_thread

@@ -22,6 +22,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 from workbench.clearance import ClearanceModel
+from workbench.collision import CollisionChecker
 from workbench.planning.space import CONSTRAINT_TOLERANCE, PlanningSpace
 
 BUFFER = 0.01  # m: a collision pair closer than its margin plus this pays the clearance penalty
@@ -52,9 +53,10 @@ class PathObjective:
         self.energy0 = float(np.einsum("ki,ki->", D, D if self.G is None else np.einsum("kij,kj->ki", self.G, D)))
 
     @staticmethod
-    def check_distance(space: PlanningSpace) -> float:
-        """The clearance model's check distance: the largest pair margin plus BUFFER (m)."""
-        return max(r.security_margin for r in space.checker.geom_data.collisionRequests) + BUFFER
+    def check_distance(checker: CollisionChecker) -> float:
+        """The clearance model's check distance for a planning space's checker: its largest pair margin plus BUFFER
+        (m)."""
+        return max(r.security_margin for r in checker.geom_data.collisionRequests) + BUFFER
 
     def gauss_newton_hessian(self) -> np.ndarray:
         """The energy's Gauss-Newton Hessian (n*8, n*8) at the anchor (z = 0): block tridiagonal with diagonal

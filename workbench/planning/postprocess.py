@@ -256,7 +256,7 @@ def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, points: int = 48, round
     anchor (`_valid_blend`), which then anchors the next round. The rounds stop when the objective gains less than
     0.1 %.
     """
-    clearance = ClearanceModel(space.checker, check_distance=PathObjective.check_distance(space))
+    clearance = ClearanceModel(space.checker, check_distance=PathObjective.check_distance(space.checker))
     result, best_length = path, path_length(space, path)
     try:
         anchor = space.geometry.reparameterize(path, points)
