@@ -324,20 +324,25 @@ def test_postprocess_figures_equal_postprocess_json():
     assert all(r["success"] for r in after["records"])
 
 
-def _implicit_within(summary: dict, block: str, metric: str, measure: str) -> int:
-    """Problems on which the implicit row of `metric` is within 5 % of the explicit row under `measure`."""
+def _implicit_within(summary: dict, block: str, metric: str, measure: str, tolerance: float = 0.05) -> int:
+    """Problems on which the implicit row of `metric` is within `tolerance` (relative) of the explicit row under
+    `measure`."""
     sep = "-" if block == "planner" else ":"
     rows = summary["table_ii"]
     im, ex = rows[f"{block}:implicit{sep}{metric}"], rows[f"{block}:explicit{sep}{metric}"]
     return sum(im[p][measure] is not None and ex[p][measure] is not None
-               and abs(im[p][measure] - ex[p][measure]) <= 0.05 * ex[p][measure] for p in ex)
+               and abs(im[p][measure] - ex[p][measure]) <= tolerance * ex[p][measure] for p in ex)
 
 
-def test_chart_informed_sweep_equals_its_files():
-    """The chart-informed section's tables are rows of its sweep's tables.md (all of Table II and the property
-    printed), and its counts (implicit rows within 5 %, own-metric ordering per block, first-solution ranges) equal
-    the new sweep's and the 1cddc5a sweep's summary.json."""
-    section = _readme_section("### The implicit planner with chart informed draws")
+SWEEP_SECTIONS = ("### The implicit planner with chart informed draws", "### The 20 × 10 s protocol at")
+
+
+@pytest.mark.parametrize("heading", SWEEP_SECTIONS)
+def test_sweep_section_equals_its_files(heading):
+    """A 20-trial section's tables are rows of its sweep's tables.md (all of Table II and the property printed),
+    and its counts (implicit rows within 5 %, own-metric ordering per block, first-solution ranges) equal its sweep's
+    and the earlier sweep's (the second `bench paper` command it names) summary.json."""
+    section = _readme_section(heading)
     runs = re.findall(r"workbench bench paper --trials [0-9]+ --budget [0-9.]+ --workers [0-9]+ --out "
                       r"docs/results/(\S+?)`", re.sub(r"\s+", " ", section))
     assert len(runs) == 2
@@ -369,6 +374,23 @@ def test_chart_informed_sweep_equals_its_files():
     expect(text, rf"median first solutions of ({NUMBER})–({NUMBER}) s \(explicit\) and ({NUMBER})–({NUMBER}) s "
                  rf"\(implicit\), against ({NUMBER})–({NUMBER}) s and ({NUMBER})–({NUMBER}) s",
            *first(s_new, "explicit"), *first(s_new, "implicit"), *first(s_old, "explicit"), *first(s_old, "implicit"))
+
+
+def test_protocol_at_9b82bd1_states_its_smoother_agreement_and_its_reruns():
+    """The 9b82bd1 section's smoothed rows within 1 % (the smoother from either planner's motion), the two cold-cache
+    records it set aside (their planning time over the budget) and the rerun's largest overrun."""
+    section = re.sub(r"\s+", " ", _readme_section("### The 20 × 10 s protocol at"))
+    folder = RESULTS / re.search(r"--out docs/results/(\S+?)`", section).group(1)
+    summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+    expect(section, rf"within 1 %\) on ({NUMBER}) and ({NUMBER}) problems under the Euclidean objective and "
+                    rf"({NUMBER}) and ({NUMBER}) under the kinetic-energy one",
+           *(_implicit_within(summary, "smoothed", metric, m, 0.01) for metric in ("euclidean", "kinetic")
+             for m in ("euclidean", "kinetic")))
+    cold = [json.loads(line) for line in (folder / "cold-cache.jsonl").read_text(encoding="utf-8").splitlines()]
+    assert len(cold) == 2 and all(r["planners"]["implicit-euclidean"]["planning_s"] > 11 for r in cold)
+    records = [json.loads(line) for line in (folder / "results.jsonl").read_text(encoding="utf-8").splitlines()]
+    assert {r["key"] for r in cold} <= {r["key"] for r in records} and len(records) == 120
+    assert max(p["planning_s"] for r in records for p in r["planners"].values()) < 10.02
 
 
 def test_chart_informed_sweep_first_solutions_equal_the_records():
