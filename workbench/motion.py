@@ -229,7 +229,7 @@ def load_kernels(ws: Workspace) -> None:
     reaches after the greedy phase (the improvement phase's distances and projections, post-processing's charts,
     projections, mass matrices, clearance rows and edge checks, the verification), with the argument kinds the
     pipeline passes, so that numba loads (or compiles) them now. The results are dropped."""
-    from workbench.geometry.names import METRICS, REPRESENTATIONS
+    from workbench.geometry.names import REPRESENTATIONS, metrics_for
 
     q = next((c.q for c in ws.scene.compartments.values() if c.q is not None), None)
     if q is None:
@@ -245,9 +245,9 @@ def load_kernels(ws: Workspace) -> None:
     im.project_batch(Q)
     im.constraint_batch(Q, jacobian=True)
     for representation in REPRESENTATIONS:
-        X = U if representation == "explicit" else Q
-        for metric in METRICS if representation == "explicit" else ("euclidean", "kinetic"):  # flat: the chart's
+        for metric in metrics_for(representation):
             geometry = ws.geometry(representation, metric)
+            X = U if geometry.explicit else Q  # the planning points: chart parameters or configurations
             geometry.pair_distances(X[:1], X[1:])
             geometry.distances(X[0], X[1:])
             if metric != "flat":
@@ -256,8 +256,8 @@ def load_kernels(ws: Workspace) -> None:
     ws.collision.uncertain_pairs(Q[0])  # the pairs coal decides for a state the spheres leave undecided
     clearance = ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(ws.collision))
     clearance.witness_rows_batch(Q)
-    one = np.ones(1, dtype=np.int64)  # the witness rows' gradients, which a state with no near pair never reaches
-    clearance.point_rows(Q, one - 1, one, Q[:1, :3], np.array([[0.0, 0.0, 1.0]]))
+    state, joint = np.zeros(1, dtype=np.int64), np.ones(1, dtype=np.int64)  # a point on joint 1 at Q[0]
+    clearance.point_rows(Q, state, joint, Q[:1, :3], np.array([[0.0, 0.0, 1.0]]))  # gradients: only near pairs
 
 
 @one_blas_thread
