@@ -250,8 +250,7 @@ def load_kernels(ws: Workspace) -> None:
             X = U if geometry.explicit else Q  # the planning points: chart parameters or configurations
             geometry.pair_distances(X[:1], X[1:])
             geometry.distances(X[0], X[1:])
-            if metric != "flat":
-                geometry.metric.matrix_batch(Q)
+    ws.robot.mass_matrix_batch(Q)  # post-processing's metric matrices along a path (the kinetic-energy metric's)
     ws.collision.edge_valid(Q)
     ws.collision.uncertain_pairs(Q[0])  # the pairs coal decides for a state the spheres leave undecided
     clearance = ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(ws.collision))
