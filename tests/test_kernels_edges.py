@@ -49,3 +49,37 @@ def test_without_the_sphere_checker_the_python_bisection_runs(ws, representation
     rng = np.random.default_rng(5)
     for a, b in _edges(space, rng, 20):
         assert space.edge_valid(a, b) == (spaces.PlanningSpace._bisect(space, a, b, check=True) is not None)
+
+
+def _counted(space, fn):
+    """(result, states counted, coal calls) of fn() on the space's checker."""
+    space.checker.reset_fast_stats()
+    got = fn()
+    return got, space.checker.fast_stats["states"], space.checker.fast_stats["coal"]
+
+
+@pytest.mark.parametrize("representation", ["explicit", "implicit"])
+def test_compiled_edges_count_the_states_they_classify(ws, representation):
+    """An edge counts every state it classified, up to an invalid edge's first colliding state, as the Python
+    bisection does (there each level is checked in order and the check stops at the first collision): the edge
+    rates of `bench kernels` count the same states for the compiled edge and for coal alone. Compared on the edges
+    whose curve exists within the joint limits and whose states the sphere checker decided alone."""
+    space = spaces.make_space(ws.geometry(representation, "euclidean"), ws.collision, seed=0)
+    lim = ws.robot.limits
+    rng = np.random.default_rng(8)
+    compared = colliding = 0
+    for a, b in _edges(space, rng, 150 if representation == "explicit" else 60):
+        states = spaces.PlanningSpace._bisect(space, a, b, check=False)
+        if states is None or not all(np.all((q >= lim.q_lo) & (q <= lim.q_hi)) for _, q in states):
+            continue
+        valid, count, coal = _counted(space, lambda a=a, b=b: space.edge_valid(a, b))
+        reference, reference_count, reference_coal = _counted(
+            space, lambda a=a, b=b: spaces.PlanningSpace._bisect(space, a, b, check=True) is not None)
+        assert valid == reference
+        if coal or reference_coal:
+            continue
+        assert count == reference_count
+        assert count <= len(states) - 1
+        compared += 1
+        colliding += not valid
+    assert compared > 20 and colliding > 5  # both kinds of edge are compared

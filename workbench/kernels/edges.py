@@ -135,14 +135,13 @@ def _bisect(chart, x, y, qa, qb, resolution, max_depth, check, frames, limits, s
             if not ok:
                 return CHART_FAILED, T, Q, cls, n + i
             T[n + i] = t
-        if check:
-            for i in range(k):
+            if check:  # each state as soon as it exists: after a collision, the level's later states are not made
                 status, c = _check(Q[n + i], q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info,
                                    box_parent, box_local, box_half, pair_ab, pair_margin, hulls, Tw, W, WB, C, D,
                                    placed, PP, S, lam)
                 cls[n + i] = c
                 if status != COMPUTED:
-                    return status, T, Q, cls, n + k
+                    return status, T, Q, cls, n + i + 1
         _split(left, right, k, n)
         n += k
         m = 2 * k
@@ -160,7 +159,9 @@ def explicit_edge(x, y, resolution, max_depth, check, frames, limits, shoulder, 
     the first K rows filled: status COMPUTED when every state exists (and, with `check`, none is outside the joint
     limits or certainly colliding: cls 1 certainly free, 0 for the exact checker); CHART_FAILED (also when x or y
     lies outside the chart: K = 0), TOO_DEEP, OUT_OF_LIMITS or COLLIDES otherwise (with `check`, the end state qb is
-    classified too: row 1). Rows 0 and 1 are x and y."""
+    classified too: row 1). Rows 0 and 1 are x and y. With `check` each state is classified as soon as it is
+    computed, so after OUT_OF_LIMITS or COLLIDES the failing state is row K - 1 and rows 1..K-1 are the states
+    classified; after CHART_FAILED rows 1..K-1 are (the end state and states classified before the failure)."""
     qa = np.empty(14)
     qb = np.empty(14)
     work = np.empty((4, 4, 4))

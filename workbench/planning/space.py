@@ -155,10 +155,11 @@ class PlanningSpace:
         classes): coal decides the states the sphere checker left undecided, coarse to fine. With `check` a valid
         edge returns [] (`edge_valid` needs no states)."""
         self.stats["states_checked"] += max(n - 2, 0)
+        if check:  # rows 1..n-1 were classified (an invalid edge's too: up to its failing state)
+            self.checker.fast_stats["states"] += max(n - 1, 0)
         if status != edge_kernels.COMPUTED:
             return None
         if check:
-            self.checker.fast_stats["states"] += n - 1
             for i in np.flatnonzero(cls[1:n] == 0) + 1:
                 if not self.checker.exact_free(Q[i]):
                     return None
