@@ -158,16 +158,18 @@ def test_route_selection_keeps_the_candidate_that_smooths_shortest(ws, raw_paths
 
 
 def test_route_selection_finishes_only_the_candidates_shortest_after_the_vertex_shortcut(ws, raw_paths, monkeypatch):
-    """With more candidates than ROUTE_FINALISTS, every candidate gets the vertex shortcut, and only the
-    ROUTE_FINALISTS whose vertex-shortcut paths are shortest get the fine shortcut and the L-BFGS round; the spy
-    records each shortcut call, so the finalists are checked against the rule, not against a stored answer."""
+    """Under the Euclidean metric (SHORT_RANKING), with more candidates than its finalists: every candidate gets the
+    vertex shortcut, and only the finalists whose vertex-shortcut paths are shortest get the fine shortcut and the
+    L-BFGS round; the spy records each shortcut call, so the finalists are checked against the rule, not against a
+    stored answer."""
     from workbench.planning import postprocess
 
     space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
+    assert postprocess.route_ranking(space) is postprocess.SHORT_RANKING
     others = [plan(PlanRequest("M", "T", "explicit", "euclidean", budget=600, seed=seed, postprocess=False,
                                max_iterations=3000, restarts=1), ws).path for seed in (11, 12, 13)]
     candidates = [raw_paths["explicit"], postprocess.densify(space, raw_paths["explicit"], 0.05), *others]
-    assert len(candidates) > postprocess.ROUTE_FINALISTS
+    assert len(candidates) > postprocess.SHORT_RANKING.finalists
     calls: list[tuple[np.ndarray, np.ndarray, int]] = []
     rounds: list[np.ndarray] = []
     real_shortcut, real_lbfgs = postprocess.shortcut, postprocess.smooth_lbfgs
@@ -190,9 +192,69 @@ def test_route_selection_finishes_only_the_candidates_shortest_after_the_vertex_
         assert attempts == 100
         np.testing.assert_array_equal(given, candidate)
     order = np.argsort([path_length(space, out) for _, out, _ in coarse], kind="stable")
-    assert len(fine) == len(rounds) == postprocess.ROUTE_FINALISTS
-    for (given, _, attempts), k in zip(fine, order[: postprocess.ROUTE_FINALISTS], strict=True):
+    assert len(fine) == len(rounds) == postprocess.SHORT_RANKING.finalists
+    for (given, _, attempts), k in zip(fine, order[: postprocess.SHORT_RANKING.finalists], strict=True):
         assert attempts == 300
         np.testing.assert_array_equal(given, postprocess.densify(space, coarse[k][1], postprocess.SUBSTEP))
     assert any(np.array_equal(chosen, r) for r in rounds)
     assert verify_path(ws.explicit, ws.collision, chosen).valid
+
+
+def test_route_ranking_by_metric(ws):
+    """The kinetic-energy metric's routes are ranked after converged rounds, the Euclidean and flat metrics' after
+    the short round on finalists."""
+    from workbench.planning import postprocess
+
+    for representation, metric, ranking in (("explicit", "kinetic", postprocess.CONVERGED_RANKING),
+                                            ("implicit", "kinetic", postprocess.CONVERGED_RANKING),
+                                            ("explicit", "euclidean", postprocess.SHORT_RANKING),
+                                            ("implicit", "euclidean", postprocess.SHORT_RANKING),
+                                            ("explicit", "flat", postprocess.SHORT_RANKING)):
+        space = make_space(ws.geometry(representation, metric), ws.collision, seed=0)
+        assert postprocess.route_ranking(space) is ranking
+
+
+def test_converged_route_ranking_smooths_every_candidate_then_fine_shortcuts_the_winner(ws, raw_paths, monkeypatch):
+    """CONVERGED_RANKING: every candidate gets the vertex shortcut and then the ranking's L-BFGS rounds on its
+    vertex-shortcut path; the candidate whose rounds end shortest alone gets the fine shortcut, whose densified path
+    is returned. The spies record each call, so the choice is checked against the rule, not a stored answer. (The
+    ranking is set on a Euclidean space, whose candidates plan fast.)"""
+    from workbench.planning import postprocess
+
+    space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
+    monkeypatch.setattr(postprocess, "route_ranking", lambda space_: postprocess.CONVERGED_RANKING)
+    others = [plan(PlanRequest("M", "T", "explicit", "euclidean", budget=600, seed=seed, postprocess=False,
+                               max_iterations=3000, restarts=1), ws).path for seed in (11, 12)]
+    candidates = [raw_paths["explicit"], postprocess.densify(space, raw_paths["explicit"], 0.05), *others]
+    calls: list[tuple[np.ndarray, np.ndarray, int]] = []
+    rounds: list[tuple[np.ndarray, dict, np.ndarray, float]] = []
+    real_shortcut, real_lbfgs = postprocess.shortcut, postprocess.smooth_lbfgs
+
+    def spy_shortcut(space_, path, rng, attempts=100, **kw):
+        out = real_shortcut(space_, path, rng, attempts=attempts, **kw)
+        calls.append((np.asarray(path), out, attempts))
+        return out
+
+    def spy_lbfgs(space_, path, **kw):
+        out = real_lbfgs(space_, path, **kw)
+        rounds.append((np.asarray(path), kw, out, path_length(space_, out)))
+        return out
+
+    monkeypatch.setattr(postprocess, "shortcut", spy_shortcut)
+    monkeypatch.setattr(postprocess, "smooth_lbfgs", spy_lbfgs)
+    chosen = postprocess.select_route(space, candidates, np.random.default_rng(0))
+    coarse, fine = calls[: len(candidates)], calls[len(candidates):]
+    for (given, _, attempts), candidate in zip(coarse, candidates, strict=True):  # the vertex shortcut of each
+        assert attempts == 100
+        np.testing.assert_array_equal(given, candidate)
+    assert len(rounds) == len(candidates)  # every candidate's rounds, on its vertex-shortcut path
+    for given, kw, _, _ in rounds:
+        assert kw == postprocess.CONVERGED_RANKING.lbfgs
+        assert any(np.array_equal(given, out) for _, out, _ in coarse)
+    winner = min(rounds, key=lambda r: r[3])[2]
+    assert len(fine) == 1 and fine[0][2] == 300  # the fine shortcut, of the winner alone
+    np.testing.assert_array_equal(fine[0][0], postprocess.densify(space, winner, postprocess.SUBSTEP))
+    np.testing.assert_array_equal(chosen, postprocess.densify(space, fine[0][1], postprocess.SUBSTEP))
+    assert verify_path(ws.explicit, ws.collision, chosen).valid
+    np.testing.assert_array_equal(chosen[0], candidates[0][0])
+    np.testing.assert_array_equal(chosen[-1], candidates[0][-1])

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize
@@ -322,29 +323,63 @@ def _fine_shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Genera
     return densify(space, shortcut(space, densify(space, path, SUBSTEP), rng, attempts=300), SUBSTEP)
 
 
-ROUTE_FINALISTS = 3  # candidates that get the fine shortcut and an L-BFGS round in `select_route`
+@dataclass(frozen=True)
+class RouteRanking:
+    """How `select_route` ranks candidate routes: the `finalists` shortest after the vertex shortcut (None: every
+    candidate) each get L-BFGS rounds (`smooth_lbfgs` keywords `lbfgs`), the fine shortcut before them (`fine_first`)
+    or, for the winner alone, after them."""
+
+    finalists: int | None
+    fine_first: bool
+    lbfgs: dict[str, int]
+
+
+# One round of 30 iterations on 32 points tells the Euclidean and flat metrics' homotopy classes apart (on B->M under
+# the Euclidean metric the short class ranks ahead by a factor of ~2). Measured on 16 plans with eight runs (explicit
+# Euclidean B->M and B->T, implicit Euclidean B->M; 10 s, seeds 0-5 and 0-3): the converged ranking below gave the
+# same medians (3.13 vs 3.14, 5.02 vs 5.03, 3.15 vs 3.14), once a long-class path (6.13 against 3.14), and cost
+# 0.6-0.7 s more of CPU.
+SHORT_RANKING = RouteRanking(finalists=3, fine_first=True, lbfgs={"points": 32, "rounds": 1, "iterations": 30})
+# The kinetic-energy metric has two optima of near cost on B->M and M->B (1.56 and 1.71; the leader's wrist turns
+# down to -0.6 or to -2.2 rad) whose routes leave the planner at 3-4, and which optimum a route reaches shows only
+# once L-BFGS has gone most of the way: neither the vertex-shortcut length nor the short round ranks the 1.56 routes
+# ahead. Measured on the same eight routes of 12 plans each of B->M and M->B (explicit, 10 s, seeds 0-11): the
+# pipeline ended below 1.6 in 10 and 12 of 12 with this ranking, against 5 and 8 with the short one, and its
+# post-processing took 1.43 and 1.36 s of CPU (medians) against 0.96 and 0.98 s. Fewer points do not make it cheaper
+# (12 points: 9 and 9 of 12 at 1.34-1.38 s; 8 points: 4 and 4): an evaluation's cost is mostly fixed. The implicit
+# kinetic-energy planner on B->M (seeds 0-3): 3 of 4 below 1.6 against 1 of 4, at 2.05 s against 1.49 s.
+CONVERGED_RANKING = RouteRanking(finalists=None, fine_first=False, lbfgs={"points": 16, "rounds": 2, "iterations": 30})
+
+
+def route_ranking(space: PlanningSpace) -> RouteRanking:
+    """The ranking `select_route` uses under the space's planning metric: CONVERGED_RANKING for kinetic energy,
+    SHORT_RANKING otherwise."""
+    return CONVERGED_RANKING if space.geometry.metric.name == "kinetic" else SHORT_RANKING
 
 
 def select_route(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np.random.Generator) -> np.ndarray:
     """The candidate route (independent planner runs' paths) that post-processes shortest, with the work that
-    chose it. Every candidate is first shortcut on its vertices (~0.05 s each); the ROUTE_FINALISTS shortest of those
-    are shortcut on the densified path and given one short L-BFGS round (32 points, 30 iterations, ~0.1 s), which is
-    enough to tell homotopy classes apart (on B->M under the kinetic metric the short class ranks at ~1.9 and the
-    long one at 4.8-7, while their raw costs overlap). Why finalists: with 8 runs per plan (explicit kinetic B->M
-    and T->B, implicit Euclidean B->M and B->T, 3 seeds each), the candidate that came out shortest after the L-BFGS
-    round was among the three shortest after the vertex shortcut in 11 of 12 plans (in the twelfth the finalists'
-    best was 0.35 % longer), and the selection cost 1.4 s of CPU on average instead of 3.1 s for finishing all 8.
-    Returns the winner's path after its L-BFGS round (the shortest valid path that round met, its fine-shortcut
-    path when none was shorter), densified to SUBSTEP, so that the stages after it start where the round ended."""
+    chose it (`route_ranking`). Every candidate is first shortcut on its vertices (~0.01-0.05 s each); the
+    ranking's finalists (the shortest of those, or all) get its L-BFGS rounds, from their fine-shortcut paths or
+    from the vertex-shortcut ones, and the finalist whose rounds end shortest wins. Returns the winner's path after
+    its rounds (the shortest valid path they met), fine-shortcut then if it was not before, densified to SUBSTEP,
+    so that the stages after it start where the selection ended.
+
+    Why finalists under the Euclidean and flat metrics: with 8 runs per plan (explicit kinetic B->M and T->B,
+    implicit Euclidean B->M and B->T, 3 seeds each), the candidate that came out shortest after the L-BFGS round was
+    among the three shortest after the vertex shortcut in 11 of 12 plans (in the twelfth the finalists' best was
+    0.35 % longer), and the selection cost 1.4 s of CPU on average instead of 3.1 s for finishing all 8."""
+    ranking = route_ranking(space)
     coarse = [shortcut(space, path, rng) for path in candidates]
-    finalists = np.argsort([path_length(space, p) for p in coarse], kind="stable")[:ROUTE_FINALISTS]
+    finalists = np.argsort([path_length(space, p) for p in coarse], kind="stable")[:ranking.finalists]
     best, best_length = None, np.inf
     for i in finalists:
-        out = smooth_lbfgs(space, _fine_shortcut(space, coarse[i], rng), points=32, rounds=1, iterations=30)
+        start = _fine_shortcut(space, coarse[i], rng) if ranking.fine_first else coarse[i]
+        out = smooth_lbfgs(space, start, **ranking.lbfgs)
         length = path_length(space, out)
         if length < best_length:
             best, best_length = out, length
-    return densify(space, best, SUBSTEP)
+    return densify(space, best, SUBSTEP) if ranking.fine_first else _fine_shortcut(space, best, rng)
 
 
 def postprocess(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np.random.Generator,
