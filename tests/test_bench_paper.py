@@ -1,4 +1,7 @@
+import copy
 import json
+
+import numpy as np
 
 from workbench.bench import paper
 
@@ -35,6 +38,18 @@ def test_capped_paper_sweep_writes_all_tables_and_plots(tmp_path):
         assert (out / name).stat().st_size > 1000
     lines = (out / "results.jsonl").read_text().splitlines()
     assert len(lines) == 2
+    # the first solutions' median and 95th percentile per planner and problem, over the trials' records
+    one = next(r for r in records if r["problem"] == "M->T")
+    times = np.linspace(0.01, 0.4, 20) ** 2
+    trials = []
+    for t in times:
+        r = copy.deepcopy(one)
+        r["planners"]["explicit-euclidean"]["first_solution_s"] = float(t)
+        trials.append(r)
+    cell = paper.aggregate(trials)["planning"]["explicit-euclidean"]["M->T"]
+    assert cell["median_first_solution_s"] == np.median(times)
+    assert cell["p95_first_solution_s"] == np.percentile(times, 95) > cell["median_first_solution_s"]
+    assert f"/ {cell['p95_first_solution_s']:.2f} |" in paper.format_markdown(paper.aggregate(trials))
     # a rerun skips every finished trial
     assert paper.run(todo, out, workers=2) == records
     assert (out / "results.jsonl").read_text().splitlines() == lines

@@ -9,6 +9,7 @@ import math
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from workbench.bench.planning import PEERS, zero_cells
@@ -334,7 +335,8 @@ def _implicit_within(summary: dict, block: str, metric: str, measure: str, toler
                and abs(im[p][measure] - ex[p][measure]) <= tolerance * ex[p][measure] for p in ex)
 
 
-SWEEP_SECTIONS = ("### The implicit planner with chart informed draws", "### The 20 × 10 s protocol at")
+SWEEP_SECTIONS = ("### The implicit planner with chart informed draws", "### The 20 × 10 s protocol at 9b82bd1",
+                  "### The 20 × 10 s protocol at 5a347d5")
 
 
 @pytest.mark.parametrize("heading", SWEEP_SECTIONS)
@@ -376,16 +378,58 @@ def test_sweep_section_equals_its_files(heading):
            *first(s_new, "explicit"), *first(s_new, "implicit"), *first(s_old, "explicit"), *first(s_old, "implicit"))
 
 
-def test_protocol_at_9b82bd1_states_its_smoother_agreement_and_its_reruns():
-    """The 9b82bd1 section's smoothed rows within 1 % (the smoother from either planner's motion), the two cold-cache
-    records it set aside (their planning time over the budget) and the rerun's largest overrun."""
-    section = re.sub(r"\s+", " ", _readme_section("### The 20 × 10 s protocol at"))
-    folder = RESULTS / re.search(r"--out docs/results/(\S+?)`", section).group(1)
+def _expect_smoother_agreement(section: str, folder) -> None:
+    """The section's count of smoothed rows within 1 % (the smoother from either planner's motion)."""
     summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
     expect(section, rf"within 1 %\) on ({NUMBER}) and ({NUMBER}) problems under the Euclidean objective and "
                     rf"({NUMBER}) and ({NUMBER}) under the kinetic-energy one",
            *(_implicit_within(summary, "smoothed", metric, m, 0.01) for metric in ("euclidean", "kinetic")
              for m in ("euclidean", "kinetic")))
+
+
+def test_protocol_at_5a347d5_states_its_optima_post_processing_and_percentiles():
+    """The 5a347d5 section: the smoother's agreement, the explicit kinetic-energy planner's trials below 1.60 on
+    B->M and M->B (this sweep's and 9b82bd1's), the post-processing medians per variant, and the first solutions'
+    95th percentiles (their range per representation, the largest ratio to the median)."""
+    section = re.sub(r"\s+", " ", _readme_section("### The 20 × 10 s protocol at 5a347d5"))
+    new, old = (RESULTS / r for r in re.findall(r"--out docs/results/(\S+?)`", section))
+    _expect_smoother_agreement(section, new)
+    records = {f: [json.loads(line) for line in (f / "results.jsonl").read_text(encoding="utf-8").splitlines()]
+               for f in (new, old)}
+
+    def below(folder, problem: str) -> int:
+        return sum(r["planners"]["explicit-kinetic"]["length_kinetic"] < 1.60 for r in records[folder]
+                   if r["problem"] == problem)
+
+    expect(section, rf"on B→M in ({NUMBER}) of 20 trials \(was ({NUMBER})\) and on M→B in ({NUMBER}) of 20 \(was "
+                    rf"({NUMBER})\)", below(new, "B->M"), below(old, "B->M"), below(new, "M->B"), below(old, "M->B"))
+
+    def pp(folder, variant: str) -> float:
+        return float(np.median([r["planners"][variant]["postprocess_s"] for r in records[folder]]))
+
+    expect(section, rf"({NUMBER}) s explicit Euclidean, ({NUMBER}) s explicit flat, ({NUMBER}) s explicit "
+                    rf"kinetic-energy \(was ({NUMBER}) s\), ({NUMBER}) s implicit Euclidean and ({NUMBER}) s implicit "
+                    rf"kinetic-energy \(was ({NUMBER}) s\)",
+           pp(new, "explicit-euclidean"), pp(new, "explicit-flat"), pp(new, "explicit-kinetic"),
+           pp(old, "explicit-kinetic"), pp(new, "implicit-euclidean"), pp(new, "implicit-kinetic"),
+           pp(old, "implicit-kinetic"))
+    planning = json.loads((new / "summary.json").read_text(encoding="utf-8"))["planning"]
+    p95 = {rep: [c["p95_first_solution_s"] for v, per in planning.items() if v.startswith(rep)
+                 for c in per.values()] for rep in ("explicit", "implicit")}
+    ratio = {v: max(c["p95_first_solution_s"] / c["median_first_solution_s"] for c in per.values())
+             for v, per in planning.items()}
+    expect(section, rf"is ({NUMBER})–({NUMBER}) s explicit and ({NUMBER})–({NUMBER}) s implicit, at most ({NUMBER}) × "
+                    rf"its median for a Euclidean or kinetic-energy planner .* and ({NUMBER}) × for the flat one",
+           min(p95["explicit"]), max(p95["explicit"]), min(p95["implicit"]), max(p95["implicit"]),
+           max(r for v, r in ratio.items() if v != "explicit-flat"), ratio["explicit-flat"])
+
+
+def test_protocol_at_9b82bd1_states_its_smoother_agreement_and_its_reruns():
+    """The 9b82bd1 section's smoothed rows within 1 % (the smoother from either planner's motion), the two cold-cache
+    records it set aside (their planning time over the budget) and the rerun's largest overrun."""
+    section = re.sub(r"\s+", " ", _readme_section("### The 20 × 10 s protocol at 9b82bd1"))
+    folder = RESULTS / re.search(r"--out docs/results/(\S+?)`", section).group(1)
+    _expect_smoother_agreement(section, folder)
     cold = [json.loads(line) for line in (folder / "cold-cache.jsonl").read_text(encoding="utf-8").splitlines()]
     assert len(cold) == 2 and all(r["planners"]["implicit-euclidean"]["planning_s"] > 11 for r in cold)
     records = [json.loads(line) for line in (folder / "results.jsonl").read_text(encoding="utf-8").splitlines()]

@@ -162,8 +162,13 @@ def _median(values) -> float | None:
     return float(np.median(vals)) if vals else None
 
 
+def _p95(values) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(np.percentile(vals, 95)) if vals else None
+
+
 def aggregate(records: list[dict]) -> dict:
-    """Medians per table cell."""
+    """Medians per table cell (and the first solutions' 95th percentiles)."""
     by_problem = {p: [r for r in records if r["problem"] == p] for p in PROBLEM_NAMES}
     table_i = {}
     for metric in OBJECTIVES:
@@ -194,7 +199,9 @@ def aggregate(records: list[dict]) -> dict:
     planning = {name: {p: {"success_rate": (sum(bool(r["planners"].get(name, {}).get("success")) for r in rs)
                                             / len(rs)) if rs else None,
                            "median_first_solution_s": _median(r["planners"].get(name, {}).get("first_solution_s")
-                                                              for r in rs)}
+                                                              for r in rs),
+                           "p95_first_solution_s": _p95(r["planners"].get(name, {}).get("first_solution_s")
+                                                        for r in rs)}
                        for p, rs in by_problem.items()} for name in PLANNERS}
     return {"table_i": table_i, "table_i_agreement": table_i_agreement(table_i), "table_ii": rows,
             "table_ii_property": table_ii_property(rows), "table_ii_checks": table_ii_checks(rows),
@@ -303,12 +310,13 @@ def format_markdown(s: dict) -> str:
         lines.append(f"| {o} | " + " | ".join(_fmt(r[p]["duration_s"]) for p in P) + " | "
                      + " | ".join(_fmt(r[p]["joint_path_length"]) for p in P) + " | "
                      + " | ".join(_fmt(r[p]["integrated_kinetic_energy"], "{:.3f}") for p in P) + " |")
-    lines += ["", "Planning: success rate / median time to first solution (s).", "",
+    lines += ["", "Planning: success rate / median / 95th percentile of the time to first solution (s).", "",
               "| Planner | " + " | ".join(P) + " |", "|---|" + "---:|" * len(P)]
     for name in PLANNERS:
         lines.append(f"| {name} | " + " | ".join(
             f"{_fmt(s['planning'][name][p]['success_rate'], '{:.0%}')} / "
-            f"{_fmt(s['planning'][name][p]['median_first_solution_s'])}" for p in P) + " |")
+            f"{_fmt(s['planning'][name][p]['median_first_solution_s'])} / "
+            f"{_fmt(s['planning'][name][p].get('p95_first_solution_s'))}" for p in P) + " |")
     return "\n".join(lines)
 
 
