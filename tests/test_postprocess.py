@@ -129,32 +129,36 @@ def test_an_invalid_round_keeps_its_first_valid_blend_with_the_anchor(ws, raw_pa
     np.testing.assert_array_equal(got, obj.path(first * z))
 
 
-def test_route_selection_keeps_the_candidate_that_smooths_shortest(ws, raw_paths, monkeypatch):
-    """select_route ranks candidates by their length after one short L-BFGS round and returns that round's path,
-    densified; the spy records what each round gave, so the choice is checked against the rule."""
-    from workbench.planning import postprocess
+def _spy_on_selection(monkeypatch, postprocess) -> tuple[list, list]:
+    """Spies on select_route's shortcut and L-BFGS calls: (shortcuts [(path, output, attempts)], rounds [(path,
+    keywords, output, output's length)]), filled as the calls happen."""
+    shortcuts: list[tuple[np.ndarray, np.ndarray, int]] = []
+    rounds: list[tuple[np.ndarray, dict, np.ndarray, float]] = []
+    real_shortcut, real_lbfgs = postprocess.shortcut, postprocess.smooth_lbfgs
 
-    space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
-    candidates = [raw_paths["explicit"], postprocess.densify(space, raw_paths["explicit"], 0.05)]  # same route
-    other = plan(PlanRequest("M", "T", "explicit", "euclidean", budget=600, seed=11, postprocess=False,
-                             max_iterations=3000), ws)
-    candidates.append(other.path)
-    rounds: list[tuple[np.ndarray, float]] = []
-    real = postprocess.smooth_lbfgs
-
-    def spy(space_, path, **kw):
-        out = real(space_, path, **kw)
-        rounds.append((out, path_length(space_, out)))
+    def spy_shortcut(space_, path, rng, attempts=100, **kw):
+        out = real_shortcut(space_, path, rng, attempts=attempts, **kw)
+        shortcuts.append((np.asarray(path), out, attempts))
         return out
 
-    monkeypatch.setattr(postprocess, "smooth_lbfgs", spy)
-    chosen = postprocess.select_route(space, candidates, np.random.default_rng(0))
-    assert len(rounds) == 3
-    winner = min(rounds, key=lambda r: r[1])[0]
-    np.testing.assert_array_equal(chosen, postprocess.densify(space, winner, postprocess.SUBSTEP))
-    assert verify_path(ws.explicit, ws.collision, chosen).valid
-    np.testing.assert_array_equal(chosen[0], candidates[0][0])
-    np.testing.assert_array_equal(chosen[-1], candidates[0][-1])
+    def spy_lbfgs(space_, path, **kw):
+        out = real_lbfgs(space_, path, **kw)
+        rounds.append((np.asarray(path), kw, out, path_length(space_, out)))
+        return out
+
+    monkeypatch.setattr(postprocess, "shortcut", spy_shortcut)
+    monkeypatch.setattr(postprocess, "smooth_lbfgs", spy_lbfgs)
+    return shortcuts, rounds
+
+
+def _vertex_shortcuts(shortcuts: list, candidates: list) -> list:
+    """The first len(candidates) shortcut calls, checked to be the vertex shortcut (100 attempts) of each candidate
+    in order."""
+    coarse = shortcuts[: len(candidates)]
+    for (given, _, attempts), candidate in zip(coarse, candidates, strict=True):
+        assert attempts == 100
+        np.testing.assert_array_equal(given, candidate)
+    return coarse
 
 
 def test_route_selection_finishes_only_the_candidates_shortest_after_the_vertex_shortcut(ws, raw_paths, monkeypatch):
@@ -170,33 +174,21 @@ def test_route_selection_finishes_only_the_candidates_shortest_after_the_vertex_
                                max_iterations=3000, restarts=1), ws).path for seed in (11, 12, 13)]
     candidates = [raw_paths["explicit"], postprocess.densify(space, raw_paths["explicit"], 0.05), *others]
     assert len(candidates) > postprocess.SHORT_RANKING.finalists
-    calls: list[tuple[np.ndarray, np.ndarray, int]] = []
-    rounds: list[np.ndarray] = []
-    real_shortcut, real_lbfgs = postprocess.shortcut, postprocess.smooth_lbfgs
-
-    def spy_shortcut(space_, path, rng, attempts=100, **kw):
-        out = real_shortcut(space_, path, rng, attempts=attempts, **kw)
-        calls.append((np.asarray(path), out, attempts))
-        return out
-
-    def spy_lbfgs(space_, path, **kw):
-        out = real_lbfgs(space_, path, **kw)
-        rounds.append(postprocess.densify(space_, out, postprocess.SUBSTEP))  # as select_route returns a winner
-        return out
-
-    monkeypatch.setattr(postprocess, "shortcut", spy_shortcut)
-    monkeypatch.setattr(postprocess, "smooth_lbfgs", spy_lbfgs)
+    shortcuts, rounds = _spy_on_selection(monkeypatch, postprocess)
     chosen = postprocess.select_route(space, candidates, np.random.default_rng(0))
-    coarse, fine = calls[: len(candidates)], calls[len(candidates):]
-    for (given, _, attempts), candidate in zip(coarse, candidates, strict=True):  # the vertex shortcut of each
-        assert attempts == 100
-        np.testing.assert_array_equal(given, candidate)
+    coarse, fine = _vertex_shortcuts(shortcuts, candidates), shortcuts[len(candidates):]
     order = np.argsort([path_length(space, out) for _, out, _ in coarse], kind="stable")
     assert len(fine) == len(rounds) == postprocess.SHORT_RANKING.finalists
     for (given, _, attempts), k in zip(fine, order[: postprocess.SHORT_RANKING.finalists], strict=True):
         assert attempts == 300
         np.testing.assert_array_equal(given, postprocess.densify(space, coarse[k][1], postprocess.SUBSTEP))
-    assert any(np.array_equal(chosen, r) for r in rounds)
+    for (given, kw, _, _), (_, fine_out, _) in zip(rounds, fine, strict=True):  # each round on its fine shortcut
+        assert kw == postprocess.SHORT_RANKING.lbfgs
+        np.testing.assert_array_equal(given, postprocess.densify(space, fine_out, postprocess.SUBSTEP))
+    winner = min(rounds, key=lambda r: r[3])[2]  # the shortest after its round, densified
+    np.testing.assert_array_equal(chosen, postprocess.densify(space, winner, postprocess.SUBSTEP))
+    np.testing.assert_array_equal(chosen[0], candidates[0][0])
+    np.testing.assert_array_equal(chosen[-1], candidates[0][-1])
     assert verify_path(ws.explicit, ws.collision, chosen).valid
 
 
@@ -226,27 +218,9 @@ def test_converged_route_ranking_smooths_every_candidate_then_fine_shortcuts_the
     others = [plan(PlanRequest("M", "T", "explicit", "euclidean", budget=600, seed=seed, postprocess=False,
                                max_iterations=3000, restarts=1), ws).path for seed in (11, 12)]
     candidates = [raw_paths["explicit"], postprocess.densify(space, raw_paths["explicit"], 0.05), *others]
-    calls: list[tuple[np.ndarray, np.ndarray, int]] = []
-    rounds: list[tuple[np.ndarray, dict, np.ndarray, float]] = []
-    real_shortcut, real_lbfgs = postprocess.shortcut, postprocess.smooth_lbfgs
-
-    def spy_shortcut(space_, path, rng, attempts=100, **kw):
-        out = real_shortcut(space_, path, rng, attempts=attempts, **kw)
-        calls.append((np.asarray(path), out, attempts))
-        return out
-
-    def spy_lbfgs(space_, path, **kw):
-        out = real_lbfgs(space_, path, **kw)
-        rounds.append((np.asarray(path), kw, out, path_length(space_, out)))
-        return out
-
-    monkeypatch.setattr(postprocess, "shortcut", spy_shortcut)
-    monkeypatch.setattr(postprocess, "smooth_lbfgs", spy_lbfgs)
+    shortcuts, rounds = _spy_on_selection(monkeypatch, postprocess)
     chosen = postprocess.select_route(space, candidates, np.random.default_rng(0))
-    coarse, fine = calls[: len(candidates)], calls[len(candidates):]
-    for (given, _, attempts), candidate in zip(coarse, candidates, strict=True):  # the vertex shortcut of each
-        assert attempts == 100
-        np.testing.assert_array_equal(given, candidate)
+    coarse, fine = _vertex_shortcuts(shortcuts, candidates), shortcuts[len(candidates):]
     assert len(rounds) == len(candidates)  # every candidate's rounds, on its vertex-shortcut path
     for given, kw, _, _ in rounds:
         assert kw == postprocess.CONVERGED_RANKING.lbfgs
