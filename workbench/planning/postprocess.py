@@ -371,7 +371,8 @@ def select_route(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np
     0.35 % longer), and the selection cost 1.4 s of CPU on average instead of 3.1 s for finishing all 8."""
     ranking = route_ranking(space)
     coarse = [shortcut(space, path, rng) for path in candidates]
-    finalists = np.argsort([path_length(space, p) for p in coarse], kind="stable")[:ranking.finalists]
+    finalists = range(len(coarse)) if ranking.finalists is None else \
+        np.argsort([path_length(space, p) for p in coarse], kind="stable")[:ranking.finalists]
     best, best_length = None, np.inf
     for i in finalists:
         start = _fine_shortcut(space, coarse[i], rng) if ranking.fine_first else coarse[i]
