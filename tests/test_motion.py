@@ -188,4 +188,4 @@ def test_warm_up_loads_every_kernel_a_plan_calls(prepare):
     if prepare == "warm_up":
         assert gained == []
     else:
-        assert "projection.midpoint_distances_batch" in gained and "hulls.closest_points_batch" in gained
+        assert "projection.midpoint_distances_batch" in gained and "objective.explicit_objective" in gained

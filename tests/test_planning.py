@@ -4,6 +4,7 @@ import time
 import numpy as np
 import pytest
 
+from workbench.collision import CollisionChecker
 from workbench.jobs import Job
 from workbench.motion import plan
 from workbench.planning.grrt import GRRTStar, PlannerSettings, PlanningError, solve_with_restarts
@@ -51,6 +52,18 @@ def test_verification_catches_a_colliding_path(ws):
     u = [ws.explicit.chart(ws.scene.compartments[c].q) for c in "BT"]
     check = verify_path(ws.explicit, ws.collision, np.stack(u))  # the chord collides (scene check)
     assert not check.valid and check.failure
+
+
+def test_verification_checks_true_contact(ws):
+    """The re-check holds every state to true contact, not to the checker's margins (the planners' buffer): the
+    middle compartment's configuration passes under the scene's checker and under one whose margin (0.3 m) exceeds
+    the book's distance to the shelf boards, which finds it colliding."""
+    q = ws.scene.compartments["M"].q
+    wide = CollisionChecker(ws.robot, margin=0.3, fast=False)
+    assert ws.collision.collision_free(q) and not wide.collision_free(q)
+    u = ws.explicit.chart(q)
+    for checker in (ws.collision, wide):
+        assert verify_path(ws.explicit, checker, np.stack([u, u])).valid
 
 
 def test_fixed_seed_reproduces_the_path(ws):

@@ -131,7 +131,8 @@ def test_an_invalid_round_keeps_its_first_valid_blend_with_the_anchor(ws, raw_pa
 
 def _spy_on_selection(monkeypatch, postprocess) -> tuple[list, list]:
     """Spies on select_route's shortcut and L-BFGS calls: (shortcuts [(path, output, attempts)], rounds [(path,
-    keywords, output, output's length)]), filled as the calls happen."""
+    keywords, output, output's length)]), filled as the calls happen; every round must get the same clearance model
+    (its keyword `clearance`, left out of the keywords recorded)."""
     shortcuts: list[tuple[np.ndarray, np.ndarray, int]] = []
     rounds: list[tuple[np.ndarray, dict, np.ndarray, float]] = []
     real_shortcut, real_lbfgs = postprocess.shortcut, postprocess.smooth_lbfgs
@@ -141,8 +142,12 @@ def _spy_on_selection(monkeypatch, postprocess) -> tuple[list, list]:
         shortcuts.append((np.asarray(path), out, attempts))
         return out
 
-    def spy_lbfgs(space_, path, **kw):
-        out = real_lbfgs(space_, path, **kw)
+    clearances: list = []
+
+    def spy_lbfgs(space_, path, clearance=None, **kw):
+        assert isinstance(clearance, ClearanceModel) and clearance is (clearances or [clearance])[0]
+        clearances.append(clearance)
+        out = real_lbfgs(space_, path, clearance=clearance, **kw)
         rounds.append((np.asarray(path), kw, out, path_length(space_, out)))
         return out
 

@@ -115,6 +115,44 @@ def test_point_rows_equal_pinocchio_normal_rows(ws):
     assert not got[joints == 0].any()
 
 
+def _witness_penalties(model: ClearanceModel, S: np.ndarray, margins: np.ndarray) -> tuple[float, np.ndarray]:
+    """The clearance penalty from the witness rows of S (`witness_rows_batch`): the sum of gap^2 over the rows with
+    gap = (margin + BUFFER - value) / BUFFER > 0 and its gradient per state, row by row."""
+    rows = model.witness_rows_batch(S)
+    total, G = 0.0, np.zeros((len(S), 14))
+    for state, pair, value, gradient in zip(rows.state, rows.pairs, rows.value, rows.gradient, strict=True):
+        gap = (margins[pair] + BUFFER - value) / BUFFER
+        if gap > 0:
+            total += gap * gap
+            G[state] += (-2.0 * gap / BUFFER) * gradient
+    return total, G
+
+
+def test_penalty_batch_equals_the_witness_rows(ws, near_states, monkeypatch):
+    """The compiled clearance penalty (gate, GJK and rows in one call) equals the penalty of the witness rows, and
+    falls back to them for a batch where a gated pair touches or overlaps (coal measures the penetration)."""
+    model = _clearance(ws)
+    margins = np.array([r.security_margin for r in ws.collision.geom_data.collisionRequests])
+    rng = np.random.default_rng(4)
+    batches = [near_states[i:i + 8] for i in range(0, len(near_states), 8)]
+    batches += [near_states[rng.choice(len(near_states), 8)] + 0.1 * rng.standard_normal((8, 14)) for _ in range(10)]
+    refs = [_witness_penalties(model, S, margins) for S in batches]
+    fallbacks = []
+    original = model.witness_rows_batch
+    monkeypatch.setattr(model, "witness_rows_batch", lambda S: fallbacks.append(len(S)) or original(S))
+    compiled = penalized = 0
+    for S, (total, G) in zip(batches, refs, strict=True):
+        before = len(fallbacks)
+        got_total, got_G = model.penalty_batch(S, margins, BUFFER)
+        compiled += len(fallbacks) == before
+        penalized += total > 0 and len(fallbacks) == before
+        assert got_total == pytest.approx(total, rel=1e-12, abs=1e-15)
+        np.testing.assert_allclose(got_G, G, rtol=0, atol=1e-12 * max(1.0, np.abs(G).max()))
+    assert penalized >= 3 and compiled < len(batches)  # both paths taken, the compiled one with penalized rows
+    with pytest.raises(ValueError, match="beyond the check distance"):
+        model.penalty_batch(batches[0], margins + model.check_distance, BUFFER)
+
+
 def _reference_value_and_gradient(obj: PathObjective, z: np.ndarray):
     """The per-state objective that `PathObjective.value_and_gradient` replaced (one clearance query per near
     vertex and midpoint, pinocchio's Jacobians): the reference of the batched one."""
@@ -204,6 +242,46 @@ def test_objective_equals_the_per_state_reference(ws, raw_paths, rep, metric):
     assert penalized >= 1  # the paths come close enough to the shelf for the clearance rows to matter
     assert path_objective.PathObjective.check_distance(space.checker) > BUFFER
 
+
+
+@pytest.mark.parametrize("rep, metric", [("explicit", "euclidean"), ("explicit", "kinetic"), ("explicit", "flat"),
+                                         ("implicit", "euclidean"), ("implicit", "kinetic")])
+def test_compiled_objective_equals_the_numpy_one(ws, raw_paths, rep, metric, monkeypatch):
+    """The objective in one compiled call (`kernels.objective`) equals the numpy code beside it: the same
+    None (invalid vertex or midpoint), values to 1e-12 relative and gradients to 1e-10 of their largest entry (the
+    same kernels for phi, Dphi, the projection, validity and clearance rows; the order of the sums and the tangent
+    projector's solve differ), and it does not
+    call the clearance model in at least 8 evaluations (where a gated pair touches, it hands over to the numpy code,
+    which does)."""
+    space = make_space(ws.geometry(rep, metric), ws.collision, seed=0)
+    anchor = space.geometry.reparameterize(densify(space, raw_paths[rep], 0.1), 32)
+    clearance = ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(space.checker))
+    compiled, numpy_code = PathObjective(space, anchor, clearance), PathObjective(space, anchor, clearance)
+    without_clearance = PathObjective(space, anchor, clearance)
+    assert compiled._compiled is not None
+    numpy_code._compiled = without_clearance._compiled = None
+    without_clearance._clearance_penalty = lambda q: (0.0, np.zeros(14))
+    calls = []
+    original = clearance.penalty_batch
+    monkeypatch.setattr(clearance, "penalty_batch", lambda *a: calls.append(1) or original(*a))
+    rng = np.random.default_rng(8)
+    valid = invalid = penalized = compiled_only = 0
+    for scale in (0.0, 1e-3, 1e-2, 3e-2, 1e-1):
+        for _ in range(6):
+            z = scale * rng.standard_normal(compiled.shape)
+            before = len(calls)
+            got = compiled.value_and_gradient(z)
+            compiled_only += len(calls) == before
+            ref = numpy_code.value_and_gradient(z)
+            assert (got is None) == (ref is None)
+            if ref is None:
+                invalid += 1
+                continue
+            valid += 1
+            assert got[0] == pytest.approx(ref[0], rel=1e-12, abs=0.0)
+            np.testing.assert_allclose(got[1], ref[1], rtol=0, atol=1e-10 * max(1.0, np.abs(ref[1]).max()))
+            penalized += without_clearance.value_and_gradient(z)[0] < ref[0]
+    assert valid >= 8 and invalid >= 1 and penalized >= 1 and compiled_only >= 8
 
 # ------------------------------------------------------------------------------------------ shortcuts
 def _reference_edge_length(space, x, y):
@@ -328,9 +406,9 @@ def test_verification_checks_every_state_it_checked_before(ws, raw_paths, rep, m
     seen = []
     original = verify.pin.computeCollisions
 
-    def spy(model, data, gm, gd, q, stop):
+    def spy(model, data, pairs, q, stop):
         seen.append(np.array(q).tobytes())
-        return original(model, data, gm, gd, q, stop)
+        return original(model, data, pairs, q, stop)
 
     monkeypatch.setattr(verify.pin, "computeCollisions", spy)
     check = verify.verify_path(manifold, ws.collision, path)

@@ -32,6 +32,8 @@ import numpy as np
 import pinocchio as pin
 
 from workbench.collision import CollisionChecker
+from workbench.kernels.clearance import TOUCHING
+from workbench.kernels.clearance import penalty_batch as compiled_penalty_batch
 from workbench.kernels.hulls import closest_points_batch
 from workbench.kernels.kinematics import point_normal_rows
 
@@ -119,6 +121,7 @@ class ClearanceModel:
         self._pair_info = [(int(ja), int(jb), int(ga), int(gb))
                            for (ja, jb), (ga, gb) in zip(self.pair_joints, self.pair_geoms, strict=True)]
         self._placements, self._parents = collision.robot.kinematic_arrays()  # for the batched gradients
+        self._penalty_args: tuple | None = None  # `penalty_kernel_args`, built on first use
         signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
         # local corners (8, 3) of every box geometry that moves, in its geometry frame
         self.box_corners = {i: signs * np.asarray(go.geometry.halfSide, dtype=float)
@@ -241,6 +244,45 @@ class ClearanceModel:
         grad = self.point_rows(Q, state, joints[:, 1], point_b, normal) - self.point_rows(
             Q, state, joints[:, 0], point_a, normal)
         return WitnessRows(state, pairs, value, grad)
+
+    @property
+    def penalty_kernel_args(self) -> tuple | None:
+        """The compiled clearance penalty's arguments between S and the margins (`kernels.clearance.penalty_batch`:
+        the gate's members and sphere arrays, the pairs' geometries and parent joints, the vertex sets), or None
+        without the sphere gate."""
+        if self._gate is None:
+            return None
+        if self._penalty_args is None:
+            model = self._gate.fast_model
+            self._penalty_args = (*self._gate.members_csr, *model.args, self.pair_geoms,
+                                  np.ascontiguousarray(self.pair_joints - 1), *model.hulls[:3])
+        return self._penalty_args
+
+    def penalty_batch(self, S: np.ndarray, margins: np.ndarray, buffer: float) -> tuple[float, np.ndarray]:
+        """(total, G) over the witness rows of the configurations S (K, 14) with gap = (margins[pair] + buffer -
+        value) / buffer > 0 (margins (M,) m per collision pair, buffer m; every such row must lie within the check
+        distance): total = the sum of their gap^2, G (K, 14) the gradient of each state's share in its q (1/rad).
+        In one compiled call from the sphere gate to the rows (`kernels.clearance.penalty_batch`) unless a gated pair
+        touches or overlaps, where GJK gives no witness: then from `witness_rows_batch`, which asks coal there."""
+        S = np.ascontiguousarray(S, dtype=float).reshape(-1, 14)
+        margins = np.ascontiguousarray(margins, dtype=float)
+        if float(np.max(margins)) + buffer > self.check_distance * (1.0 + 1e-12):
+            raise ValueError(f"penalized rows up to {float(np.max(margins)) + buffer} m lie beyond the check distance "
+                             f"{self.check_distance} m")
+        if self._gate is not None:
+            status, total, G = compiled_penalty_batch(S, *self.penalty_kernel_args, margins, float(buffer),
+                                                      CLOSEST_ITERATIONS)
+            if status != TOUCHING:
+                return float(total), G
+        G = np.zeros((len(S), 14))
+        rows = self.witness_rows_batch(S)
+        gap = (margins[rows.pairs] + buffer - rows.value) / buffer
+        act = gap > 0
+        if not act.any():
+            return 0.0, G
+        gap = gap[act]
+        np.add.at(G, rows.state[act], ((-2.0 / buffer) * gap)[:, None] * rows.gradient[act])
+        return float(gap @ gap), G
 
     def point_rows(self, Q: np.ndarray, state: np.ndarray, joints: np.ndarray, points: np.ndarray,
                    normals: np.ndarray) -> np.ndarray:

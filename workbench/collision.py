@@ -170,13 +170,19 @@ class CollisionChecker:
         """`uncertain_pairs` of every configuration of Q (N, 14) in one compiled call: (counts (N,), pairs), state i's
         pairs (ascending) being pairs[start_i:start_i + counts[i]], start_i the sum of the counts before i; count 0
         for a state the sphere checker proves certainly free. Needs `fast`."""
-        model = self.fast_model
-        if self._members_csr is None:
-            sizes = [len(m) for m in model.pair_members]
-            self._members_csr = (np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
-                                 np.array([k for m in model.pair_members for k in m], dtype=np.int64))
         return fast_kernels.uncertain_members_batch(np.ascontiguousarray(Q, dtype=float).reshape(-1, 14),
-                                                    *self._members_csr, *self._fast_args)
+                                                    *self.members_csr, *self._fast_args)
+
+    @property
+    def members_csr(self) -> tuple[np.ndarray, np.ndarray]:
+        """The sphere model's body pairs as collision pairs, (member_start (P + 1,), member_list): body pair p stands
+        for the collision pairs member_list[member_start[p]:member_start[p + 1]] (built on first use). Needs
+        `fast`."""
+        if self._members_csr is None:
+            members = self.fast_model.pair_members
+            self._members_csr = (np.concatenate([[0], np.cumsum([len(m) for m in members])]).astype(np.int64),
+                                 np.array([k for m in members for k in m], dtype=np.int64))
+        return self._members_csr
 
     def reset_fast_stats(self) -> None:
         self.fast_stats = dict.fromkeys(self.fast_stats, 0)

@@ -21,7 +21,7 @@ from workbench.collision import CollisionChecker
 from workbench.errors import SmoothingError, WorkbenchError
 from workbench.geometry.paths import dense_configurations, induced_lengths
 from workbench.planning.grrt import GRRTStar, PlannerSettings, solve_with_restarts
-from workbench.planning.path_objective import PathObjective
+from workbench.planning.path_objective import BUFFER, PathObjective
 from workbench.planning.postprocess import postprocess
 from workbench.planning.request import PlanRequest, endpoint_point
 from workbench.planning.space import PlanningSpace, make_space
@@ -227,8 +227,8 @@ def warm_up(ws: Workspace) -> None:
 def load_kernels(ws: Workspace) -> None:
     """Call once each, on two states at the scene's first resolved compartment, the compiled kernels that a plan
     reaches after the greedy phase (the improvement phase's distances and projections, post-processing's charts,
-    projections, mass matrices, clearance rows and edge checks, the verification), with the argument kinds the
-    pipeline passes, so that numba loads (or compiles) them now. The results are dropped."""
+    projections, mass matrices, clearance rows, path objective and edge checks, the verification), with the argument
+    kinds the pipeline passes, so that numba loads (or compiles) them now. The results are dropped."""
     from workbench.geometry.names import REPRESENTATIONS, metrics_for
 
     q = next((c.q for c in ws.scene.compartments.values() if c.q is not None), None)
@@ -255,6 +255,11 @@ def load_kernels(ws: Workspace) -> None:
     ws.collision.uncertain_pairs(Q[0])  # the pairs coal decides for a state the spheres leave undecided
     clearance = ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(ws.collision))
     clearance.witness_rows_batch(Q)
+    clearance.penalty_batch(Q, [r.security_margin for r in ws.collision.geom_data.collisionRequests], BUFFER)
+    for representation in REPRESENTATIONS:  # post-processing's L-BFGS objective, compiled per representation
+        space = make_space(ws.geometry(representation, "euclidean"), ws.collision)
+        anchor = np.stack([space.point_of(q) for q in (Q[0], Q[1], Q[0])])
+        PathObjective(space, anchor, clearance).value_and_gradient(np.zeros((1, 8)))
     state, joint = np.zeros(1, dtype=np.int64), np.ones(1, dtype=np.int64)  # a point on joint 1 at Q[0]
     clearance.point_rows(Q, state, joint, Q[:1, :3], np.array([[0.0, 0.0, 1.0]]))  # gradients: only near pairs
 

@@ -121,6 +121,12 @@ class ImplicitManifold:
         return ProjectionResult(out, bool(converged), int(k), float(residual))
 
     @property
+    def constraint_kernel_args(self) -> tuple:
+        """The constraint's arguments for the compiled kernels after q: (placements (14, 4, 4), parents (14,), tcp
+        (2, 4, 4), grasp_inv (4, 4)) (`kernels.projection.constraint_state`, `project_state`)."""
+        return self._kin
+
+    @property
     def projection_kernel_args(self) -> tuple:
         """The projection's arguments for the compiled edge kernel: (tcp (2, 4, 4), grasp_inv (4, 4), settings
         (tolerance, max_iterations, damping, max_step, max_displacement)); the model arrays come separately."""

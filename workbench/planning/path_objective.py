@@ -21,8 +21,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from workbench.clearance import ClearanceModel
+from workbench.clearance import CLOSEST_ITERATIONS, ClearanceModel
 from workbench.collision import CollisionChecker
+from workbench.kernels.greedy import exact_checker
+from workbench.kernels.objective import INVALID, OK, explicit_objective, implicit_objective
 from workbench.planning.space import CONSTRAINT_TOLERANCE, PlanningSpace
 
 BUFFER = 0.01  # m: a collision pair closer than its margin plus this pays the clearance penalty
@@ -51,6 +53,25 @@ class PathObjective:
         self.G = None if self.flat or geo.metric.name == "euclidean" else geo.metric.matrix_batch(mids)
         D = np.diff(self.lifted, axis=0)
         self.energy0 = float(np.einsum("ki,ki->", D, D if self.G is None else np.einsum("kij,kj->ki", self.G, D)))
+        self._compiled = self._compiled_args()
+
+    def _compiled_args(self) -> tuple | None:
+        """(kernel, its arguments after z): the compiled objective of the representation
+        (`kernels.objective.explicit_objective` or `implicit_objective`), or None without the sphere checker."""
+        space, penalty = self.space, self.clearance.penalty_kernel_args
+        if not space.checker.fast or penalty is None:
+            return None
+        manifold = space.manifold
+        G = np.zeros((0, 14, 14)) if self.G is None else np.ascontiguousarray(self.G)
+        shared = (G, self.energy0, self.lo, self.hi, JOINT_BUFFER, PENALTY, *space.checker.classify_args, True,
+                  *penalty, np.ascontiguousarray(self.margins), BUFFER, CLOSEST_ITERATIONS)
+        anchor = np.ascontiguousarray(self.anchor)
+        if self.explicit:
+            return explicit_objective, (anchor, np.ascontiguousarray(self.lifted[0]),
+                                        np.ascontiguousarray(self.lifted[-1]), self.flat, *manifold.kernel_args,
+                                        *manifold.dphi_kernel_args, *shared)
+        return implicit_objective, (anchor, np.ascontiguousarray(self.bases), *manifold.constraint_kernel_args,
+                                    manifold.projection_kernel_args[2], CONSTRAINT_TOLERANCE, *shared)
 
     @staticmethod
     def check_distance(checker: CollisionChecker) -> float:
@@ -108,7 +129,17 @@ class PathObjective:
 
     def value_and_gradient(self, z: np.ndarray) -> tuple[float, np.ndarray] | None:
         """(f, df/dz (n, 8)) at offsets z (n, 8), or None when a vertex is invalid (out of the chart, projection
-        failed, in collision or out of limits)."""
+        failed, in collision or out of limits). With the sphere checker: one compiled call (`kernels.objective`, the
+        same terms), unless a gated pair touches or overlaps, where GJK gives no witness and the numpy code below
+        asks coal."""
+        if self._compiled is not None and "_clearance_penalty" not in vars(self):
+            kernel, args = self._compiled
+            with exact_checker(self.space.checker.exact_free):
+                status, f, grad = kernel(np.ascontiguousarray(np.reshape(z, self.shape), dtype=float), *args)
+            if status == OK:
+                return f, grad
+            if status == INVALID:
+                return None
         got = self.vertices(z)
         if got is None:
             return None
@@ -130,7 +161,7 @@ class PathObjective:
         M = self._midpoint_configurations(ends)
         if M is None:
             return None
-        # clearance penalties of the vertices and the midpoints, in one batch (`ClearanceModel.witness_rows_batch`)
+        # clearance penalties of the vertices and the midpoints, in one batch (`ClearanceModel.penalty_batch`)
         f_c, G_c = self._clearance_penalties(np.concatenate([Q, M]))
         if f_c:
             f += f_c
@@ -164,25 +195,18 @@ class PathObjective:
 
     def _clearance_penalties(self, S: np.ndarray) -> tuple[float, np.ndarray]:
         """(PENALTY * sum gap^2 over every witness row of the configurations S (K, 14) closer than its pair's margin
-        plus BUFFER, the gradient (K, 14) of each state's share in its q), in one batch: the sum over the states of
-        `_clearance_penalty` (which, substituted on the instance, e.g. to switch clearance off, is used instead)."""
-        G = np.zeros((len(S), 14))
+        plus BUFFER, the gradient (K, 14) of each state's share in its q), in one batch
+        (`ClearanceModel.penalty_batch`): the sum over the states of `_clearance_penalty` (which, substituted on the
+        instance, e.g. to switch clearance off, is used instead)."""
         if "_clearance_penalty" in vars(self):
+            G = np.zeros((len(S), 14))
             f = 0.0
             for i in np.flatnonzero(self.clearance.maybe_near(S)):
                 f_i, G[i] = self._clearance_penalty(S[i])
                 f += f_i
             return f, G
-        rows = self.clearance.witness_rows_batch(S)
-        if not len(rows.value):
-            return 0.0, G
-        gap = (self.margins[rows.pairs] + BUFFER - rows.value) / BUFFER
-        act = gap > 0
-        if not act.any():
-            return 0.0, G
-        gap = gap[act]
-        np.add.at(G, rows.state[act], ((-2.0 * PENALTY / BUFFER) * gap)[:, None] * rows.gradient[act])
-        return PENALTY * float(gap @ gap), G
+        total, G = self.clearance.penalty_batch(S, self.margins, BUFFER)
+        return PENALTY * total, PENALTY * G
 
     def _clearance_penalty(self, q: np.ndarray) -> tuple[float, np.ndarray]:
         """(PENALTY * sum gap^2, its gradient (14,) in q) over the witness rows of q closer than margin + BUFFER."""

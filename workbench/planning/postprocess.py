@@ -244,8 +244,15 @@ def densify(space: PlanningSpace, path: np.ndarray, step: float) -> np.ndarray:
     return np.concatenate(out)
 
 
+def clearance_model(space: PlanningSpace) -> ClearanceModel:
+    """The clearance model of the path objective's penalties for the space's checker (`PathObjective.check_distance`),
+    built once per post-processing (~10 ms: its own pinocchio data and coal's broad phase) and shared by its L-BFGS
+    runs."""
+    return ClearanceModel(space.checker, check_distance=PathObjective.check_distance(space.checker))
+
+
 def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, points: int = 48, rounds: int = 3,
-                 iterations: int = 60) -> np.ndarray:
+                 iterations: int = 60, clearance: ClearanceModel | None = None) -> np.ndarray:
     """L-BFGS (scipy) on the discrete induced energy of the path resampled at `points` vertices, with clearance and
     joint-limit penalties (`PathObjective`), keeping validity. Returns the shortest valid path (N, dim) it met
     under the planning metric: the input `path` (valid) when no round improved on it.
@@ -255,9 +262,9 @@ def smooth_lbfgs(space: PlanningSpace, path: np.ndarray, points: int = 48, round
     kept. Each of `rounds` L-BFGS runs re-anchors the variables and the metric matrices at the previous run's best
     iterate; a round's result counts when every edge of it is valid, or else the first valid blend of it with its
     anchor (`_valid_blend`), which then anchors the next round. The rounds stop when the objective gains less than
-    0.1 %.
+    0.1 %. `clearance`: the penalties' clearance model (`clearance_model`, built here when None).
     """
-    clearance = ClearanceModel(space.checker, check_distance=PathObjective.check_distance(space.checker))
+    clearance = clearance or clearance_model(space)
     result, best_length = path, path_length(space, path)
     try:
         anchor = space.geometry.reparameterize(path, points)
@@ -357,7 +364,8 @@ def route_ranking(space: PlanningSpace) -> RouteRanking:
     return CONVERGED_RANKING if space.geometry.metric.name == "kinetic" else SHORT_RANKING
 
 
-def select_route(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np.random.Generator) -> np.ndarray:
+def select_route(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np.random.Generator,
+                 clearance: ClearanceModel | None = None) -> np.ndarray:
     """The candidate route (independent planner runs' paths) that post-processes shortest, with the work that
     chose it (`route_ranking`). Every candidate is first shortcut on its vertices (~0.01-0.05 s each); the
     ranking's finalists (the shortest of those, or all) get its L-BFGS rounds, from their fine-shortcut paths or
@@ -368,15 +376,17 @@ def select_route(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np
     Why finalists under the Euclidean and flat metrics: with 8 runs per plan (explicit kinetic B->M and T->B,
     implicit Euclidean B->M and B->T, 3 seeds each), the candidate that came out shortest after the L-BFGS round was
     among the three shortest after the vertex shortcut in 11 of 12 plans (in the twelfth the finalists' best was
-    0.35 % longer), and the selection cost 1.4 s of CPU on average instead of 3.1 s for finishing all 8."""
+    0.35 % longer), and the selection cost 1.4 s of CPU on average instead of 3.1 s for finishing all 8.
+    `clearance`: the L-BFGS rounds' clearance model (`clearance_model`, built here when None)."""
     ranking = route_ranking(space)
+    clearance = clearance or clearance_model(space)
     coarse = [shortcut(space, path, rng) for path in candidates]
     finalists = range(len(coarse)) if ranking.finalists is None else \
         np.argsort([path_length(space, p) for p in coarse], kind="stable")[:ranking.finalists]
     best, best_length = None, np.inf
     for i in finalists:
         start = _fine_shortcut(space, coarse[i], rng) if ranking.fine_first else coarse[i]
-        out = smooth_lbfgs(space, start, **ranking.lbfgs)
+        out = smooth_lbfgs(space, start, **ranking.lbfgs, clearance=clearance)
         length = path_length(space, out)
         if length < best_length:
             best, best_length = out, length
@@ -389,14 +399,15 @@ def postprocess(space: PlanningSpace, candidates: Sequence[np.ndarray], rng: np.
     with L-BFGS (`smooth_lbfgs`), then resample uniformly in induced arclength under the planning metric. With
     several candidate paths (N_i, dim), `select_route` first chooses the one to finish. Between the stages the path
     is densified to steps of <= SUBSTEP, where a single midpoint distance measures a step."""
+    clearance = clearance_model(space)
     if len(candidates) == 1:
         out = _fine_shortcut(space, shortcut(space, candidates[0], rng), rng)
     else:
-        out = select_route(space, candidates, rng)
+        out = select_route(space, candidates, rng, clearance)
     out = partial_shortcut(space, out, rng, attempts=200)
     out = densify(space, out, SUBSTEP)
     if smooth:
-        out = densify(space, smooth_lbfgs(space, out), SUBSTEP)
+        out = densify(space, smooth_lbfgs(space, out, clearance=clearance), SUBSTEP)
     try:  # the resampled chords may cut into the chart's margin or a collision between check states
         final = space.geometry.reparameterize(out, points)
     except WorkbenchError:

@@ -5,8 +5,10 @@ uniformly and refined until no joint moves more than the resolution between cons
 from the reference implementations, not the planner's compiled kernels: phi through frankik's IK
 (`try_phi_frankik`), the projection in numpy on pinocchio's Jacobians (`project_reference`). Every state must
 satisfy the grasp constraint (|h| <= 1e-8, pinocchio's kinematics and log6, not the chart), lie within the joint
-limits, and be collision-free under coal's exact check of every pair, on a collision model and data of its own
-(never the planner's sphere prefilter). A segment's first state that is bit for bit the previous segment's last one
+limits, and be free of contact under coal's exact check of every pair (true contact, margin 0: the scene's collision
+margin is the planners' buffer), on collision data of its own (never the planner's sphere prefilter): coal's dynamic
+AABB tree prunes the pairs whose boxes are apart before the narrow phase (the same answer as the loop over every
+pair, about 6x sooner). A segment's first state that is bit for bit the previous segment's last one
 (already checked) is not checked twice.
 """
 
@@ -67,10 +69,11 @@ def grasp_error(robot, grasp_inv: pin.SE3, q: np.ndarray) -> np.ndarray:
 
 def verify_path(manifold, collision: CollisionChecker, path: np.ndarray, resolution: float = 0.02) -> PathCheck:
     """Re-check every state of a path (N, manifold.point_dim) of planning points on `manifold` (explicit or
-    implicit), against the geometry model of `collision` (its margin included) with data of its own."""
+    implicit), against the geometry model of `collision` (its pairs, not its margins) with data of its own."""
     robot = manifold.robot
     gm = collision.geom_model
-    gd = pin.GeometryData(gm)
+    gd = pin.GeometryData(gm)  # a fresh GeometryData's requests: margin 0
+    pairs = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(robot.model, gm, gd)
     data = robot.model.createData()
     grasp_inv = pin.SE3(robot.scene.grasp).inverse()
     total, worst_h, worst_gap = 0, 0.0, 0.0
@@ -91,6 +94,6 @@ def verify_path(manifold, collision: CollisionChecker, path: np.ndarray, resolut
                 return PathCheck(False, total, worst_h, worst_gap, f"segment {i}: grasp constraint |h| = {h:.2e}")
             if not robot.within_limits(q):
                 return PathCheck(False, total, worst_h, worst_gap, f"segment {i}: a joint leaves its limits")
-            if pin.computeCollisions(robot.model, data, gm, gd, q, True):
+            if pin.computeCollisions(robot.model, data, pairs, q, True):
                 return PathCheck(False, total, worst_h, worst_gap, f"segment {i}: collision")
     return PathCheck(True, total, worst_h, worst_gap, "")

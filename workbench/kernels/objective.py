@@ -1,0 +1,285 @@
+"""The path objective's value and gradient in one compiled call per representation (`PathObjective.value_and_gradient`:
+`workbench.planning.path_objective` states the objective and its variables).
+
+Explicit (`explicit_objective`): for offsets z (n, 8) of the interior of an anchor path U (n + 2, 8) of chart points,
+the vertices u_i = U[i + 1] + z_i, their configurations q_i = phi(u_i) and J_i = Dphi(q_i) (`kernels.chart`), and the
+chord midpoints of consecutive chart points through phi. Implicit (`implicit_objective`): for offsets z (n, 8) of the
+interior of an anchor path (n + 2, 14) on Q with tangent bases B_i (14, 8), the vertices q_i = Pi(a_i + B_i z_i) by
+the damped Newton projection (`kernels.projection.project_state`), J_i = P(q_i) B_i with the tangent projector
+P = I - H^T (H H^T)^-1 H at q_i, and the joint chords' midpoints.
+
+Both: the validity of every q_i as the planner's checker decides it (the joint box first, then each state in order:
+the sphere checker, and the exact checker installed with `kernels.greedy.exact_checker` for a state it leaves
+undecided); the discrete energy sum_k d_k^T G_k d_k / E_0 over the steps d_k of the lifted path (configurations, or
+the chart points themselves for the flat metric); the joint-limit penalty of every q_i; the clearance penalty of the
+vertices and the midpoints (`kernels.clearance.penalty_batch`), carried to the offsets through J_i.
+
+Status OK (value and gradient returned), INVALID (a vertex or midpoint outside the chart, a projection that fails, a
+vertex out of the joint box or in collision: the objective's None) or TOUCHING (a gated pair of the clearance penalty
+touches or overlaps, where the compiled GJK has no witness: the caller evaluates the objective in numpy, which asks
+coal there).
+
+Arguments shared by both after the representation's own: G (n + 1, 14, 14) the metric of each step, or (0, 14, 14)
+for the identity (Euclidean); energy0 the anchor's energy; q_lo, q_hi (14,) the joint box; joint_buffer (rad) and
+weight (one penalty row at gap 1 costs `weight`); the checker's classify arguments (`kernels.spheres`) and `exact`
+(ask the installed exact checker for undecided states; without it they are invalid); the clearance penalty's
+(`penalty_batch`: the gate's members and arrays, the exact pairs' geometries and parent joints, the vertex sets, the
+pairs' margins, buffer (m) and GJK iterations).
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from workbench.kernels.chart import dphi_state, lu_solve_into, phi_state
+from workbench.kernels.clearance import TOUCHING, penalty_batch
+from workbench.kernels.edges import COMPUTED, _check
+from workbench.kernels.greedy import _decided_free
+from workbench.kernels.projection import _scratch, constraint_state, project_state
+from workbench.kernels.spheres import hull_scratch, within_box
+
+OK, INVALID = 0, 1  # and TOUCHING (`kernels.clearance`)
+
+
+@nb.njit(cache=True)
+def _vertices_valid(S, n, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
+                    box_half, pair_ab, pair_margin, hulls, exact):
+    """Whether the configurations S[:n] are valid, as `CollisionChecker.edge_valid` decides: the joint box of all,
+    then each state in order (certainly colliding, or undecided and not free under the exact checker, ends it)."""
+    for i in range(n):
+        if not within_box(S[i], q_lo, q_hi):
+            return False
+    Tw = np.empty((placements.shape[0], 4, 4))
+    W = np.empty((sph_parent.shape[0], 4))
+    WB = np.empty((box_parent.shape[0], 3, 4))
+    C = np.empty((3, 3))
+    D = np.empty(3)
+    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    PP, hs, lam = hull_scratch()
+    for i in range(n):
+        status, c = _check(S[i], q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
+                           box_local, box_half, pair_ab, pair_margin, hulls, Tw, W, WB, C, D, placed, PP, hs, lam)
+        if status != COMPUTED or not _decided_free(S[i], c, exact):
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def _energy_and_joint_limits(V, first, last, G, energy0, flat, S, JQ, q_lo, q_hi, joint_buffer, weight, grad):
+    """The energy of the lifted path (first, V[0..n-1], last) (V the chart points when `flat`, else the
+    configurations) plus the joint-limit penalty of the configurations S[:n]; their gradients in the offsets added to
+    grad (n, 8) through JQ (n, 14, 8) (and the identity when `flat`). Returns the value."""
+    n = grad.shape[0]
+    dim = V.shape[1]
+    GD = np.empty((n + 1, dim))
+    d = np.empty(dim)
+    f = 0.0
+    for k in range(n + 1):
+        for c in range(dim):
+            a = first[c] if k == 0 else V[k - 1, c]
+            b = last[c] if k == n else V[k, c]
+            d[c] = b - a
+        for r in range(dim):
+            if G.shape[0] == 0:
+                GD[k, r] = d[r]
+            else:
+                s = 0.0
+                for c in range(dim):
+                    s += G[k, r, c] * d[c]
+                GD[k, r] = s
+            f += d[r] * GD[k, r]
+    f /= energy0
+    scale = 2.0 / energy0
+    for i in range(n):
+        for r in range(dim):
+            g = scale * (GD[i, r] - GD[i + 1, r])
+            if flat:
+                grad[i, r] += g
+            else:
+                for c in range(8):
+                    grad[i, c] += JQ[i, r, c] * g
+    joint_scale = 2.0 * weight / joint_buffer
+    for i in range(n):
+        for j in range(14):
+            below = (q_lo[j] + joint_buffer - S[i, j]) / joint_buffer
+            above = (S[i, j] - q_hi[j] + joint_buffer) / joint_buffer
+            below = below if below > 0.0 else 0.0
+            above = above if above > 0.0 else 0.0
+            f += weight * (below * below + above * above)
+            g = joint_scale * (above - below)
+            if g != 0.0:
+                for c in range(8):
+                    grad[i, c] += JQ[i, j, c] * g
+    return f
+
+
+@nb.njit(cache=True)
+def _add_vertex_clearance(GS, JQ, weight, grad):
+    """grad_i += weight JQ_i^T GS_i for the vertices' clearance gradients GS[:n] (in their q)."""
+    n = grad.shape[0]
+    for i in range(n):
+        for j in range(14):
+            g = weight * GS[i, j]
+            if g != 0.0:
+                for c in range(8):
+                    grad[i, c] += JQ[i, j, c] * g
+
+
+@nb.njit(cache=True)
+def explicit_objective(z, anchor, lifted_first, lifted_last, flat, frames, limits, shoulder, wrist, margin,
+                       kin_placements, kin_parents, tcp, ad_grasp_inv, G, energy0, q_lo, q_hi, joint_buffer, weight,
+                       placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
+                       pair_ab, pair_margin, hulls, exact, member_start, member_list, gate_placements, gate_parents,
+                       gate_sph_parent, gate_sph_local, gate_body_info, gate_box_parent, gate_box_local,
+                       gate_box_half, gate_pair_ab, gate_pair_margin, pair_geoms, pair_joints, geom_info, geom_local,
+                       vertices, margins, buffer, max_iterations):
+    """(status, f, gradient (n, 8)) at offsets z (n, 8) of the interior of the chart path anchor (n + 2, 8).
+    lifted_first, lifted_last: the lifted path's end points (configurations (14,), or chart points (8,) when
+    `flat`); then the chart's arguments (`phi_state`) and Dphi's (`dphi_state`), then the shared ones."""
+    n = z.shape[0]
+    grad = np.zeros((n, 8))
+    X = np.empty((n, 8))
+    S = np.empty((2 * n + 1, 14))  # the vertices' configurations, then the n + 1 midpoints'
+    JQ = np.empty((n, 14, 8))
+    work = np.empty((4, 4, 4))
+    sols = np.empty((4, 7))
+    T = np.empty((14, 4, 4))
+    XT = np.empty((2, 4, 4))
+    J = np.empty((2, 6, 7))
+    A = np.empty((6, 6))
+    rhs = np.empty((6, 8))
+    for i in range(n):
+        for c in range(8):
+            X[i, c] = anchor[i + 1, c] + z[i, c]
+        if not phi_state(X[i], frames, limits, shoulder, wrist, margin, work, sols, S[i]):
+            return INVALID, 0.0, grad
+        if not dphi_state(S[i], kin_placements, kin_parents, tcp, ad_grasp_inv, T, XT, J, A, rhs, JQ[i]):
+            JQ[i, :, :] = np.nan  # as `dphi_batch`: J6 exactly singular
+    if not _vertices_valid(S, n, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
+                           box_local, box_half, pair_ab, pair_margin, hulls, exact):
+        return INVALID, 0.0, grad
+    f = _energy_and_joint_limits(X if flat else S[:n], lifted_first, lifted_last, G, energy0, flat, S, JQ, q_lo,
+                                 q_hi, joint_buffer, weight, grad)
+    m = np.empty(8)
+    for k in range(n + 1):  # the chord midpoints of consecutive chart points (anchor[0], vertices, anchor[-1])
+        for c in range(8):
+            a = anchor[0, c] if k == 0 else X[k - 1, c]
+            b = anchor[n + 1, c] if k == n else X[k, c]
+            m[c] = 0.5 * (a + b)
+        if not phi_state(m, frames, limits, shoulder, wrist, margin, work, sols, S[n + k]):
+            return INVALID, 0.0, grad
+    status, total, GS = penalty_batch(S, member_start, member_list, gate_placements, gate_parents, gate_sph_parent,
+                                      gate_sph_local, gate_body_info, gate_box_parent, gate_box_local, gate_box_half,
+                                      gate_pair_ab, gate_pair_margin, pair_geoms, pair_joints, geom_info, geom_local,
+                                      vertices, margins, buffer, max_iterations)
+    if status == TOUCHING:
+        return TOUCHING, 0.0, grad
+    if total == 0.0:
+        return OK, f, grad
+    _add_vertex_clearance(GS, JQ, weight, grad)
+    DM = np.empty((14, 8))
+    end = np.empty(8)
+    for k in range(n + 1):
+        near = False
+        for j in range(14):
+            if GS[n + k, j] != 0.0:
+                near = True
+        if not near:
+            continue
+        if not dphi_state(S[n + k], kin_placements, kin_parents, tcp, ad_grasp_inv, T, XT, J, A, rhs, DM):
+            DM[:, :] = np.nan
+        for c in range(8):  # d penalty / d(either end) = Dphi(m_k)^T g / 2: chart points k and k + 1
+            s = 0.0
+            for j in range(14):
+                s += DM[j, c] * GS[n + k, j]
+            end[c] = 0.5 * weight * s
+        for c in range(8):
+            if k >= 1:
+                grad[k - 1, c] += end[c]
+            if k < n:
+                grad[k, c] += end[c]
+    return OK, f + weight * total, grad
+
+
+@nb.njit(cache=True)
+def implicit_objective(z, anchor, bases, kin_placements, kin_parents, tcp, grasp_inv, projection, residual_max, G,
+                       energy0, q_lo, q_hi, joint_buffer, weight, placements, parents, sph_parent, sph_local,
+                       body_info, box_parent, box_local, box_half, pair_ab, pair_margin, hulls, exact, member_start,
+                       member_list, gate_placements, gate_parents, gate_sph_parent, gate_sph_local, gate_body_info,
+                       gate_box_parent, gate_box_local, gate_box_half, gate_pair_ab, gate_pair_margin, pair_geoms,
+                       pair_joints, geom_info, geom_local, vertices, margins, buffer, max_iterations):
+    """(status, f, gradient (n, 8)) at offsets z (n, 8) of the interior of the path anchor (n + 2, 14) on Q, with
+    bases (n, 14, 8) the anchor vertices' tangent bases. Then the model arrays and tcp, grasp_inv of the
+    projection, its settings `projection` (tolerance, max_iterations, damping, max_step, max_displacement) and the
+    largest residual max |h| a vertex may keep, then the shared arguments."""
+    n = z.shape[0]
+    grad = np.zeros((n, 8))
+    S = np.empty((2 * n + 1, 14))  # the vertices' configurations, then the n + 1 midpoints'
+    JQ = np.empty((n, 14, 8))
+    pT, pX, pJ, pW, pK, pH, ph, pS = _scratch()
+    L = np.empty((6, 6))
+    H = np.empty((6, 14))
+    HB = np.empty((6, 8))
+    A = np.empty((6, 6))
+    r = np.empty(14)
+    for i in range(n):
+        for j in range(14):
+            s = anchor[i + 1, j]
+            for c in range(8):
+                s += bases[i, j, c] * z[i, c]
+            r[j] = s
+        ok, _, residual = project_state(r, kin_placements, kin_parents, tcp, grasp_inv, projection[0],
+                                        int(projection[1]), projection[2], projection[3], projection[4], pT, pX, pJ,
+                                        pW, pK, pH, ph, pS, S[i])
+        if not (ok and residual <= residual_max):
+            return INVALID, 0.0, grad
+        # J_i = B_i - H^T (H H^T)^-1 H B_i, H the constraint's Jacobian at the vertex
+        constraint_state(S[i], kin_placements, kin_parents, tcp, grasp_inv, True, False, pT, pX, pJ, pW, L, pK, ph, H)
+        for a in range(6):
+            for c in range(8):
+                s = 0.0
+                for j in range(14):
+                    s += H[a, j] * bases[i, j, c]
+                HB[a, c] = s
+            for b in range(6):
+                s = 0.0
+                for j in range(14):
+                    s += H[a, j] * H[b, j]
+                A[a, b] = s
+        if not lu_solve_into(A, HB):
+            return INVALID, 0.0, grad
+        for j in range(14):
+            for c in range(8):
+                s = bases[i, j, c]
+                for a in range(6):
+                    s -= H[a, j] * HB[a, c]
+                JQ[i, j, c] = s
+    if not _vertices_valid(S, n, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
+                           box_local, box_half, pair_ab, pair_margin, hulls, exact):
+        return INVALID, 0.0, grad
+    f = _energy_and_joint_limits(S[:n], anchor[0], anchor[n + 1], G, energy0, False, S, JQ, q_lo, q_hi,
+                                 joint_buffer, weight, grad)
+    for k in range(n + 1):  # the joint chords' midpoints
+        for j in range(14):
+            a = anchor[0, j] if k == 0 else S[k - 1, j]
+            b = anchor[n + 1, j] if k == n else S[k, j]
+            S[n + k, j] = 0.5 * (a + b)
+    status, total, GS = penalty_batch(S, member_start, member_list, gate_placements, gate_parents, gate_sph_parent,
+                                      gate_sph_local, gate_body_info, gate_box_parent, gate_box_local, gate_box_half,
+                                      gate_pair_ab, gate_pair_margin, pair_geoms, pair_joints, geom_info, geom_local,
+                                      vertices, margins, buffer, max_iterations)
+    if status == TOUCHING:
+        return TOUCHING, 0.0, grad
+    if total == 0.0:
+        return OK, f, grad
+    both = np.empty(14)
+    for i in range(n):  # vertex i's own rows, and half of those of the midpoints on either side (k = i, i + 1)
+        for j in range(14):
+            both[j] = GS[i, j] + 0.5 * (GS[n + i, j] + GS[n + i + 1, j])
+        for j in range(14):
+            g = weight * both[j]
+            if g != 0.0:
+                for c in range(8):
+                    grad[i, c] += JQ[i, j, c] * g
+    return OK, f + weight * total, grad
