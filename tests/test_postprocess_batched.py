@@ -283,6 +283,30 @@ def test_compiled_objective_equals_the_numpy_one(ws, raw_paths, rep, metric, mon
             penalized += without_clearance.value_and_gradient(z)[0] < ref[0]
     assert valid >= 8 and invalid >= 1 and penalized >= 1 and compiled_only >= 8
 
+
+def test_objective_hands_a_touching_pair_to_the_numpy_code(ws, raw_paths):
+    """When the compiled objective reports a gated pair that touches (TOUCHING: GJK has no witness there),
+    value_and_gradient returns the numpy code's answer, which asks coal; INVALID is the objective's None."""
+    from workbench.kernels.objective import INVALID, OK, TOUCHING
+
+    assert len({OK, INVALID, TOUCHING}) == 3
+    space = make_space(ws.geometry("explicit", "euclidean"), ws.collision, seed=0)
+    anchor = space.geometry.reparameterize(densify(space, raw_paths["explicit"], 0.1), 32)
+    clearance = ClearanceModel(ws.collision, check_distance=PathObjective.check_distance(space.checker))
+    obj, numpy_code = PathObjective(space, anchor, clearance), PathObjective(space, anchor, clearance)
+    numpy_code._compiled = None
+    z = 1e-3 * np.random.default_rng(9).standard_normal(obj.shape)
+    expected = numpy_code.value_and_gradient(z)
+    assert expected is not None
+    args = obj._compiled[1]
+    obj._compiled = (lambda *a: (TOUCHING, 0.0, np.zeros(obj.shape)), args)
+    got = obj.value_and_gradient(z)
+    assert got[0] == expected[0]
+    np.testing.assert_array_equal(got[1], expected[1])
+    obj._compiled = (lambda *a: (INVALID, 0.0, np.zeros(obj.shape)), args)
+    assert obj.value_and_gradient(z) is None
+
+
 # ------------------------------------------------------------------------------------------ shortcuts
 def _reference_edge_length(space, x, y):
     """`edge_length` one edge at a time (the code `edge_lengths` replaced)."""

@@ -33,13 +33,14 @@ import numba as nb
 import numpy as np
 
 from workbench.kernels.chart import dphi_state, lu_solve_into, phi_state
-from workbench.kernels.clearance import TOUCHING, penalty_batch
+from workbench.kernels.clearance import TOUCHING as PAIR_TOUCHING
+from workbench.kernels.clearance import penalty_batch
 from workbench.kernels.edges import COMPUTED, _check
 from workbench.kernels.greedy import _decided_free
 from workbench.kernels.projection import _scratch, constraint_state, project_state
 from workbench.kernels.spheres import hull_scratch, within_box
 
-OK, INVALID = 0, 1  # and TOUCHING (`kernels.clearance`)
+OK, INVALID, TOUCHING = 0, 1, 2
 
 
 @nb.njit(cache=True)
@@ -173,7 +174,7 @@ def explicit_objective(z, anchor, lifted_first, lifted_last, flat, frames, limit
                                       gate_sph_local, gate_body_info, gate_box_parent, gate_box_local, gate_box_half,
                                       gate_pair_ab, gate_pair_margin, pair_geoms, pair_joints, geom_info, geom_local,
                                       vertices, margins, buffer, max_iterations)
-    if status == TOUCHING:
+    if status == PAIR_TOUCHING:
         return TOUCHING, 0.0, grad
     if total == 0.0:
         return OK, f, grad
@@ -269,7 +270,7 @@ def implicit_objective(z, anchor, bases, kin_placements, kin_parents, tcp, grasp
                                       gate_sph_local, gate_body_info, gate_box_parent, gate_box_local, gate_box_half,
                                       gate_pair_ab, gate_pair_margin, pair_geoms, pair_joints, geom_info, geom_local,
                                       vertices, margins, buffer, max_iterations)
-    if status == TOUCHING:
+    if status == PAIR_TOUCHING:
         return TOUCHING, 0.0, grad
     if total == 0.0:
         return OK, f, grad
