@@ -413,14 +413,16 @@ def dphi_state(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: 
 
 
 @nb.njit(cache=True)
+def dphi_scratch():
+    """The scratch of `dphi_state`: T (14, 4, 4), X (2, 4, 4), J (2, 6, 7), A (6, 6), rhs (6, 8)."""
+    return np.empty((14, 4, 4)), np.empty((2, 4, 4)), np.empty((2, 6, 7)), np.empty((6, 6)), np.empty((6, 8))
+
+
+@nb.njit(cache=True)
 def dphi_one(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray,
              ad_grasp_inv: np.ndarray, D: np.ndarray) -> bool:
     """`dphi_state` with its own scratch, for one configuration q (14,): Dphi into D (14, 8)."""
-    T = np.empty((14, 4, 4))
-    X = np.empty((2, 4, 4))
-    J = np.empty((2, 6, 7))
-    A = np.empty((6, 6))
-    rhs = np.empty((6, 8))
+    T, X, J, A, rhs = dphi_scratch()
     return dphi_state(q, placements, parents, tcp, ad_grasp_inv, T, X, J, A, rhs, D)
 
 
@@ -431,11 +433,7 @@ def dphi_batch(Q: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: 
     n = Q.shape[0]
     out = np.empty((n, 14, 8))
     ok = np.zeros(n, dtype=np.bool_)
-    T = np.empty((14, 4, 4))
-    X = np.empty((2, 4, 4))
-    J = np.empty((2, 6, 7))
-    A = np.empty((6, 6))
-    rhs = np.empty((6, 8))
+    T, X, J, A, rhs = dphi_scratch()
     for i in range(n):
         ok[i] = dphi_state(Q[i], placements, parents, tcp, ad_grasp_inv, T, X, J, A, rhs, out[i])
         if not ok[i]:

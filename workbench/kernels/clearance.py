@@ -21,7 +21,7 @@ import numba as nb
 import numpy as np
 
 from workbench.kernels.hulls import closest_points, geometry_pose
-from workbench.kernels.spheres import uncertain_pairs
+from workbench.kernels.spheres import checker_scratch, uncertain_pairs
 
 PENALIZED, TOUCHING = 0, 1
 
@@ -49,12 +49,7 @@ def penalty_batch(S, member_start, member_list, placements, parents, sph_parent,
     exact checker, and total and G are then incomplete)."""
     N = S.shape[0]
     G = np.zeros((N, placements.shape[0]))
-    T = np.empty((placements.shape[0], 4, 4))
-    W = np.empty((sph_parent.shape[0], 4))
-    WB = np.empty((box_parent.shape[0], 3, 4))
-    C = np.empty((3, 3))
-    D = np.empty(3)
-    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    T, W, WB, C, D, placed = checker_scratch(placements, sph_parent, body_info, box_parent)
     gated = np.empty(pair_ab.shape[0], dtype=np.int64)
     PP = np.empty((2, 3, 4))
     simplex = np.empty((5, 6))

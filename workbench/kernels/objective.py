@@ -21,10 +21,11 @@ coal there).
 
 Arguments shared by both after the representation's own: G (n + 1, 14, 14) the metric of each step, or (0, 14, 14)
 for the identity (Euclidean); energy0 the anchor's energy; q_lo, q_hi (14,) the joint box; joint_buffer (rad) and
-weight (one penalty row at gap 1 costs `weight`); the checker's classify arguments (`kernels.spheres`) and `exact`
-(ask the installed exact checker for undecided states; without it they are invalid); the clearance penalty's
-(`penalty_batch`: the gate's members and arrays, the exact pairs' geometries and parent joints, the vertex sets, the
-pairs' margins, buffer (m) and GJK iterations).
+weight (one penalty row at gap 1 costs `weight`); `checker`, the checker's classify arguments (`kernels.spheres`:
+placements .. pair_margin, hulls) as a tuple, and `exact` (ask the installed exact checker for undecided states;
+without it they are invalid); `penalty`, the clearance penalty's arguments after S (`penalty_batch`: the gate's members
+and arrays, the exact pairs' geometries and parent joints, the vertex sets, the pairs' margins, buffer (m) and GJK
+iterations) as a tuple.
 """
 
 from __future__ import annotations
@@ -32,35 +33,28 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from workbench.kernels.chart import dphi_state, lu_solve_into, phi_state
+from workbench.kernels.chart import dphi_scratch, dphi_state, lu_solve_into, phi_state
 from workbench.kernels.clearance import TOUCHING as PAIR_TOUCHING
 from workbench.kernels.clearance import penalty_batch
 from workbench.kernels.edges import COMPUTED, _check
 from workbench.kernels.greedy import _decided_free
 from workbench.kernels.projection import _scratch, constraint_state, project_state
-from workbench.kernels.spheres import hull_scratch, within_box
+from workbench.kernels.spheres import checker_scratch, hull_scratch, within_box
 
 OK, INVALID, TOUCHING = 0, 1, 2
 
 
 @nb.njit(cache=True)
-def _vertices_valid(S, n, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
-                    box_half, pair_ab, pair_margin, hulls, exact):
+def _vertices_valid(S, n, q_lo, q_hi, checker, exact):
     """Whether the configurations S[:n] are valid, as `CollisionChecker.edge_valid` decides: the joint box of all,
     then each state in order (certainly colliding, or undecided and not free under the exact checker, ends it)."""
     for i in range(n):
         if not within_box(S[i], q_lo, q_hi):
             return False
-    Tw = np.empty((placements.shape[0], 4, 4))
-    W = np.empty((sph_parent.shape[0], 4))
-    WB = np.empty((box_parent.shape[0], 3, 4))
-    C = np.empty((3, 3))
-    D = np.empty(3)
-    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    T, W, WB, C, D, placed = checker_scratch(checker[0], checker[2], checker[4], checker[5])
     PP, hs, lam = hull_scratch()
     for i in range(n):
-        status, c = _check(S[i], q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
-                           box_local, box_half, pair_ab, pair_margin, hulls, Tw, W, WB, C, D, placed, PP, hs, lam)
+        status, c = _check(S[i], q_lo, q_hi, *checker, T, W, WB, C, D, placed, PP, hs, lam)
         if status != COMPUTED or not _decided_free(S[i], c, exact):
             return False
     return True
@@ -128,16 +122,12 @@ def _add_vertex_clearance(GS, JQ, weight, grad):
 
 
 @nb.njit(cache=True)
-def explicit_objective(z, anchor, lifted_first, lifted_last, flat, frames, limits, shoulder, wrist, margin,
-                       kin_placements, kin_parents, tcp, ad_grasp_inv, G, energy0, q_lo, q_hi, joint_buffer, weight,
-                       placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
-                       pair_ab, pair_margin, hulls, exact, member_start, member_list, gate_placements, gate_parents,
-                       gate_sph_parent, gate_sph_local, gate_body_info, gate_box_parent, gate_box_local,
-                       gate_box_half, gate_pair_ab, gate_pair_margin, pair_geoms, pair_joints, geom_info, geom_local,
-                       vertices, margins, buffer, max_iterations):
+def explicit_objective(z, anchor, lifted_first, lifted_last, flat, chart, dphi, G, energy0, q_lo, q_hi, joint_buffer,
+                       weight, checker, exact, penalty):
     """(status, f, gradient (n, 8)) at offsets z (n, 8) of the interior of the chart path anchor (n + 2, 8).
     lifted_first, lifted_last: the lifted path's end points (configurations (14,), or chart points (8,) when
-    `flat`); then the chart's arguments (`phi_state`) and Dphi's (`dphi_state`), then the shared ones."""
+    `flat`); chart: phi's arguments after u (`phi_state`: frames, limits, shoulder, wrist, margin), dphi: Dphi's
+    after q (`dphi_state`: placements, parents, tcp, ad_grasp_inv), as tuples; then the shared ones."""
     n = z.shape[0]
     grad = np.zeros((n, 8))
     X = np.empty((n, 8))
@@ -145,20 +135,15 @@ def explicit_objective(z, anchor, lifted_first, lifted_last, flat, frames, limit
     JQ = np.empty((n, 14, 8))
     work = np.empty((4, 4, 4))
     sols = np.empty((4, 7))
-    T = np.empty((14, 4, 4))
-    XT = np.empty((2, 4, 4))
-    J = np.empty((2, 6, 7))
-    A = np.empty((6, 6))
-    rhs = np.empty((6, 8))
+    T, XT, J, A, rhs = dphi_scratch()
     for i in range(n):
         for c in range(8):
             X[i, c] = anchor[i + 1, c] + z[i, c]
-        if not phi_state(X[i], frames, limits, shoulder, wrist, margin, work, sols, S[i]):
+        if not phi_state(X[i], *chart, work, sols, S[i]):
             return INVALID, 0.0, grad
-        if not dphi_state(S[i], kin_placements, kin_parents, tcp, ad_grasp_inv, T, XT, J, A, rhs, JQ[i]):
+        if not dphi_state(S[i], *dphi, T, XT, J, A, rhs, JQ[i]):
             JQ[i, :, :] = np.nan  # as `dphi_batch`: J6 exactly singular
-    if not _vertices_valid(S, n, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
-                           box_local, box_half, pair_ab, pair_margin, hulls, exact):
+    if not _vertices_valid(S, n, q_lo, q_hi, checker, exact):
         return INVALID, 0.0, grad
     f = _energy_and_joint_limits(X if flat else S[:n], lifted_first, lifted_last, G, energy0, flat, S, JQ, q_lo,
                                  q_hi, joint_buffer, weight, grad)
@@ -168,12 +153,9 @@ def explicit_objective(z, anchor, lifted_first, lifted_last, flat, frames, limit
             a = anchor[0, c] if k == 0 else X[k - 1, c]
             b = anchor[n + 1, c] if k == n else X[k, c]
             m[c] = 0.5 * (a + b)
-        if not phi_state(m, frames, limits, shoulder, wrist, margin, work, sols, S[n + k]):
+        if not phi_state(m, *chart, work, sols, S[n + k]):
             return INVALID, 0.0, grad
-    status, total, GS = penalty_batch(S, member_start, member_list, gate_placements, gate_parents, gate_sph_parent,
-                                      gate_sph_local, gate_body_info, gate_box_parent, gate_box_local, gate_box_half,
-                                      gate_pair_ab, gate_pair_margin, pair_geoms, pair_joints, geom_info, geom_local,
-                                      vertices, margins, buffer, max_iterations)
+    status, total, GS = penalty_batch(S, *penalty)
     if status == PAIR_TOUCHING:
         return TOUCHING, 0.0, grad
     if total == 0.0:
@@ -188,7 +170,7 @@ def explicit_objective(z, anchor, lifted_first, lifted_last, flat, frames, limit
                 near = True
         if not near:
             continue
-        if not dphi_state(S[n + k], kin_placements, kin_parents, tcp, ad_grasp_inv, T, XT, J, A, rhs, DM):
+        if not dphi_state(S[n + k], *dphi, T, XT, J, A, rhs, DM):
             DM[:, :] = np.nan
         for c in range(8):  # d penalty / d(either end) = Dphi(m_k)^T g / 2: chart points k and k + 1
             s = 0.0
@@ -204,16 +186,13 @@ def explicit_objective(z, anchor, lifted_first, lifted_last, flat, frames, limit
 
 
 @nb.njit(cache=True)
-def implicit_objective(z, anchor, bases, kin_placements, kin_parents, tcp, grasp_inv, projection, residual_max, G,
-                       energy0, q_lo, q_hi, joint_buffer, weight, placements, parents, sph_parent, sph_local,
-                       body_info, box_parent, box_local, box_half, pair_ab, pair_margin, hulls, exact, member_start,
-                       member_list, gate_placements, gate_parents, gate_sph_parent, gate_sph_local, gate_body_info,
-                       gate_box_parent, gate_box_local, gate_box_half, gate_pair_ab, gate_pair_margin, pair_geoms,
-                       pair_joints, geom_info, geom_local, vertices, margins, buffer, max_iterations):
+def implicit_objective(z, anchor, bases, constraint, projection, residual_max, G, energy0, q_lo, q_hi, joint_buffer,
+                       weight, checker, exact, penalty):
     """(status, f, gradient (n, 8)) at offsets z (n, 8) of the interior of the path anchor (n + 2, 14) on Q, with
-    bases (n, 14, 8) the anchor vertices' tangent bases. Then the model arrays and tcp, grasp_inv of the
-    projection, its settings `projection` (tolerance, max_iterations, damping, max_step, max_displacement) and the
-    largest residual max |h| a vertex may keep, then the shared arguments."""
+    bases (n, 14, 8) the anchor vertices' tangent bases; constraint: the constraint's arguments after q
+    (`constraint_state`, `project_state`: placements, parents, tcp, grasp_inv) as a tuple, `projection` the
+    projection's settings (tolerance, max_iterations, damping, max_step, max_displacement) and residual_max the
+    largest residual max |h| a vertex may keep; then the shared arguments."""
     n = z.shape[0]
     grad = np.zeros((n, 8))
     S = np.empty((2 * n + 1, 14))  # the vertices' configurations, then the n + 1 midpoints'
@@ -230,13 +209,12 @@ def implicit_objective(z, anchor, bases, kin_placements, kin_parents, tcp, grasp
             for c in range(8):
                 s += bases[i, j, c] * z[i, c]
             r[j] = s
-        ok, _, residual = project_state(r, kin_placements, kin_parents, tcp, grasp_inv, projection[0],
-                                        int(projection[1]), projection[2], projection[3], projection[4], pT, pX, pJ,
-                                        pW, pK, pH, ph, pS, S[i])
+        ok, _, residual = project_state(r, *constraint, projection[0], int(projection[1]), projection[2],
+                                        projection[3], projection[4], pT, pX, pJ, pW, pK, pH, ph, pS, S[i])
         if not (ok and residual <= residual_max):
             return INVALID, 0.0, grad
         # J_i = B_i - H^T (H H^T)^-1 H B_i, H the constraint's Jacobian at the vertex
-        constraint_state(S[i], kin_placements, kin_parents, tcp, grasp_inv, True, False, pT, pX, pJ, pW, L, pK, ph, H)
+        constraint_state(S[i], *constraint, True, False, pT, pX, pJ, pW, L, pK, ph, H)
         for a in range(6):
             for c in range(8):
                 s = 0.0
@@ -256,8 +234,7 @@ def implicit_objective(z, anchor, bases, kin_placements, kin_parents, tcp, grasp
                 for a in range(6):
                     s -= H[a, j] * HB[a, c]
                 JQ[i, j, c] = s
-    if not _vertices_valid(S, n, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
-                           box_local, box_half, pair_ab, pair_margin, hulls, exact):
+    if not _vertices_valid(S, n, q_lo, q_hi, checker, exact):
         return INVALID, 0.0, grad
     f = _energy_and_joint_limits(S[:n], anchor[0], anchor[n + 1], G, energy0, False, S, JQ, q_lo, q_hi,
                                  joint_buffer, weight, grad)
@@ -266,10 +243,7 @@ def implicit_objective(z, anchor, bases, kin_placements, kin_parents, tcp, grasp
             a = anchor[0, j] if k == 0 else S[k - 1, j]
             b = anchor[n + 1, j] if k == n else S[k, j]
             S[n + k, j] = 0.5 * (a + b)
-    status, total, GS = penalty_batch(S, member_start, member_list, gate_placements, gate_parents, gate_sph_parent,
-                                      gate_sph_local, gate_body_info, gate_box_parent, gate_box_local, gate_box_half,
-                                      gate_pair_ab, gate_pair_margin, pair_geoms, pair_joints, geom_info, geom_local,
-                                      vertices, margins, buffer, max_iterations)
+    status, total, GS = penalty_batch(S, *penalty)
     if status == PAIR_TOUCHING:
         return TOUCHING, 0.0, grad
     if total == 0.0:

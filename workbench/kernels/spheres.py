@@ -415,6 +415,15 @@ def _classify(q, placements, parents, sph_parent, sph_local, body_info, box_pare
 
 
 @nb.njit(cache=True)
+def checker_scratch(placements, sph_parent, body_info, box_parent):
+    """The per-state scratch of the sphere tests for the model arrays: T (J, 4, 4), W (S, 4), WB (K, 3, 4), C (3, 3),
+    D (3,), placed (B,) bool (as `certainly_free_one` takes them)."""
+    return (np.empty((placements.shape[0], 4, 4)), np.empty((sph_parent.shape[0], 4)),
+            np.empty((box_parent.shape[0], 3, 4)), np.empty((3, 3)), np.empty(3),
+            np.empty(body_info.shape[0], dtype=np.bool_))
+
+
+@nb.njit(cache=True)
 def hull_scratch():
     """The scratch of `_hulls_decide` (PP (2, 3, 4), S (5, 3), lam (10,)) that `classify_one` takes."""
     return np.empty((2, 3, 4)), np.empty((5, 3)), np.empty(10)

@@ -63,14 +63,14 @@ class PathObjective:
             return None
         manifold = space.manifold
         G = np.zeros((0, 14, 14)) if self.G is None else np.ascontiguousarray(self.G)
-        shared = (G, self.energy0, self.lo, self.hi, JOINT_BUFFER, PENALTY, *space.checker.classify_args, True,
-                  *penalty, np.ascontiguousarray(self.margins), BUFFER, CLOSEST_ITERATIONS)
+        shared = (G, self.energy0, self.lo, self.hi, JOINT_BUFFER, PENALTY, tuple(space.checker.classify_args), True,
+                  (*penalty, np.ascontiguousarray(self.margins), BUFFER, CLOSEST_ITERATIONS))
         anchor = np.ascontiguousarray(self.anchor)
         if self.explicit:
             return explicit_objective, (anchor, np.ascontiguousarray(self.lifted[0]),
-                                        np.ascontiguousarray(self.lifted[-1]), self.flat, *manifold.kernel_args,
-                                        *manifold.dphi_kernel_args, *shared)
-        return implicit_objective, (anchor, np.ascontiguousarray(self.bases), *manifold.constraint_kernel_args,
+                                        np.ascontiguousarray(self.lifted[-1]), self.flat, tuple(manifold.kernel_args),
+                                        tuple(manifold.dphi_kernel_args), *shared)
+        return implicit_objective, (anchor, np.ascontiguousarray(self.bases), tuple(manifold.constraint_kernel_args),
                                     manifold.projection_kernel_args[2], CONSTRAINT_TOLERANCE, *shared)
 
     @staticmethod
