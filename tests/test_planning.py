@@ -264,7 +264,8 @@ def test_the_steering_step_changes_to_improve_range_at_the_first_solution(ws, mo
     steps = []
     steer = space.steer
     monkeypatch.setattr(space, "steer", lambda x, y, eta: steps.append(eta) or steer(x, y, eta))
-    settings = PlannerSettings(budget=SAFETY_BUDGET, range=1.1, improve_range=0.7, compiled_greedy_iterations=0)
+    settings = PlannerSettings(budget=SAFETY_BUDGET, range=1.1, improve_range=0.7, compiled_greedy_iterations=0,
+                               compiled_improvement=False)  # the Python loop, whose steering the spy sees
     a, b = (space.point_of(ws.scene.compartments[name].q) for name in ("M", "T"))
     result = GRRTStar(space, settings).solve(a, b, np.random.default_rng(1), max_iterations=600)
     assert result.success and steps[0] == 1.1 and 0.7 in steps and set(steps) == {1.1, 0.7}

@@ -226,9 +226,9 @@ def warm_up(ws: Workspace) -> None:
 
 def load_kernels(ws: Workspace) -> None:
     """Call once each, on two states at the scene's first resolved compartment, the compiled kernels that a plan
-    reaches after the greedy phase (the improvement phase's distances and projections, post-processing's charts,
-    projections, mass matrices, clearance rows, path objective and edge checks, the verification), with the argument
-    kinds the pipeline passes, so that numba loads (or compiles) them now. The results are dropped."""
+    reaches after the greedy phase (the improvement phase's iteration, distances and projections, post-processing's
+    charts, projections, mass matrices, clearance rows, path objective and edge checks, the verification), with the
+    argument kinds the pipeline passes, so that numba loads (or compiles) them now. The results are dropped."""
     from workbench.geometry.names import REPRESENTATIONS, metrics_for
 
     q = next((c.q for c in ws.scene.compartments.values() if c.q is not None), None)
@@ -260,6 +260,7 @@ def load_kernels(ws: Workspace) -> None:
         space = make_space(ws.geometry(representation, "euclidean"), ws.collision)
         anchor = np.stack([space.point_of(q) for q in (Q[0], Q[1], Q[0])])
         PathObjective(space, anchor, clearance).value_and_gradient(np.zeros((1, 8)))
+        GRRTStar(space).load_kernels(anchor[0], anchor[1])  # the improvement phase's iteration
     state, joint = np.zeros(1, dtype=np.int64), np.ones(1, dtype=np.int64)  # a point on joint 1 at Q[0]
     clearance.point_rows(Q, state, joint, Q[:1, :3], np.array([[0.0, 0.0, 1.0]]))  # gradients: only near pairs
 

@@ -145,13 +145,18 @@ class ImplicitManifold:
             float(self.damping), float(self.max_step), float(self.max_displacement))
         return Q, converged, residual
 
+    def midpoint_kernel_args(self, tolerance: float, max_iterations: int = INVERSE_RETRACTION_ITERATIONS) -> tuple:
+        """The compiled midpoint distance's arguments after the pair and before the metric
+        (`kernels.projection.midpoint_distance_pair`): (placements, parents, tcp, grasp_inv, projection settings,
+        tolerance, max_iterations)."""
+        return (*self._kin, self.projection_kernel_args[2], float(tolerance), int(max_iterations))
+
     def _midpoint_args(self, X: np.ndarray, Y: np.ndarray, tolerance: float,
                        max_iterations: int = INVERSE_RETRACTION_ITERATIONS) -> tuple:
         """The arguments of the compiled midpoint kernels for pairs X, Y (N, 14)."""
-        proj = self.projection_kernel_args[2]
         return (np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 14),
-                np.ascontiguousarray(Y, dtype=np.float64).reshape(-1, 14), *self._kin, proj, float(tolerance),
-                int(max_iterations))
+                np.ascontiguousarray(Y, dtype=np.float64).reshape(-1, 14),
+                *self.midpoint_kernel_args(tolerance, max_iterations))
 
     def midpoint_tangents_batch(self, X: np.ndarray, Y: np.ndarray, tolerance: float = 1e-8,
                                 max_iterations: int = INVERSE_RETRACTION_ITERATIONS

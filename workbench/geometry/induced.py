@@ -42,6 +42,25 @@ class InducedGeometry:
             self._chart_metric_args = (*manifold.dphi_kernel_args, kinetic, *bodies)
 
     @property
+    def cost_kernel_args(self) -> tuple | None:
+        """The midpoint distance's arguments for compiled callers (`kernels.improve`): (flat, the chart distance's
+        after the pair (`kernels.midpoint.chart_distance_pair`), the implicit distance's after the pair
+        (`kernels.projection.midpoint_distance_pair`)), the representation not planned on given placeholders of the
+        same types (one compiled specialization for both); None for a metric the kernels do not know."""
+        kinetic = isinstance(self.metric, KineticEnergy)
+        if not (self.flat or kinetic or isinstance(self.metric, Euclidean)):
+            return None
+        bodies = self.metric.robot.inertia_arrays if kinetic else NO_BODIES
+        if self.explicit:
+            kin = self.manifold.dphi_kernel_args
+            chart = (*self.manifold.kernel_args, *kin, kinetic, *bodies)
+            implicit = (*kin[:3], np.eye(4), np.zeros(5), 0.0, 0, False, *NO_BODIES)
+        else:
+            implicit = (*self.manifold.midpoint_kernel_args(self.inverse_retraction_tolerance), kinetic, *bodies)
+            chart = (np.zeros((3, 4, 4)), np.zeros((6, 8)), 1, 1, 0.0, *implicit[:3], np.eye(6), False, *NO_BODIES)
+        return self.flat, chart, implicit
+
+    @property
     def name(self) -> str:
         return f"{self.manifold.representation}-{self.metric.name}"
 

@@ -1,10 +1,11 @@
 """The explicit chart's midpoint distance, compiled with numba: c(u, v) = |Dphi(m) (v - u)|_G(phi(m)) at the chord
 midpoint m = (u + v) / 2, G the identity (Euclidean) or the mass matrix (kinetic-energy) at phi(m).
 
-One call per batch of pairs runs phi (`chart.phi_state`), Dphi (`chart.dphi_state`) and, for the kinetic-energy
-metric, M (`dynamics.metric_norm`) at each midpoint. Arguments: the chart's (frames, limits, shoulder, wrist,
-margin: `ExplicitManifold.kernel_args`), the kinematics (placements, parents, tcp) and ad_grasp_inv of Dphi, then
-kinetic (bool) and the bodies (mass, com, inertia, armature: `BimanualPanda.inertia_arrays`; unread when not kinetic).
+One call per batch of pairs (`chart_distances_batch`; `chart_distance_pair` for one) runs phi (`chart.phi_state`),
+Dphi (`chart.dphi_state`) and, for the kinetic-energy metric, M (`dynamics.metric_norm`) at each midpoint.
+Arguments: the chart's (frames, limits, shoulder, wrist, margin: `ExplicitManifold.kernel_args`), the kinematics
+(placements, parents, tcp) and ad_grasp_inv of Dphi, then kinetic (bool) and the bodies (mass, com, inertia,
+armature: `BimanualPanda.inertia_arrays`; unread when not kinetic).
 """
 
 from __future__ import annotations
@@ -14,6 +15,40 @@ import numpy as np
 
 from workbench.kernels.chart import dphi_state, phi_state
 from workbench.kernels.dynamics import metric_norm
+
+
+@nb.njit(cache=True)
+def chart_distance_scratch():
+    """The scratch of `chart_distance_pair`: m, d (8,), q, Dd (14,), D (14, 8), G (14, 14), work (4, 4, 4),
+    sols (4, 7), T (14, 4, 4), X (2, 4, 4), J (2, 6, 7), A (6, 6), rhs (6, 8), composite (14, 13), in one buffer."""
+    buf = np.empty(8 + 8 + 14 + 14 + 112 + 196 + 64 + 28 + 224 + 32 + 84 + 36 + 48 + 182)
+    return (buf[0:8], buf[8:16], buf[16:30], buf[30:44], buf[44:156].reshape((14, 8)),
+            buf[156:352].reshape((14, 14)), buf[352:416].reshape((4, 4, 4)), buf[416:444].reshape((4, 7)),
+            buf[444:668].reshape((14, 4, 4)), buf[668:700].reshape((2, 4, 4)), buf[700:784].reshape((2, 6, 7)),
+            buf[784:820].reshape((6, 6)), buf[820:868].reshape((6, 8)), buf[868:1050].reshape((14, 13)))
+
+
+@nb.njit(cache=True)
+def chart_distance_pair(u: np.ndarray, v: np.ndarray, frames: np.ndarray, limits: np.ndarray, shoulder: int,
+                        wrist: int, margin: float, placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray,
+                        ad_grasp_inv: np.ndarray, kinetic: bool, mass: np.ndarray, com: np.ndarray,
+                        inertia: np.ndarray, armature: np.ndarray, scratch: tuple) -> float:
+    """The midpoint distance of one pair u, v (8,) rad: inf where phi(m) does not exist, NaN where the follower's J6
+    is exactly singular at phi(m). Arguments as `chart_distances_batch`'s, scratch `chart_distance_scratch()`."""
+    m, d, q, Dd, D, G, work, sols, T, X, J, A, rhs, composite = scratch
+    for i in range(8):
+        m[i] = 0.5 * (u[i] + v[i])
+        d[i] = v[i] - u[i]
+    if not phi_state(m, frames, limits, shoulder, wrist, margin, work, sols, q):
+        return np.inf
+    if not dphi_state(q, placements, parents, tcp, ad_grasp_inv, T, X, J, A, rhs, D):
+        return np.nan
+    for r in range(14):
+        s = 0.0
+        for c in range(8):
+            s += D[r, c] * d[c]
+        Dd[r] = s
+    return metric_norm(q, Dd, kinetic, placements, parents, mass, com, inertia, armature, T, composite, G)
 
 
 @nb.njit(cache=True)
@@ -27,33 +62,10 @@ def chart_distances_batch(U: np.ndarray, V: np.ndarray, frames: np.ndarray, limi
     n = U.shape[0]
     out = np.empty(n)
     singular = 0
-    buf = np.empty(8 + 8 + 14 + 14 + 112 + 196 + 64 + 28 + 224 + 32 + 84 + 36 + 48 + 182)
-    m, d, q, Dd = buf[0:8], buf[8:16], buf[16:30], buf[30:44]
-    D = buf[44:156].reshape((14, 8))
-    G = buf[156:352].reshape((14, 14))
-    work = buf[352:416].reshape((4, 4, 4))
-    sols = buf[416:444].reshape((4, 7))
-    T = buf[444:668].reshape((14, 4, 4))
-    X = buf[668:700].reshape((2, 4, 4))
-    J = buf[700:784].reshape((2, 6, 7))
-    A = buf[784:820].reshape((6, 6))
-    rhs = buf[820:868].reshape((6, 8))
-    composite = buf[868:1050].reshape((14, 13))
+    scratch = chart_distance_scratch()
     for k in range(n):
-        for i in range(8):
-            m[i] = 0.5 * (U[k, i] + V[k, i])
-            d[i] = V[k, i] - U[k, i]
-        if not phi_state(m, frames, limits, shoulder, wrist, margin, work, sols, q):
-            out[k] = np.inf
-            continue
-        if not dphi_state(q, placements, parents, tcp, ad_grasp_inv, T, X, J, A, rhs, D):
-            out[k] = np.nan
+        out[k] = chart_distance_pair(U[k], V[k], frames, limits, shoulder, wrist, margin, placements, parents, tcp,
+                                     ad_grasp_inv, kinetic, mass, com, inertia, armature, scratch)
+        if np.isnan(out[k]):
             singular += 1
-            continue
-        for r in range(14):
-            s = 0.0
-            for c in range(8):
-                s += D[r, c] * d[c]
-            Dd[r] = s
-        out[k] = metric_norm(q, Dd, kinetic, placements, parents, mass, com, inertia, armature, T, composite, G)
     return out, singular

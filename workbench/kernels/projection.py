@@ -586,6 +586,27 @@ def midpoint_tangents_batch(Xa: np.ndarray, Xb: np.ndarray, placements: np.ndarr
 
 
 @nb.njit(cache=True)
+def midpoint_distance_scratch():
+    """The scratch of `midpoint_distance_pair`: `_scratch()`, `_midpoint_scratch()`, then T (14, 4, 4), composite
+    (14, 13) and G (14, 14) of the metric."""
+    return _scratch(), _midpoint_scratch(), (np.empty((14, 4, 4)), np.empty((14, 13)), np.empty((14, 14)))
+
+
+@nb.njit(cache=True)
+def midpoint_distance_pair(x: np.ndarray, y: np.ndarray, placements: np.ndarray, parents: np.ndarray,
+                           tcp: np.ndarray, grasp_inv: np.ndarray, proj: np.ndarray, tolerance: float,
+                           max_iterations: int, kinetic: bool, mass: np.ndarray, com: np.ndarray,
+                           inertia: np.ndarray, armature: np.ndarray, scratch: tuple) -> float:
+    """The implicit midpoint distance of one pair x, y (14,) (inf where `_midpoint_tangent` fails), arguments as
+    `midpoint_distances_batch`'s, scratch `midpoint_distance_scratch()`."""
+    (T, X, J, W, K, H, h, S), (M, P, z, zq, va, vb, m), (frames, composite, G) = scratch
+    if not _midpoint_tangent(x, y, placements, parents, tcp, grasp_inv, proj, tolerance, max_iterations,
+                             T, X, J, W, K, H, h, S, M, P, z, zq, va, vb, m):
+        return np.inf
+    return metric_norm(m, va, kinetic, placements, parents, mass, com, inertia, armature, frames, composite, G)
+
+
+@nb.njit(cache=True)
 def midpoint_distances_batch(Xa: np.ndarray, Xb: np.ndarray, placements: np.ndarray, parents: np.ndarray,
                              tcp: np.ndarray, grasp_inv: np.ndarray, proj: np.ndarray, tolerance: float,
                              max_iterations: int, kinetic: bool, mass: np.ndarray, com: np.ndarray,
@@ -595,15 +616,9 @@ def midpoint_distances_batch(Xa: np.ndarray, Xb: np.ndarray, placements: np.ndar
     (`dynamics.metric_norm` on the bodies mass, com, inertia, armature of `BimanualPanda.inertia_arrays`, unread
     when not kinetic)."""
     n = Xa.shape[0]
-    out = np.full(n, np.inf)
-    T, X, J, W, K, H, h, S = _scratch()
-    M, P, z, zq, va, vb, m = _midpoint_scratch()
-    frames = np.empty((14, 4, 4))
-    composite = np.empty((14, 13))
-    G = np.empty((14, 14))
+    out = np.empty(n)
+    scratch = midpoint_distance_scratch()
     for i in range(n):
-        if _midpoint_tangent(Xa[i], Xb[i], placements, parents, tcp, grasp_inv, proj, tolerance, max_iterations,
-                             T, X, J, W, K, H, h, S, M, P, z, zq, va, vb, m):
-            out[i] = metric_norm(m, va, kinetic, placements, parents, mass, com, inertia, armature, frames, composite,
-                                 G)
+        out[i] = midpoint_distance_pair(Xa[i], Xb[i], placements, parents, tcp, grasp_inv, proj, tolerance,
+                                        max_iterations, kinetic, mass, com, inertia, armature, scratch)
     return out

@@ -25,6 +25,7 @@ import numpy as np
 
 from workbench.errors import WorkbenchError
 from workbench.kernels import greedy as greedy_kernels
+from workbench.kernels import improve as improve_kernels
 from workbench.planning import DEFAULT_RESTARTS
 from workbench.planning.space import CONSTRAINT_TOLERANCE, PlanningSpace
 
@@ -49,7 +50,10 @@ class PlannerSettings:
     `improve_iterations`: the same in iterations (the `max_iterations` of `solve` still bounds the search).
     `compiled_greedy_iterations`: run up to this many iterations of the greedy phase in one compiled kernel first
     (`kernels.greedy`: the same steps and checks, coal called back for the states the sphere checker leaves
-    undecided), then go on in Python if the trees have not met; 0 turns it off."""
+    undecided), then go on in Python if the trees have not met; 0 turns it off. `compiled_improvement`: after the
+    first solution, run each iteration's nearest node, steering, insertion, rewiring and connection in one compiled
+    call (`kernels.improve`: the same steps, prunings and checks as the Python methods, which stay the reference and
+    run when this is False, the checker has no sphere model or the kernels do not know the metric)."""
 
     budget: float = 10.0
     range: float | None = None
@@ -63,6 +67,7 @@ class PlannerSettings:
     improve_for: float | None = None
     improve_iterations: int | None = None
     compiled_greedy_iterations: int = 20_000
+    compiled_improvement: bool = True
 
 
 @dataclass
@@ -87,39 +92,72 @@ class PlanResult:
 
 
 class _Tree:
-    """A tree with preallocated arrays: points X (cap, dim), parent (cap,), cost-to-come g (cap,), child lists."""
+    """A tree with preallocated arrays: points X (cap, dim), parent (cap,), cost-to-come g (cap,), the edge cost to
+    the parent (cap,), child lists (first_child, next_sibling, prev_sibling (cap,), -1 for none) and the points
+    times the typical metric's factor W (cap, dim), as the compiled improvement iteration takes them (`arrays`)."""
 
-    def __init__(self, root: np.ndarray, cap: int) -> None:
+    def __init__(self, root: np.ndarray, cap: int, typical: np.ndarray) -> None:
         self.X = np.empty((cap, len(root)))
         self.parent = np.full(cap, -1, dtype=np.int64)
         self.g = np.empty(cap)
         self.edge = np.empty(cap)  # cost of the edge to the parent
-        self.children: list[set[int]] = []
+        self.first_child = np.full(cap, -1, dtype=np.int64)
+        self.next_sibling = np.full(cap, -1, dtype=np.int64)
+        self.prev_sibling = np.full(cap, -1, dtype=np.int64)
+        self.W = np.empty((cap, len(root)))
+        self.typical = typical
         self.n = 0
         self.add(root, -1, 0.0)
+
+    @property
+    def arrays(self) -> tuple:
+        """(X, parent, g, edge, first_child, next_sibling, prev_sibling, W): the tree of `kernels.improve`."""
+        return (self.X, self.parent, self.g, self.edge, self.first_child, self.next_sibling, self.prev_sibling,
+                self.W)
 
     def add(self, x: np.ndarray, parent: int, edge_cost: float) -> int:
         i = self.n
         self.X[i] = x
+        self.W[i] = x @ self.typical
         self.parent[i] = parent
         self.edge[i] = edge_cost
         self.g[i] = 0.0 if parent < 0 else self.g[parent] + edge_cost  # NaN while the edge cost is deferred
-        self.children.append(set())
         if parent >= 0:
-            self.children[parent].add(i)
+            self._link(i, parent)
         self.n += 1
         return i
 
+    def _link(self, i: int, parent: int) -> None:
+        """Put node i first in parent's child list."""
+        head = self.first_child[parent]
+        self.prev_sibling[i], self.next_sibling[i] = -1, head
+        if head >= 0:
+            self.prev_sibling[head] = i
+        self.first_child[parent] = i
+
+    def children(self, i: int) -> list[int]:
+        out, c = [], int(self.first_child[i])
+        while c >= 0:
+            out.append(c)
+            c = int(self.next_sibling[c])
+        return out
+
     def reparent(self, i: int, parent: int, edge_cost: float) -> None:
-        self.children[self.parent[i]].discard(i)
+        prev, nxt = self.prev_sibling[i], self.next_sibling[i]
+        if prev >= 0:
+            self.next_sibling[prev] = nxt
+        else:
+            self.first_child[self.parent[i]] = nxt
+        if nxt >= 0:
+            self.prev_sibling[nxt] = prev
         self.parent[i] = parent
         self.edge[i] = edge_cost
-        self.children[parent].add(i)
+        self._link(i, parent)
         stack = [i]
         while stack:  # propagate the new cost-to-come through the subtree
             j = stack.pop()
             self.g[j] = self.g[self.parent[j]] + self.edge[j]
-            stack.extend(self.children[j])
+            stack.extend(self.children(j))
 
     def branch(self, i: int) -> list[int]:
         out = []
@@ -293,6 +331,53 @@ class GRRTStar:
                 tree.add(X[t][i], int(P[t][i]), math.nan)
         return it, link
 
+    def _improvement_kernel_args(self) -> tuple | None:
+        """The compiled improvement iteration's arguments after `step` (`kernels.improve.improve_iteration`), or None
+        when it does not apply (the setting is off, the checker has no sphere model, or the kernels do not know the
+        metric)."""
+        space = self.space
+        greedy = self._greedy_kernel_args()
+        costs = space.geometry.cost_kernel_args
+        if not self.settings.compiled_improvement or greedy is None or costs is None:
+            return None
+        chart, _, _, *head = greedy
+        edge_args = (*head[:8], *head[9:])  # the greedy phase's without its sample projection settings
+        s = self.settings
+        return (s.rewire_factor, s.nearest_candidates, space.resolution, 14, np.ascontiguousarray(space.L),
+                np.ascontiguousarray(space.typical_factor), chart, costs, edge_args)
+
+    def _compiled_iteration(self, trees: list[_Tree], a: int, x_rand: np.ndarray,
+                            args: tuple) -> tuple[int, int, float] | None:
+        """One improvement iteration (`_nearest`, steer, `_insert`, `_connect`) in one compiled call, tree a
+        extended towards x_rand: the bridge (node in tree 0, node in tree 1, its cost) when the other tree reached
+        the new node, else None. The space's and the checker's statistics count as the Python methods count."""
+        space = self.space
+        counts = np.array([trees[0].n, trees[1].n], dtype=np.int64)
+        counters = np.zeros(5, dtype=np.int64)
+        with greedy_kernels.exact_checker(space.checker.exact_free), \
+                improve_kernels.cost_fallback(space.geometry.distance):
+            status, i, j, c = improve_kernels.improve_iteration(
+                a, np.ascontiguousarray(x_rand, dtype=float), (trees[0].arrays, trees[1].arrays), counts, self._step,
+                *args, counters)
+        trees[0].n, trees[1].n = int(counts[0]), int(counts[1])
+        for key, k in (("edges_checked", improve_kernels.EDGES), ("states_checked", improve_kernels.EDGE_STATES),
+                       ("cost_evaluations", improve_kernels.COSTS)):
+            space.stats[key] += int(counters[k])
+        space.checker.fast_stats["states"] += int(counters[improve_kernels.STATES])
+        space.checker.fast_stats["colliding"] += int(counters[improve_kernels.COLLIDING])
+        if status != improve_kernels.CONNECTED:
+            return None
+        return (int(i), int(j), float(c)) if a == 0 else (int(j), int(i), float(c))
+
+    def load_kernels(self, start: np.ndarray, goal: np.ndarray) -> None:
+        """Run one compiled improvement iteration on two one-node trees (start, goal; the goal is the sample) so that
+        numba loads, or compiles, its kernel now (`motion.load_kernels`). Nothing is kept; the space's statistics
+        count it."""
+        args = self._improvement_kernel_args()
+        if args is not None:
+            typical = np.ascontiguousarray(self.space.typical_factor)
+            self._compiled_iteration([_Tree(start, 4, typical), _Tree(goal, 4, typical)], 0, goal, args)
+
     def _nearest_typical(self, tree: _Tree, x: np.ndarray) -> int:
         """The node closest to x under the typical metric (the first of `_candidates(tree, x, 1)`, by argmin)."""
         return int(np.argmin(self.space.typical_distances(x, tree.X[: tree.n])))
@@ -325,7 +410,8 @@ class GRRTStar:
                 why = f"collides ({', '.join(f'{a}/{b}' for a, b in pairs[:3])})" if pairs else "violates joint limits"
                 raise PlanningError(f"the {name} configuration {why}")
         t0 = time.perf_counter()
-        trees = [_Tree(start, s.max_nodes), _Tree(goal, s.max_nodes)]
+        typical = np.ascontiguousarray(space.typical_factor)
+        trees = [_Tree(start, s.max_nodes, typical), _Tree(goal, s.max_nodes, typical)]
         bridges: list[tuple[int, int, float]] = []  # (node in start tree, node in goal tree, edge cost)
         best_cost, best_bridge, first_time = math.inf, None, math.nan
         informed_c = math.inf
@@ -334,6 +420,7 @@ class GRRTStar:
         last_report = 0.0
         reported_cost = math.inf
         greedy = True  # until the first solution: RRT-Connect growth, edge costs deferred
+        improvement = self._improvement_kernel_args()
         if space.edge_valid(start, goal):
             bridges.append((0, 0, space.cost(start, goal)))
         if not bridges and s.compiled_greedy_iterations > 0 and self._greedy_kernel_args() is not None:
@@ -379,6 +466,11 @@ class GRRTStar:
             else:
                 x_rand = space.sample_uniform(rng)
             if x_rand is None or ta.n >= s.max_nodes - 1:
+                continue
+            if not greedy and improvement is not None:
+                bridge = self._compiled_iteration(trees, a, x_rand, improvement)
+                if bridge is not None:
+                    bridges.append(bridge)
                 continue
             near = self._nearest_typical(ta, x_rand) if greedy else self._nearest(ta, x_rand)[0]
             x_new = space.steer(ta.X[near], x_rand, self._step)
