@@ -413,6 +413,7 @@ class GRRTStar:
         typical = np.ascontiguousarray(space.typical_factor)
         trees = [_Tree(start, s.max_nodes, typical), _Tree(goal, s.max_nodes, typical)]
         bridges: list[tuple[int, int, float]] = []  # (node in start tree, node in goal tree, edge cost)
+        columns: tuple = (np.empty(0, dtype=np.int64),) * 3  # bridges' columns, built after the deferred costs
         best_cost, best_bridge, first_time = math.inf, None, math.nan
         informed_c = math.inf
         history: list[tuple[float, float]] = []
@@ -441,7 +442,10 @@ class GRRTStar:
                 self._step = s.improve_range
                 self._fill_costs(trees, bridges)
             if bridges:
-                costs = [trees[0].g[a] + c + trees[1].g[b] for a, b, c in bridges]
+                if len(columns[0]) != len(bridges):  # a bridge was added: the columns again (bridges only grow)
+                    a_, b_, c_ = zip(*bridges, strict=True)
+                    columns = (np.array(a_, dtype=np.int64), np.array(b_, dtype=np.int64), np.array(c_))
+                costs = trees[0].g[columns[0]] + columns[2] + trees[1].g[columns[1]]  # every bridge's path cost
                 k = int(np.argmin(costs))
                 if costs[k] < best_cost - 1e-12:
                     best_cost, best_bridge = float(costs[k]), bridges[k]
