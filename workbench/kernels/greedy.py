@@ -34,18 +34,24 @@ CONNECTED, ITERATIONS_DONE, SAMPLES_USED, TREE_FULL = 0, 1, 2, 3
 _EXACT: list = [None]  # the exact checker of undecided states, q (14,) -> bool: see `exact_checker`
 
 
-class exact_checker:  # noqa: N801 - used as a context manager, like a function
-    """`with exact_checker(free):` installs free(q (14,)) -> bool as the answer for undecided states while the
-    compiled greedy phase runs in this thread (the planner runs one at a time per process)."""
+class installed:  # noqa: N801 - used as a context manager, like a function
+    """`with installed(slot, f):` puts f in slot[0] (a one-item list that a compiled loop calls back through numba's
+    object mode) for the block, and the previous occupant back after it."""
 
-    def __init__(self, free) -> None:
-        self.free = free
+    def __init__(self, slot: list, value) -> None:
+        self.slot, self.value = slot, value
 
     def __enter__(self) -> None:
-        self.previous, _EXACT[0] = _EXACT[0], self.free
+        self.previous, self.slot[0] = self.slot[0], self.value
 
     def __exit__(self, *exc) -> None:
-        _EXACT[0] = self.previous
+        self.slot[0] = self.previous
+
+
+def exact_checker(free) -> installed:
+    """`with exact_checker(free):` installs free(q (14,)) -> bool as the answer for undecided states while the
+    compiled greedy phase runs in this thread (the planner runs one at a time per process)."""
+    return installed(_EXACT, free)
 
 
 def _exact_free(q: np.ndarray) -> bool:
@@ -76,17 +82,23 @@ def whiten(x, typical, out):
     return out
 
 
+@nb.njit(cache=True, inline="always")
+def squared_distance(Wt, i, w):
+    """|Wt[i] - w|^2."""
+    s = 0.0
+    for c in range(w.shape[0]):
+        d = Wt[i, c] - w[c]
+        s += d * d
+    return s
+
+
 @nb.njit(cache=True)
 def nearest(Wt, n, w):
     """Index of the row of Wt[:n] (whitened tree points X_i typical) closest to w = x typical, i.e. the node
     nearest to x under |(X_i - x) typical|^2 (the first one on ties)."""
     best, best_d = 0, math.inf
-    dim = w.shape[0]
     for i in range(n):
-        s = 0.0
-        for c in range(dim):
-            d = Wt[i, c] - w[c]
-            s += d * d
+        s = squared_distance(Wt, i, w)
         if s < best_d:
             best, best_d = i, s
     return best
@@ -146,18 +158,18 @@ def steer(x, y, eta, frames, limits, shoulder, wrist, margin, work, sols, z, qz)
 def edge_free(chart, x, y, qa, qb, exact, resolution, max_depth, frames, limits, shoulder, wrist, margin, tcp,
               grasp_inv, proj, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
               box_local, box_half, pair_ab, pair_margin, hulls):
-    """True when every state of the local curve x -> y's bisection (`kernels.edges.explicit_edge` or
+    """(free, k): free when every state of the local curve x -> y's bisection (`kernels.edges.explicit_edge` or
     `implicit_edge`), y's included, exists and is free: certainly, or by the exact checker for the undecided ones,
-    coarse to fine (`_decided_free`)."""
+    coarse to fine (`_decided_free`); k the bisection's states, x's included (those classified: 1..k-1)."""
     status, _, Q, cls, k = _bisect(chart, x, y, qa, qb, resolution, max_depth, True, frames, limits, shoulder, wrist,
                                    margin, tcp, grasp_inv, proj, q_lo, q_hi, placements, parents, sph_parent,
                                    sph_local, body_info, box_parent, box_local, box_half, pair_ab, pair_margin, hulls)
     if status != COMPUTED:
-        return False
-    for i in range(1, k):  # noqa: SIM110 - a loop: numba compiles no generator into all()
+        return False, k
+    for i in range(1, k):
         if not _decided_free(Q[i], cls[i], exact):
-            return False
-    return True
+            return False, k
+    return True, k
 
 
 @nb.njit(cache=True)
@@ -231,7 +243,7 @@ def greedy_connect(chart, X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, 
             continue
         if not edge_free(chart, Xa[near], z, Qa[near], qz, exact, resolution, max_depth, frames, limits, shoulder,
                          wrist, margin, tcp, grasp_inv, proj, q_lo, q_hi, placements, parents, sph_parent, sph_local,
-                         body_info, box_parent, box_local, box_half, pair_ab, pair_margin, hulls):
+                         body_info, box_parent, box_local, box_half, pair_ab, pair_margin, hulls)[0]:
             continue
         i = counts[a]
         Xa[i] = z
@@ -250,7 +262,7 @@ def greedy_connect(chart, X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, 
             if not ok or not edge_free(chart, Xb[nb_], z, Qb[nb_], qz, exact, resolution, max_depth, frames, limits,
                                        shoulder, wrist, margin, tcp, grasp_inv, proj, q_lo, q_hi, placements,
                                        parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
-                                       pair_ab, pair_margin, hulls):
+                                       pair_ab, pair_margin, hulls)[0]:
                 break
             if reached:
                 return (CONNECTED, it + 1, k, i, nb_) if a == 0 else (CONNECTED, it + 1, k, nb_, i)

@@ -26,8 +26,15 @@ import numba as nb
 import numpy as np
 
 from workbench.kernels.chart import phi_state
-from workbench.kernels.edges import COMPUTED, _bisect
-from workbench.kernels.greedy import _decided_free, steer, steer_projected, whiten
+from workbench.kernels.greedy import (
+    _decided_free,
+    edge_free,
+    installed,
+    squared_distance,
+    steer,
+    steer_projected,
+    whiten,
+)
 from workbench.kernels.midpoint import chart_distance_pair, chart_distance_scratch
 from workbench.kernels.projection import _scratch, midpoint_distance_pair, midpoint_distance_scratch
 from workbench.kernels.spheres import _classify, checker_scratch, hull_scratch, within_box
@@ -37,18 +44,10 @@ EDGES, EDGE_STATES, COSTS, STATES, COLLIDING = range(5)
 _COST: list = [None]  # the caller's distance for the chart's singular midpoints: see `cost_fallback`
 
 
-class cost_fallback:  # noqa: N801 - used as a context manager, like a function
+def cost_fallback(distance) -> installed:
     """`with cost_fallback(distance):` installs distance(x, y) -> float for the pairs whose compiled chart distance
     is NaN, while the compiled iteration runs in this thread."""
-
-    def __init__(self, distance) -> None:
-        self.distance = distance
-
-    def __enter__(self) -> None:
-        self.previous, _COST[0] = _COST[0], self.distance
-
-    def __exit__(self, *exc) -> None:
-        _COST[0] = self.previous
+    return installed(_COST, distance)
 
 
 def _fallback_cost(x: np.ndarray, y: np.ndarray) -> float:
@@ -92,12 +91,8 @@ def _closest(W, n, w, k, idx, dist):
     """The min(n, k) rows of W[:n] closest to w (squared distances), ascending, into idx and dist; returns their
     number."""
     m = 0
-    dim = w.shape[0]
     for i in range(n):
-        s = 0.0
-        for c in range(dim):
-            d = W[i, c] - w[c]
-            s += d * d
+        s = squared_distance(W, i, w)
         if m < k:
             j = m
             m += 1
@@ -197,17 +192,12 @@ def _edge_valid(x, y, chart, edge_args, resolution, max_depth, scratch, counters
             return False
     else:
         qa, qb = x, y
-    status, _, Q, cls, k = _bisect(chart, x, y, qa, qb, resolution, max_depth, True, frames, limits, shoulder, wrist,
-                                   margin, tcp, grasp_inv, proj, q_lo, q_hi, placements, parents, sph_parent,
-                                   sph_local, body_info, box_parent, box_local, box_half, pair_ab, pair_margin, hulls)
+    free, k = edge_free(chart, x, y, qa, qb, True, resolution, max_depth, frames, limits, shoulder, wrist, margin,
+                        tcp, grasp_inv, proj, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info,
+                        box_parent, box_local, box_half, pair_ab, pair_margin, hulls)
     counters[EDGE_STATES] += max(k - 2, 0)
     counters[STATES] += max(k - 1, 0)
-    if status != COMPUTED:
-        return False
-    for i in range(1, k):  # noqa: SIM110 - a loop: numba compiles no generator into all()
-        if not _decided_free(Q[i], cls[i], True):
-            return False
-    return True
+    return free
 
 
 @nb.njit(cache=True)
