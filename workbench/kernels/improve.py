@@ -159,7 +159,7 @@ def reparent(tree, i, parent, edge_cost, stack):
 
 
 @nb.njit(cache=True)
-def _state_free(q, chart, edge_args, scratch, counters):
+def _point_valid(q, chart, edge_args, scratch, counters):
     """The planning space's point validity of a steered configuration q (14,): the joint box (on Q; phi keeps the
     chart's configurations inside it), the classification, and the exact checker for an undecided state, counted
     as `CollisionChecker.collision_free` counts."""
@@ -214,7 +214,7 @@ def _steer(x, y, eta, chart, edge_args, scratch, z, qz):
 
 @nb.njit(cache=True)
 def _nearest(tree, n, x, step, candidates, chart, L, cost_args, scratch, counters, idx, dist, lb, w):
-    """`GRRTStar._nearest`: (node, exact cost from x, inf when none was evaluated)."""
+    """`GRRTStar._nearest`'s node (the planner reads no cost from it)."""
     X = tree[0]
     m = _closest(tree[7], n, w, candidates, idx, dist)
     for j in range(m):
@@ -227,7 +227,7 @@ def _nearest(tree, n, x, step, candidates, chart, L, cost_args, scratch, counter
         c = _cost(x, X[idx[j]], chart, cost_args, scratch, counters)
         if c < best_c:
             best, best_c = idx[j], c
-    return best, best_c
+    return best
 
 
 @nb.njit(cache=True)
@@ -259,10 +259,10 @@ def improve_iteration(a, x_rand, trees, counts, step, rewire_factor, candidates,
     z = np.empty(dim)
     qz = np.empty(14)
     na = counts[a]
-    near, _ = _nearest(ta, na, x_rand, step, candidates, chart, L, cost_args, scratch, counters, idx, dist, lb,
-                       whiten(x_rand, typical, w))
+    near = _nearest(ta, na, x_rand, step, candidates, chart, L, cost_args, scratch, counters, idx, dist, lb,
+                    whiten(x_rand, typical, w))
     ok, _ = _steer(ta[0][near], x_rand, step, chart, edge_args, scratch, z, qz)
-    if not ok or not _state_free(qz, chart, edge_args, scratch, counters) or na >= cap:
+    if not ok or not _point_valid(qz, chart, edge_args, scratch, counters) or na >= cap:
         return NO_NODE, -1, -1, 0.0
     x_new = z.copy()
     # _insert: the best parent among the k nearest by cost-to-come, then rewiring through the new node
@@ -306,8 +306,8 @@ def improve_iteration(a, x_rand, trees, counts, step, rewire_factor, candidates,
     b = 1 - a
     Xb = tb[0]
     capb = Xb.shape[0]
-    near, _ = _nearest(tb, counts[b], x_new, step, candidates, chart, L, cost_args, scratch, counters, idx, dist, lb,
-                       whiten(x_new, typical, w))
+    near = _nearest(tb, counts[b], x_new, step, candidates, chart, L, cost_args, scratch, counters, idx, dist, lb,
+                    whiten(x_new, typical, w))
     while True:
         ok, reached = _steer(Xb[near], x_new, step, chart, edge_args, scratch, z, qz)
         if not ok or not _edge_valid(Xb[near], z, chart, edge_args, resolution, max_depth, scratch, counters):
