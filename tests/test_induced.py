@@ -132,6 +132,33 @@ def test_length_energy_and_reparameterization(ws, chart_points):
     assert geo.length(even) == pytest.approx(geo.length(path), rel=1e-4)
 
 
+# A long step of an implicit planner's path (B->M, seed 0, 8,000 iterations): the inverse retraction from its
+# first point fails, the one from its second converges.
+LONG_STEP = (
+    [1.0991953748339498, -0.4897745429789378, 1.238553388415945, -2.4482455482272423, -0.35559697034251997,
+     0.9580131078447565, -0.4414320652163419, 0.6730231126214491, 1.2813635179950535, 1.219018217210738,
+     -1.0660704504385554, 0.5959192419092934, 2.1218207868246273, -0.491300643767493],
+    [0.5265753210778082, -0.7300904335627758, 0.8913255066169187, -2.0706801619549826, -0.7806617009978756,
+     0.8449932982785279, -0.14149186772357222, 0.3111936596192119, 1.1424325444559733, 1.7010383114841006,
+     -1.5094296243239504, 0.6407152515692945, 2.9107647015742506, -1.4513684971878678],
+)
+
+
+def test_a_step_measured_one_way_only_has_its_other_way_length(ws):
+    """A path's step whose implicit distance fails from its first point is measured from its second, so the
+    length of a path the planner returned is finite (it printed "final inf" before)."""
+    geo = ws.geometry("implicit", "euclidean")
+    x, y = (np.array(p) for p in LONG_STEP)
+    assert np.linalg.norm(geo.manifold.constraint(x)) < 1e-9 and np.linalg.norm(geo.manifold.constraint(y)) < 1e-9
+    assert geo.distance(x, y) == np.inf
+    back = geo.distance(y, x)
+    assert 1.7 < back < 1.8
+    path = np.array([x, y, x])  # the step both ways in one path
+    np.testing.assert_allclose(geo.step_lengths(path), [back, back], rtol=1e-12)
+    assert geo.length(path) == pytest.approx(2 * back, rel=1e-12)
+    geo.reparameterize(path[:2], 5)  # no step without a finite length
+
+
 @pytest.mark.parametrize(("representation", "metric"), [("explicit", "euclidean"), ("explicit", "kinetic"),
                                                          ("explicit", "flat"), ("implicit", "euclidean"),
                                                          ("implicit", "kinetic")])

@@ -189,9 +189,16 @@ class InducedGeometry:
         return float(np.sum(self.step_lengths(path)))
 
     def step_lengths(self, path: np.ndarray) -> np.ndarray:
-        """Midpoint distances (N-1,) of a path's steps."""
+        """Midpoint distances (N-1,) of a path's steps, each measured from its first point, or from its second where
+        that fails: the implicit distance is not symmetric (its first inverse retraction starts at one end and can
+        fail on a long step one way only), and a planner's goal tree measured its edges towards the start. inf
+        where both directions fail."""
         path = np.asarray(path, dtype=float)
-        return self.pair_distances(path[:-1], path[1:])
+        c = self.pair_distances(path[:-1], path[1:])
+        failed = ~np.isfinite(c)
+        if failed.any():
+            c[failed] = self.pair_distances(path[1:][failed], path[:-1][failed])
+        return c
 
     def energy(self, path: np.ndarray) -> float:
         """Discrete energy E = (1/2) sum_i c_i^2 / dt with dt = 1/(N-1): the path traversed in unit time."""
