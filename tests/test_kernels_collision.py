@@ -431,6 +431,35 @@ def test_world_spheres_follow_pinocchio(ws):
         assert np.allclose(WB[k, :, :3], book[:3, :3], atol=1e-12) and np.allclose(WB[k, :, 3], book[:3, 3])
 
 
+def test_the_scratch_holds_the_world_placed_once(ws):
+    """checker_scratch starts with every sphere and box of the world where placing them would put them, the world
+    groups' boxes as the per-state group boxes would be, and `placed` True for the world's bodies alone; the bodies
+    marked as the world's are those without a joint, and the shelf is a whole group of them (its placing is skipped
+    per state, so a wrong preset would lose its collisions: `test_conservative_on_1e5_random_states`)."""
+    g = ws.collision.fast_model.geometry
+    _, W, WB, _, _, placed = kern.checker_scratch(g.placements, g.sph_local, g.body_info, g.box_local)
+    q = 0.5 * (ws.robot.limits.q_lo + ws.robot.limits.q_hi)
+    Wq, WBq = kern.world_spheres(q, g.placements, g.parents, g.sph_parent, g.sph_local, g.box_parent, g.box_local)
+    primitives = g.sphere_body >= 0
+    np.testing.assert_array_equal(W[primitives & (g.sph_parent < 0)], Wq[primitives & (g.sph_parent < 0)])
+    np.testing.assert_array_equal(WB[g.box_parent < 0], WBq[g.box_parent < 0])
+    fixed = g.body_info[:, 7]
+    np.testing.assert_array_equal(fixed != kern.MOVING, g.sph_parent[g.body_info[:, 4]] < 0)
+    np.testing.assert_array_equal(placed, fixed != kern.MOVING)
+    names = [b.name for b in g.bodies]
+    world_group = {names[b] for b in np.flatnonzero(fixed == kern.WORLD_GROUP)}
+    assert world_group == {n for n in names if n.startswith("shelf_")}
+    for group in np.unique(g.body_info[fixed == kern.WORLD_GROUP, 5]):
+        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+        for b in np.flatnonzero(g.body_info[:, 5] == group):
+            k = g.body_info[b, 2]  # the shelf's bodies are boxes
+            reach = np.abs(g.box_local[k, :, :3]) @ g.box_half[k]
+            lo, hi = np.minimum(lo, g.box_local[k, :, 3] - reach), np.maximum(hi, g.box_local[k, :, 3] + reach)
+        row = g.body_info[np.flatnonzero(g.body_info[:, 5] == group)[0], 6]
+        np.testing.assert_allclose(W[row, :3], lo, atol=1e-15)
+        np.testing.assert_allclose(W[row + 1, :3], hi, atol=1e-15)
+
+
 def _random_rotation(rng):
     Qm, R = np.linalg.qr(rng.standard_normal((3, 3)))
     return Qm * np.sign(np.diag(R))

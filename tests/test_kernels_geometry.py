@@ -79,6 +79,25 @@ def test_ik_matches_frankik_ik_full():
     assert compared > 20000 and skipped < 100
 
 
+def test_ik_of_one_shoulder_sign_is_those_rows_of_the_full_ik():
+    """panda_ik_shoulder_into (phi's IK: the chart's shoulder sign alone) gives the full IK's rows of that sign
+    bit for bit, NaN in the others, and counts them."""
+    rng = np.random.default_rng(2)
+    Q = rng.uniform(PANDA_LO, PANDA_HI, size=(5000, 7))
+    F = np.stack([frankik.fk(q) @ _TCP_TO_IK for q in Q])
+    full = kc.panda_ik_batch(F, Q[:, 6].copy(), PANDA_LO, PANDA_HI)
+    one = np.empty((4, 7))
+    found = 0
+    for f, q7, rows in zip(F, Q[:, 6], full, strict=True):
+        for shoulder, mine in ((1, [0, 2]), (-1, [1, 3])):
+            count = kc.panda_ik_shoulder_into(f, q7, PANDA_LO, PANDA_HI, shoulder, one)
+            np.testing.assert_array_equal(one[mine], rows[mine])
+            assert np.all(np.isnan(np.delete(one, mine, axis=0)))
+            assert count == np.isfinite(rows[mine, 0]).sum()
+            found += count
+    assert found > 5000
+
+
 # ------------------------------------------------------------------------------------------ the chart
 def _assert_same_configuration(ex, u, q, ref) -> bool:
     """q = ref to 1e-9 where the follower's singularity measure is >= 1e-3 (True); nearer a branch boundary
@@ -116,6 +135,32 @@ def test_chart_matches_frankik_chart(ws, test_u, margin):
         assert (single is not None) == inside
         if inside:
             np.testing.assert_array_equal(single, q)
+
+
+@pytest.mark.parametrize("scene", [None, "bimanual_shelf_fr3.toml"])
+def test_phi_on_the_models_joint_frames_is_phi(ws, test_u, scene):
+    """phi_frames_state (the edge kernels' phi, on the model's joint frames instead of the DH chains) decides as
+    phi_state on every test point, gives its configurations to 1e-12, and the joint frames of the configuration it
+    returns exactly (`joint_transforms`, which the sphere checker would compute)."""
+    from workbench.kernels.kinematics import joint_transforms
+    from workbench.scene import DEFAULT_SCENE
+    from workbench.workspace import Workspace
+
+    w = ws if scene is None else Workspace.load(DEFAULT_SCENE.with_name(scene))
+    frames, limits, shoulder, wrist, margin = w.explicit.kernel_args
+    placements, parents = w.robot.kinematic_arrays()
+    work, sols = np.empty((4, 4, 4)), np.empty((4, 7))
+    q_ref, q, T = np.empty(14), np.empty(14), np.empty((14, 4, 4))
+    inside = 0
+    for u in test_u if scene is None else test_u[::4]:
+        ok_ref = kc.phi_state(u, frames, limits, shoulder, wrist, margin, work, sols, q_ref)
+        ok = kc.phi_frames_state(u, frames, limits, shoulder, wrist, margin, placements, parents, work, sols, q, T)
+        assert ok == ok_ref
+        if ok:
+            inside += 1
+            assert np.max(np.abs(q - q_ref)) < 1e-12
+            np.testing.assert_array_equal(T, joint_transforms(q, placements, parents))
+    assert inside > (3000 if scene is None else 200)
 
 
 def _u_for_follower(ex, q_right, rng):

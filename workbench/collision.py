@@ -113,9 +113,7 @@ class CollisionChecker:
             g = model.geometry
             self._fast_args = model.args
             self._classify_args = model.classify_args
-            self._fast_scratch = (np.empty((len(g.parents), 4, 4)), np.empty((len(g.sph_parent), 4)),
-                                  np.empty((len(g.box_parent), 3, 4)), np.empty((3, 3)), np.empty(3),
-                                  np.empty(len(g.bodies), dtype=np.bool_))
+            self._fast_scratch = fast_kernels.checker_scratch(g.placements, g.sph_local, g.body_info, g.box_local)
             self._classify_one_args = (*model.classify_args, *self._fast_scratch, *fast_kernels.hull_scratch())
             self._uncertain = np.empty(len(model.pair_ab), dtype=np.int64)
             self._fast_model = model

@@ -37,6 +37,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
+from workbench.kernels.spheres import MOVING, WORLD, WORLD_GROUP, world_group_rows
+
 MARGIN_TOLERANCE = 1e-5  # m added to every pair's margin for "free", taken off it for "colliding": near-ties go to coal
 RADIUS_PAD = 1e-9  # m added to every computed radius (floating-point slack of the covering)
 SLAB_FACTOR = 0.5  # slab thickness along the longest axis, as a fraction of the cross-section cell size
@@ -55,9 +57,10 @@ class Body:
 @dataclass(frozen=True)
 class SphereGeometry:
     """The margin-free part of the model: spheres, boxes and bodies (see `workbench.kernels.spheres` for shapes).
-    Sphere rows: each body's covering spheres, body after body; then one bounding sphere per body; then two placeholder
-    rows per body group (the kernels' per-state group boxes). `sphere_body` (S,) and `box_body` (K,) give each
-    primitive's body (-1 for placeholders); `geom_body` maps the checker's geometry indices to bodies."""
+    Sphere rows: each body's covering spheres, body after body; then one bounding sphere per body; then two rows per
+    body group (the kernels' per-state group boxes: placeholders, or the box itself for a group of the world).
+    `sphere_body` (S,) and `box_body` (K,) give each primitive's body (-1 for those rows); `geom_body` maps the
+    checker's geometry indices to bodies."""
 
     placements: np.ndarray
     parents: np.ndarray
@@ -326,16 +329,22 @@ def build_sphere_geometry(checker, boxes: bool = True) -> SphereGeometry:
         sph_parent.append(-1)
         sph_local.append((0.0, 0.0, 0.0, 0.0))
         sphere_body.append(-1)
+    moving_groups = {groups[_group_of(name)] for name, (parent, _, _) in zip(body_names, bounds, strict=True)
+                     if parent >= 0}
     for b, name in enumerate(body_names):
         g = groups[_group_of(name)]
-        info[b] += [g, rows + 2 * g]
+        world = bounds[b][0] < 0
+        fixed = MOVING if not world else WORLD if g in moving_groups else WORLD_GROUP
+        info[b] += [g, rows + 2 * g, fixed]
+    body_info = np.array(info, dtype=np.int64)
+    box_local = np.ascontiguousarray(np.array(box_local).reshape(-1, 3, 4), dtype=float)
+    box_half = np.ascontiguousarray(np.array(box_half).reshape(-1, 3), dtype=float)
+    sph_local = world_group_rows(np.ascontiguousarray(sph_local, dtype=float), body_info, box_local, box_half)
     return SphereGeometry(
         placements=placements, parents=parents, sph_parent=np.array(sph_parent, dtype=np.int64),
-        sph_local=np.ascontiguousarray(sph_local, dtype=float), sphere_body=np.array(sphere_body, dtype=np.int64),
-        body_info=np.array(info, dtype=np.int64), box_parent=np.array(box_parent, dtype=np.int64),
-        box_local=np.ascontiguousarray(np.array(box_local).reshape(-1, 3, 4), dtype=float),
-        box_half=np.ascontiguousarray(np.array(box_half).reshape(-1, 3), dtype=float),
-        box_body=np.array(box_body, dtype=np.int64), bodies=tuple(bodies), geom_body=geom_body)
+        sph_local=sph_local, sphere_body=np.array(sphere_body, dtype=np.int64),
+        body_info=body_info, box_parent=np.array(box_parent, dtype=np.int64), box_local=box_local,
+        box_half=box_half, box_body=np.array(box_body, dtype=np.int64), bodies=tuple(bodies), geom_body=geom_body)
 
 
 def verify_cover(geo: SphereGeometry, checker, tolerance: float = 1e-12) -> None:
@@ -368,7 +377,7 @@ def cover_excess(geo: SphereGeometry, body: int, P: np.ndarray) -> np.ndarray:
 _CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _ARRAYS = ("placements", "parents", "sph_parent", "sph_local", "sphere_body", "body_info", "box_parent", "box_local",
            "box_half", "box_body", "geom_body")
-CACHE_VERSION = "spheres-4"
+CACHE_VERSION = "spheres-5"
 
 
 def _cache_key(checker) -> str:

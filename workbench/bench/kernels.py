@@ -68,8 +68,7 @@ def run(ws: Workspace, repeats: int = 2000, seed: int = 0, planner_edges: int = 
     _ = checker.fast_model
     fast_args = checker.fast_model.args
     g = checker.fast_model.geometry
-    scratch = (np.empty((len(g.parents), 4, 4)), np.empty((len(g.sph_parent), 4)), np.empty((len(g.box_parent), 3, 4)),
-               np.empty((3, 3)), np.empty(3), np.empty(len(g.bodies), dtype=np.bool_))
+    scratch = sphere_kernels.checker_scratch(g.placements, g.sph_local, g.body_info, g.box_local)
     kernels: dict[str, tuple[Callable[[int], object], int]] = {
         "phi": (lambda i: ex.try_phi(U[i % len(U)]), 1),
         "phi_dphi": (lambda i: ex.phi_dphi(U[i % len(U)]), 1),

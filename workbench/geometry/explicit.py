@@ -116,16 +116,18 @@ class ExplicitManifold:
         self._lower_list, self._upper_list = self.lower.tolist(), self.upper.tolist()
         self._q_lo_f_list, self._q_hi_f_list = self._q_lo_f.tolist(), self._q_hi_f.tolist()
         self._shoulder_positive, self._wrist_positive = self.shoulder > 0, self.wrist > 0
-        # arrays of the compiled chart (workbench.kernels.chart.phi_state, dphi_state)
-        self._frames = np.ascontiguousarray(np.stack([self._pre, self.grasp, _TCP_TO_IK]), dtype=float)
+        placements, parents = robot.kinematic_arrays()
+        tcp = np.stack([robot.model.frames[robot.tcp_frame[s]].placement.homogeneous for s in ("left", "right")])
+        # arrays of the compiled chart (workbench.kernels.chart.phi_state, phi_frames_state, dphi_state)
+        self._frames = np.ascontiguousarray(np.stack([self._pre, self.grasp, _TCP_TO_IK,
+                                                      np.linalg.inv(scene.base_right), tcp[0] @ self.grasp, tcp[1]]),
+                                            dtype=float)
         limits = np.zeros((6, 8))
         limits[0], limits[1] = self.lower, self.upper
         limits[2, :7], limits[3, :7] = self._q_lo_f, self._q_hi_f
         limits[4, :7], limits[5, :7] = frankik.q_min_panda, frankik.q_max_panda  # frankik's strict filter
         self._limits = limits
         self._shoulder_int, self._wrist_int = int(self.shoulder), int(self.wrist)
-        placements, parents = robot.kinematic_arrays()
-        tcp = np.stack([robot.model.frames[robot.tcp_frame[s]].placement.homogeneous for s in ("left", "right")])
         for s in ("left", "right"):
             if robot.model.frames[robot.tcp_frame[s]].parentJoint != robot.joint7[s]:
                 raise RuntimeError(f"the {s} TCP frame is not attached to joint 7")

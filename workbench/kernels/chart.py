@@ -36,7 +36,7 @@ import math
 import numba as nb
 import numpy as np
 
-from workbench.kernels.kinematics import joint_transforms_into
+from workbench.kernels.kinematics import joint_range_into, joint_transforms_into
 
 D1, D3, D5, A4, A7, D_FLANGE, D_TCP = 0.333, 0.316, 0.384, 0.0825, 0.088, 0.107, 0.1034
 L24 = math.hypot(D3, A4)
@@ -107,6 +107,14 @@ def panda_ik_into(F: np.ndarray, q7: float, q_lo: np.ndarray, q_hi: np.ndarray, 
     (asin, q2 < 0); a row is NaN where the pose is out of reach for this q7 or a joint is not strictly inside
     (q_lo, q_hi) (7,) each. q6 is wrapped by 2 pi once into the limits. Returns the number of finite rows.
     """
+    return panda_ik_shoulder_into(F, q7, q_lo, q_hi, 0, out)
+
+
+@nb.njit(cache=True, inline="always")
+def panda_ik_shoulder_into(F: np.ndarray, q7: float, q_lo: np.ndarray, q_hi: np.ndarray, shoulder: int,
+                           out: np.ndarray) -> int:
+    """`panda_ik_into` restricted to the rows of one shoulder sign s = shoulder (+-1; 0: both): the other rows
+    stay NaN. Row s = +1 has q2 = atan2(|z3_xy|, z3_z) >= 0 and s = -1 its negative."""
     for i in range(4):
         for j in range(7):
             out[i, j] = np.nan
@@ -177,6 +185,8 @@ def panda_ik_into(F: np.ndarray, q7: float, q_lo: np.ndarray, q_hi: np.ndarray, 
         q2a = math.atan2(math.hypot(z3x, z3y), z3z)
         for sh in range(2):
             s = 1.0 if sh == 0 else -1.0
+            if shoulder != 0 and s != shoulder:
+                continue
             q1 = math.atan2(s * z3y, s * z3x)
             q2 = s * q2a
             c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
@@ -219,21 +229,84 @@ def phi_state(u: np.ndarray, frames: np.ndarray, limits: np.ndarray, shoulder: i
               work: np.ndarray, sols: np.ndarray, q: np.ndarray) -> bool:
     """phi(u) for one u (8,) = (q_L (7,), q_R7) rad into q (14,); False (q undefined) outside the chart.
 
-    frames (3, 4, 4): pre = B_R^-1 B_L (left base in the right base frame), X_grasp (right TCP in the left TCP
-    frame), tcp_to_ik (the flange in the TCP frame). limits (6, 8): rows u_lo, u_hi (the model's limits of u),
-    follower q_lo, q_hi (7 + pad), Panda q_lo, q_hi (7 + pad; frankik's strict filter). shoulder, wrist: +-1, the
-    chart's branch label. margin: minimum singularity measure (m). work (4, 4, 4) and sols (4, 7): scratch.
+    frames (6, 4, 4): pre = B_R^-1 B_L (left base in the right base frame), X_grasp (right TCP in the left TCP
+    frame), tcp_to_ik (the flange in the TCP frame); then, for `phi_frames_state`, B_R^-1 (the world in the right
+    base frame), the right TCP target in the left joint-7 frame (the left TCP placement times X_grasp) and the right
+    TCP in the right joint-7 frame. limits (6, 8): rows u_lo, u_hi (the model's limits of u), follower q_lo, q_hi
+    (7 + pad), Panda q_lo, q_hi (7 + pad; frankik's strict filter). shoulder, wrist: +-1, the chart's branch label.
+    margin: minimum singularity measure (m). work (4, 4, 4) and sols (4, 7): scratch.
     """
-    for i in range(8):
+    if not _in_domain(u, limits):
+        return False
+    goal = work[1]
+    panda_tcp_into(u[:7], work[0])
+    mul_homogeneous(frames[0], work[0], work[2])
+    mul_homogeneous(work[2], frames[1], goal)  # follower TCP target in its base frame
+    r = _chart_row(u, goal, frames, limits, shoulder, wrist, margin, work, sols)
+    if r < 0:
+        return False
+    panda_tcp_into(sols[r], work[3])
+    if not _reaches(work[3], goal):
+        return False
+    for j in range(7):
+        q[j] = u[j]
+        q[7 + j] = sols[r, j]
+    return True
+
+
+@nb.njit(cache=True)
+def phi_frames_state(u: np.ndarray, frames: np.ndarray, limits: np.ndarray, shoulder: int, wrist: int,
+                     margin: float, placements: np.ndarray, parents: np.ndarray, work: np.ndarray, sols: np.ndarray,
+                     q: np.ndarray, T: np.ndarray) -> bool:
+    """`phi_state` on the bimanual model's joint frames: q (14,) = phi(u), and T (14, 4, 4) the world poses of its
+    joint frames (`kinematics.joint_transforms_into`; placements, parents as there), for a collision test of q
+    without its own forward kinematics. The leader's TCP and the follower's FK check come from the same frames
+    (frames rows 3-5, see `phi_state`) instead of the DH chains: the same decisions, q equal to rounding. False
+    (q, T undefined) outside the chart."""
+    if not _in_domain(u, limits):
+        return False
+    goal = work[1]
+    joint_range_into(u, placements, parents, T, 0, 7)
+    mul_homogeneous(frames[3], T[6], work[2])
+    mul_homogeneous(work[2], frames[4], goal)  # follower TCP target in its base frame
+    r = _chart_row(u, goal, frames, limits, shoulder, wrist, margin, work, sols)
+    if r < 0:
+        return False
+    for j in range(7):
+        q[j] = u[j]
+        q[7 + j] = sols[r, j]
+    joint_range_into(q, placements, parents, T, 7, 14)
+    mul_homogeneous(frames[3], T[13], work[2])
+    mul_homogeneous(work[2], frames[5], work[3])  # the follower's TCP in its base frame
+    return _reaches(work[3], goal)
+
+
+@nb.njit(cache=True, inline="always")
+def _in_domain(u, limits):
+    """u (8,) within the model's limits of u (limits rows 0, 1)."""
+    for i in range(8):  # noqa: SIM110 - a loop: numba compiles no generator into all()
         if not (limits[0, i] <= u[i] <= limits[1, i]):
             return False
-    TL = work[0]
-    goal = work[1]
-    panda_tcp_into(u[:7], TL)
-    mul_homogeneous(frames[0], TL, work[2])
-    mul_homogeneous(work[2], frames[1], goal)  # follower TCP target in its base frame
-    mul_homogeneous(goal, frames[2], work[2])  # ... as the flange pose the IK takes
-    panda_ik_into(work[2], u[7], limits[4], limits[5], sols)
+    return True
+
+
+@nb.njit(cache=True, inline="always")
+def _reaches(X, goal):
+    """The FK check: every entry of the follower's TCP pose X (4, 4) within FK_RESIDUAL_MAX of the target goal."""
+    for a in range(3):
+        for b in range(4):
+            if abs(X[a, b] - goal[a, b]) > FK_RESIDUAL_MAX:
+                return False
+    return True
+
+
+@nb.njit(cache=True, inline="always")
+def _chart_row(u, goal, frames, limits, shoulder, wrist, margin, work, sols):
+    """The IK row (into sols) of the follower TCP target goal (4, 4, follower base frame) that phi takes, before its
+    FK check: the first row with the chart's label, if it clears the shoulder snap, the singularity margin and the
+    model's limits; -1 when there is none."""
+    mul_homogeneous(goal, frames[2], work[2])  # the target as the flange pose the IK takes
+    panda_ik_shoulder_into(work[2], u[7], limits[4], limits[5], shoulder, sols)  # the rows of the chart's sign
     shoulder_positive = shoulder > 0
     wrist_positive = wrist > 0
     for r in range(4):
@@ -244,22 +317,14 @@ def phi_state(u: np.ndarray, frames: np.ndarray, limits: np.ndarray, shoulder: i
         if (w > 0.0) != wrist_positive:
             continue
         if abs(math.cos(q2)) > SHOULDER_SNAP_COS:
-            return False  # frankik's snapped shoulder: fails the margin or the FK check there
+            return -1  # frankik's snapped shoulder: fails the margin or the FK check there
         if abs(math.sin(q2) * math.sin(q4 - BETA) * w) < margin:
-            return False
+            return -1
         for j in range(7):
             if not (limits[2, j] <= sols[r, j] <= limits[3, j]):
-                return False
-        panda_tcp_into(sols[r], work[3])
-        for a in range(3):
-            for b in range(4):
-                if abs(work[3, a, b] - goal[a, b]) > FK_RESIDUAL_MAX:
-                    return False
-        for j in range(7):
-            q[j] = u[j]
-            q[7 + j] = sols[r, j]
-        return True
-    return False
+                return -1
+        return r
+    return -1
 
 
 @nb.njit(cache=True)

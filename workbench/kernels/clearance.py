@@ -49,7 +49,7 @@ def penalty_batch(S, member_start, member_list, placements, parents, sph_parent,
     exact checker, and total and G are then incomplete)."""
     N = S.shape[0]
     G = np.zeros((N, placements.shape[0]))
-    T, W, WB, C, D, placed = checker_scratch(placements, sph_parent, body_info, box_parent)
+    T, W, WB, C, D, placed = checker_scratch(placements, sph_local, body_info, box_local)
     gated = np.empty(pair_ab.shape[0], dtype=np.int64)
     PP = np.empty((2, 3, 4))
     simplex = np.empty((5, 6))

@@ -13,9 +13,10 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from workbench.kernels.chart import phi_state
+from workbench.kernels.chart import phi_frames_state, phi_state
+from workbench.kernels.kinematics import joint_transforms_into
 from workbench.kernels.projection import _scratch, project_state
-from workbench.kernels.spheres import _classify, hull_scratch, within_box
+from workbench.kernels.spheres import _classify_frames, checker_scratch, hull_scratch, within_box
 
 CHART_FAILED, TOO_DEEP, COLLIDES, OUT_OF_LIMITS, COMPUTED = 0, 1, 2, 3, 4
 
@@ -73,13 +74,16 @@ def _room(T, Q, cls, left, right, n, k):
 
 
 @nb.njit(cache=True)
-def _check(q, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
-           pair_ab, pair_margin, hulls, Tw, W, WB, C, D, placed, PP, S, lam):
-    """(status, class) of one state: OUT_OF_LIMITS, COLLIDES (certainly) or COMPUTED with class 1 or 0."""
+def _check(q, framed, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
+           box_half, pair_ab, pair_margin, hulls, Tw, W, WB, C, D, placed, PP, S, lam):
+    """(status, class) of one state: OUT_OF_LIMITS, COLLIDES (certainly) or COMPUTED with class 1 or 0. `framed`:
+    Tw holds q's joint frames already (`chart.phi_frames_state`), else they are computed here."""
     if not within_box(q, q_lo, q_hi):
         return OUT_OF_LIMITS, 0
-    c = _classify(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
-                  pair_ab, pair_margin, hulls, Tw, W, WB, C, D, placed, PP, S, lam)
+    if not framed:
+        joint_transforms_into(q, placements, parents, Tw)
+    c = _classify_frames(Tw, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab, pair_margin,
+                         hulls, W, WB, C, D, placed, PP, S, lam)
     return (COLLIDES if c < 0 else COMPUTED), c
 
 
@@ -95,19 +99,14 @@ def _bisect(chart, x, y, qa, qb, resolution, max_depth, check, frames, limits, s
     T[0], T[1] = 0.0, 1.0
     Q[0], Q[1] = qa, qb
     n = 2
-    Tw = np.empty((placements.shape[0], 4, 4))
-    W = np.empty((sph_parent.shape[0], 4))
-    WB = np.empty((box_parent.shape[0], 3, 4))
-    C = np.empty((3, 3))
-    D = np.empty(3)
-    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    Tw, W, WB, C, D, placed = checker_scratch(placements, sph_local, body_info, box_local)
     PP, S, lam = hull_scratch()
     work = np.empty((4, 4, 4))
     sols = np.empty((4, 7))
     pT, pX, pJ, pW, pK, pH, ph, pS = _scratch()
     u = np.empty(x.shape[0])
     if check:
-        status, c = _check(qb, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
+        status, c = _check(qb, False, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
                            box_local, box_half, pair_ab, pair_margin, hulls, Tw, W, WB, C, D, placed, PP, S, lam)
         cls[1] = c
         if status != COMPUTED:
@@ -127,8 +126,9 @@ def _bisect(chart, x, y, qa, qb, resolution, max_depth, check, frames, limits, s
             t = 0.5 * (T[left[i]] + T[right[i]])
             for j in range(x.shape[0]):
                 u[j] = (1.0 - t) * x[j] + t * y[j] if not chart else x[j] + t * (y[j] - x[j])
-            if chart:
-                ok = phi_state(u, frames, limits, shoulder, wrist, margin, work, sols, Q[n + i])
+            if chart:  # phi with the joint frames the check takes
+                ok = phi_frames_state(u, frames, limits, shoulder, wrist, margin, placements, parents, work, sols,
+                                      Q[n + i], Tw)
             else:
                 ok = project_state(u, placements, parents, kin_tcp, grasp_inv, proj[0], int(proj[1]), proj[2],
                                    proj[3], proj[4], pT, pX, pJ, pW, pK, pH, ph, pS, Q[n + i])[0]
@@ -136,9 +136,9 @@ def _bisect(chart, x, y, qa, qb, resolution, max_depth, check, frames, limits, s
                 return CHART_FAILED, T, Q, cls, n + i
             T[n + i] = t
             if check:  # each state as soon as it exists: after a collision, the level's later states are not made
-                status, c = _check(Q[n + i], q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info,
-                                   box_parent, box_local, box_half, pair_ab, pair_margin, hulls, Tw, W, WB, C, D,
-                                   placed, PP, S, lam)
+                status, c = _check(Q[n + i], chart, q_lo, q_hi, placements, parents, sph_parent, sph_local,
+                                   body_info, box_parent, box_local, box_half, pair_ab, pair_margin, hulls, Tw, W, WB,
+                                   C, D, placed, PP, S, lam)
                 cls[n + i] = c
                 if status != COMPUTED:
                     return status, T, Q, cls, n + i + 1

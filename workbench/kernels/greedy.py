@@ -28,7 +28,7 @@ import numpy as np
 from workbench.kernels.chart import phi_state
 from workbench.kernels.edges import COMPUTED, _bisect, _check
 from workbench.kernels.projection import _scratch, project_state
-from workbench.kernels.spheres import hull_scratch, within_box
+from workbench.kernels.spheres import checker_scratch, hull_scratch, within_box
 
 CONNECTED, ITERATIONS_DONE, SAMPLES_USED, TREE_FULL = 0, 1, 2, 3
 _EXACT: list = [None]  # the exact checker of undecided states, q (14,) -> bool: see `exact_checker`
@@ -191,12 +191,7 @@ def greedy_connect(chart, X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, 
     sols = np.empty((4, 7))
     scratch = _scratch()
     pT, pX, pJ, pW, pK, pH, ph, pS = scratch
-    Tw = np.empty((placements.shape[0], 4, 4))
-    W = np.empty((sph_parent.shape[0], 4))
-    WB = np.empty((box_parent.shape[0], 3, 4))
-    C = np.empty((3, 3))
-    D = np.empty(3)
-    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    Tw, W, WB, C, D, placed = checker_scratch(placements, sph_local, body_info, box_local)
     PP, S, lam = hull_scratch()
     x_rand = np.empty(dim)
     q_rand = np.empty(14)
@@ -237,7 +232,7 @@ def greedy_connect(chart, X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, 
                                     scratch, z, qz)
         if not ok:
             continue
-        status, c = _check(qz, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
+        status, c = _check(qz, False, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
                            box_local, box_half, pair_ab, pair_margin, hulls, Tw, W, WB, C, D, placed, PP, S, lam)
         if status != COMPUTED or not _decided_free(qz, c, exact):
             continue

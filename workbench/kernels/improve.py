@@ -247,9 +247,9 @@ def improve_iteration(a, x_rand, trees, counts, step, rewire_factor, candidates,
     dim = x_rand.shape[0]
     ta, tb = (trees[0], trees[1]) if a == 0 else (trees[1], trees[0])
     cap = ta[0].shape[0]
-    placements, sph_parent, body_info, box_parent = edge_args[11], edge_args[13], edge_args[15], edge_args[16]
+    placements, sph_local, body_info, box_local = edge_args[11], edge_args[14], edge_args[15], edge_args[17]
     scratch = (chart_distance_scratch(), midpoint_distance_scratch(),
-               checker_scratch(placements, sph_parent, body_info, box_parent), hull_scratch(),
+               checker_scratch(placements, sph_local, body_info, box_local), hull_scratch(),
                (np.empty((4, 4, 4)), np.empty((4, 7)), np.empty(14), np.empty(14)), _scratch())
     k_max = max(candidates, 1 + int(rewire_factor * 2 * math.e * (1 + 1 / dim) * math.log(cap + 1)))
     idx = np.empty(k_max, dtype=np.int64)

@@ -19,8 +19,15 @@ def joint_transforms_into(q: np.ndarray, placements: np.ndarray, parents: np.nda
 
     q (J,) rad; placements (J, 4, 4); parents (J,) int, -1 = world.
     """
-    J = placements.shape[0]
-    for j in range(J):
+    joint_range_into(q, placements, parents, out, 0, placements.shape[0])
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def joint_range_into(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, out: np.ndarray, first: int,
+                     end: int) -> None:
+    """`joint_transforms_into` for joints first..end-1 alone, whose parents are before `first` (already in out) or
+    the world: one arm of the bimanual model (0..6 left, 7..13 right). q holds at least `end` angles (rad)."""
+    for j in range(first, end):
         c = np.cos(q[j])
         s = np.sin(q[j])
         p = parents[j]

@@ -51,10 +51,10 @@ def _vertices_valid(S, n, q_lo, q_hi, checker, exact):
     for i in range(n):
         if not within_box(S[i], q_lo, q_hi):
             return False
-    T, W, WB, C, D, placed = checker_scratch(checker[0], checker[2], checker[4], checker[5])
+    T, W, WB, C, D, placed = checker_scratch(checker[0], checker[3], checker[4], checker[6])
     PP, hs, lam = hull_scratch()
     for i in range(n):
-        status, c = _check(S[i], q_lo, q_hi, *checker, T, W, WB, C, D, placed, PP, hs, lam)
+        status, c = _check(S[i], False, q_lo, q_hi, *checker, T, W, WB, C, D, placed, PP, hs, lam)
         if status != COMPUTED or not _decided_free(S[i], c, exact):
             return False
     return True

@@ -7,12 +7,14 @@ oriented boxes, and a list of body *pairs*, each with its margin (m). Arrays:
                                          z axis by q[j] rad; its world pose is T[parents[j]] @ placements[j] @ Rz(q[j])
     sph_parent (S,) int                  joint index each sphere moves with, -1 for the world
     sph_local  (S, 4)                    (x, y, z, r): centre in that joint's frame (world frame for -1), radius, m
-    body_info  (B, 7) int                (s_lo, s_hi, k_lo, k_hi, bound, group, row): the body is covered by the
-                                         union of spheres s_lo..s_hi-1 and boxes k_lo..k_hi-1; bound = index of a
+    body_info  (B, 8) int                (s_lo, s_hi, k_lo, k_hi, bound, group, row, fixed): the body is covered by
+                                         the union of spheres s_lo..s_hi-1 and boxes k_lo..k_hi-1; bound = index of a
                                          sphere (in sph_*) that contains the whole body; group = the body's group (an
                                          arm, the shelf, ...), whose
                                          axis-aligned box is kept per state in rows row, row + 1 of the sphere scratch
-                                         (min, max corner; those two rows of sph_* are placeholders)
+                                         (min, max corner; those two rows of sph_* are placeholders, or the box itself
+                                         for a group of the world); fixed = MOVING (the body moves with a joint),
+                                         WORLD (it is fixed in the world) or WORLD_GROUP (so is its whole group)
     box_parent (K,) int                  joint index each box moves with, -1 for the world
     box_local  (K, 3, 4)                 box pose (rotation | centre) in that joint's frame (world for -1)
     box_half   (K, 3)                    half side lengths along the box's own axes, m
@@ -64,6 +66,7 @@ import numpy as np
 from workbench.kernels.hulls import distance_bounds, geometry_pose
 from workbench.kernels.kinematics import joint_transforms_into
 
+MOVING, WORLD, WORLD_GROUP = 0, 1, 2  # body_info[:, 7]: what a state must place (the world is placed once per scratch)
 HULL_ITERATIONS = 32  # GJK iterations per geometry pair in `_hulls_decide` (the bounds usually meet in < 10)
 PARALLEL_EPS = 1e-9  # |e_i x f_j| below this: the cross axis is degenerate (parallel faces are tested already)
 
@@ -274,16 +277,37 @@ def _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, W
 
 
 @nb.njit(cache=True, _nrt=False, inline="always")
-def _group_boxes(body_info, box_half, W, WB):
-    """Axis-aligned world boxes of every body group into W rows (row, row + 1) = (min, max corner): over the group's
-    bounding spheres, and over the boxes themselves for bodies that are one box (already placed in WB)."""
+def _place_bounds(T, sph_parent, sph_local, body_info, box_parent, box_local, box_half, W, WB, placed):
+    """What every state's tests need first, for the bodies that move (the world's are in the scratch, see
+    `checker_scratch`): each body's bounding sphere, the bodies that are one box (shelf boards, the book: they take
+    part in the first tests), and the group boxes. The other bodies' primitives wait (placed[b] False)."""
+    for b in range(body_info.shape[0]):
+        if body_info[b, 7] != MOVING:
+            continue
+        _place_sphere(T, sph_parent, sph_local, W, body_info[b, 4])
+        placed[b] = False
+        if _solid_box(body_info, b) >= 0:
+            _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, b)
+            placed[b] = True
+    _group_boxes(body_info, box_half, W, WB, False)
+
+
+@nb.njit(cache=True, _nrt=False, inline="always")
+def _group_boxes(body_info, box_half, W, WB, world):
+    """Axis-aligned world boxes of the body groups into W rows (row, row + 1) = (min, max corner): over the group's
+    bounding spheres, and over the boxes themselves for bodies that are one box (already placed in WB). With `world`
+    False the groups that move (the world's are in the scratch), else the world's alone (`world_group_rows`)."""
     B = body_info.shape[0]
     for b in range(B):
+        if (body_info[b, 7] == WORLD_GROUP) != world:
+            continue
         r = body_info[b, 6]
         for c in range(3):
             W[r, c] = np.inf
             W[r + 1, c] = -np.inf
     for b in range(B):
+        if (body_info[b, 7] == WORLD_GROUP) != world:
+            continue
         r = body_info[b, 6]
         k = _solid_box(body_info, b)
         for c in range(3):
@@ -337,17 +361,18 @@ def _pair_open(T, W, WB, C, D, placed, sph_parent, sph_local, body_info, box_par
 @nb.njit(cache=True, _nrt=False)
 def _state_free(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
                 pair_margin, T, W, WB, C, D, placed):
-    """Whether q is certainly free. Bounding spheres first; a body's own primitives are placed only when one of its
-    pairs needs them (placed (B,) bool scratch)."""
+    """Whether q is certainly free: its joint frames into T, then `_frames_free`."""
     joint_transforms_into(q, placements, parents, T)
-    B = body_info.shape[0]
-    for b in range(B):
-        _place_sphere(T, sph_parent, sph_local, W, body_info[b, 4])
-        placed[b] = False
-        if _solid_box(body_info, b) >= 0:  # shelf boards, the book: placed now, they take part in the first tests
-            _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, b)
-            placed[b] = True
-    _group_boxes(body_info, box_half, W, WB)
+    return _frames_free(T, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab, pair_margin,
+                        W, WB, C, D, placed)
+
+
+@nb.njit(cache=True, _nrt=False)
+def _frames_free(T, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab, pair_margin, W, WB,
+                 C, D, placed):
+    """Whether the state whose joint frames are T (J, 4, 4) is certainly free. Bounding spheres first; a body's own
+    primitives are placed only when one of its pairs needs them (placed (B,) bool scratch)."""
+    _place_bounds(T, sph_parent, sph_local, body_info, box_parent, box_local, box_half, W, WB, placed)
     P = pair_ab.shape[0]
     p = 0
     while p < P:
@@ -405,22 +430,45 @@ def _hulls_decide(T, W, WB, C, D, placed, sph_parent, sph_local, body_info, box_
 @nb.njit(cache=True, _nrt=False)
 def _classify(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
               pair_margin, hulls, T, W, WB, C, D, placed, PP, S, lam):
-    """1 certainly free, -1 certainly colliding, 0 undecided, for one configuration q (J,) rad: the certainly-free
-    test, then `_hulls_decide`."""
-    if _state_free(q, placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
-                   pair_ab, pair_margin, T, W, WB, C, D, placed):
+    """1 certainly free, -1 certainly colliding, 0 undecided, for one configuration q (J,) rad: its joint frames
+    into T, then `_classify_frames`."""
+    joint_transforms_into(q, placements, parents, T)
+    return _classify_frames(T, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
+                            pair_margin, hulls, W, WB, C, D, placed, PP, S, lam)
+
+
+@nb.njit(cache=True, _nrt=False)
+def _classify_frames(T, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab, pair_margin,
+                     hulls, W, WB, C, D, placed, PP, S, lam):
+    """`_classify` of the state whose joint frames are T (J, 4, 4): the certainly-free test, then
+    `_hulls_decide`."""
+    if _frames_free(T, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab, pair_margin, W,
+                    WB, C, D, placed):
         return 1
     return _hulls_decide(T, W, WB, C, D, placed, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
                          pair_ab, pair_margin, hulls, PP, S, lam)
 
 
 @nb.njit(cache=True)
-def checker_scratch(placements, sph_parent, body_info, box_parent):
+def checker_scratch(placements, sph_local, body_info, box_local):
     """The per-state scratch of the sphere tests for the model arrays: T (J, 4, 4), W (S, 4), WB (K, 3, 4), C (3, 3),
-    D (3,), placed (B,) bool (as `certainly_free_one` takes them)."""
-    return (np.empty((placements.shape[0], 4, 4)), np.empty((sph_parent.shape[0], 4)),
-            np.empty((box_parent.shape[0], 3, 4)), np.empty((3, 3)), np.empty(3),
-            np.empty(body_info.shape[0], dtype=np.bool_))
+    D (3,), placed (B,) bool (as `certainly_free_one` takes them). Every kernel takes its scratch from here: W and WB
+    start as copies of sph_local and box_local, which places the world's spheres, boxes and group boxes once (the
+    tests place only what moves, see MOVING), and placed starts True for the world's bodies."""
+    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    for b in range(body_info.shape[0]):
+        placed[b] = body_info[b, 7] != MOVING
+    return (np.empty((placements.shape[0], 4, 4)), sph_local.copy(), box_local.copy(), np.empty((3, 3)), np.empty(3),
+            placed)
+
+
+@nb.njit(cache=True)
+def world_group_rows(sph_local, body_info, box_local, box_half):
+    """sph_local (S, 4) with the box of every group of the world (body_info[:, 7] == WORLD_GROUP) in its group rows,
+    as the per-state group boxes are computed (`_group_boxes`): the model's preset for `checker_scratch`."""
+    W = sph_local.copy()
+    _group_boxes(body_info, box_half, W, box_local.copy(), True)
+    return W
 
 
 @nb.njit(cache=True)
@@ -436,12 +484,7 @@ def classify_batch(Q, placements, parents, sph_parent, sph_local, body_info, box
     to decide (see the module docstring)."""
     N = Q.shape[0]
     out = np.empty(N, dtype=np.int8)
-    T = np.empty((placements.shape[0], 4, 4))
-    W = np.empty((sph_parent.shape[0], 4))
-    WB = np.empty((box_parent.shape[0], 3, 4))
-    C = np.empty((3, 3))
-    D = np.empty(3)
-    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    T, W, WB, C, D, placed = checker_scratch(placements, sph_local, body_info, box_local)
     PP, S, lam = hull_scratch()
     for i in range(N):
         out[i] = _classify(Q[i], placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
@@ -464,12 +507,7 @@ def first_undecided(Q, start, placements, parents, sph_parent, sph_local, body_i
     """(i, c) for configurations Q (N, J) rad: the first state i >= start that is not certainly free, with c its
     classification (-1 certainly colliding, 0 undecided); (N, 1) when every state from start on is certainly free."""
     N = Q.shape[0]
-    T = np.empty((placements.shape[0], 4, 4))
-    W = np.empty((sph_parent.shape[0], 4))
-    WB = np.empty((box_parent.shape[0], 3, 4))
-    C = np.empty((3, 3))
-    D = np.empty(3)
-    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    T, W, WB, C, D, placed = checker_scratch(placements, sph_local, body_info, box_local)
     PP, S, lam = hull_scratch()
     for i in range(start, N):
         c = _classify(Q[i], placements, parents, sph_parent, sph_local, body_info, box_parent, box_local, box_half,
@@ -486,14 +524,7 @@ def uncertain_pairs(q, placements, parents, sph_parent, sph_local, body_info, bo
     rad; returns their number (0: certainly free). Every other pair is separated by more than its margin, so an exact
     checker needs to look only at these. Scratch as certainly_free_one."""
     joint_transforms_into(q, placements, parents, T)
-    B = body_info.shape[0]
-    for b in range(B):
-        _place_sphere(T, sph_parent, sph_local, W, body_info[b, 4])
-        placed[b] = False
-        if _solid_box(body_info, b) >= 0:
-            _place_body(T, sph_parent, sph_local, box_parent, box_local, body_info, W, WB, b)
-            placed[b] = True
-    _group_boxes(body_info, box_half, W, WB)
+    _place_bounds(T, sph_parent, sph_local, body_info, box_parent, box_local, box_half, W, WB, placed)
     n = 0
     P = pair_ab.shape[0]
     p = 0
@@ -519,12 +550,7 @@ def uncertain_pairs_batch(Q, placements, parents, sph_parent, sph_local, body_in
     state i's pairs (indices into pair_ab, ascending) being pairs[start_i:start_i + counts[i]] with start_i the sum
     of the counts before i. A state with count 0 is certainly free (`certainly_free_batch` says True there)."""
     N = Q.shape[0]
-    T = np.empty((placements.shape[0], 4, 4))
-    W = np.empty((sph_parent.shape[0], 4))
-    WB = np.empty((box_parent.shape[0], 3, 4))
-    C = np.empty((3, 3))
-    D = np.empty(3)
-    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    T, W, WB, C, D, placed = checker_scratch(placements, sph_local, body_info, box_local)
     buf = np.empty(pair_ab.shape[0], dtype=np.int64)
     counts = np.zeros(N, dtype=np.int64)
     out = np.empty(max(16, 4 * N), dtype=np.int64)
@@ -580,12 +606,7 @@ def certainly_free_batch(Q, placements, parents, sph_parent, sph_local, body_inf
     """
     N = Q.shape[0]
     out = np.empty(N, dtype=np.bool_)
-    T = np.empty((placements.shape[0], 4, 4))
-    W = np.empty((sph_parent.shape[0], 4))
-    WB = np.empty((box_parent.shape[0], 3, 4))
-    C = np.empty((3, 3))
-    D = np.empty(3)
-    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    T, W, WB, C, D, placed = checker_scratch(placements, sph_local, body_info, box_local)
     for i in range(N):
         out[i] = _state_free(Q[i], placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
                              box_half, pair_ab, pair_margin, T, W, WB, C, D, placed)
@@ -599,12 +620,7 @@ def first_uncertain(Q, start, placements, parents, sph_parent, sph_local, body_i
     none. For an edge whose states are ordered coarse to fine, the caller checks the returned state exactly and, if it
     is free, resumes from the next index."""
     N = Q.shape[0]
-    T = np.empty((placements.shape[0], 4, 4))
-    W = np.empty((sph_parent.shape[0], 4))
-    WB = np.empty((box_parent.shape[0], 3, 4))
-    C = np.empty((3, 3))
-    D = np.empty(3)
-    placed = np.empty(body_info.shape[0], dtype=np.bool_)
+    T, W, WB, C, D, placed = checker_scratch(placements, sph_local, body_info, box_local)
     for i in range(start, N):
         if not _state_free(Q[i], placements, parents, sph_parent, sph_local, body_info, box_parent, box_local,
                            box_half, pair_ab, pair_margin, T, W, WB, C, D, placed):
