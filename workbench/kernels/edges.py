@@ -126,7 +126,7 @@ def _bisect(chart, x, y, qa, qb, resolution, max_depth, check, frames, limits, s
             t = 0.5 * (T[left[i]] + T[right[i]])
             for j in range(x.shape[0]):
                 u[j] = (1.0 - t) * x[j] + t * y[j] if not chart else x[j] + t * (y[j] - x[j])
-            if chart:  # phi with the joint frames the check takes
+            if chart:
                 ok = phi_frames_state(u, frames, limits, shoulder, wrist, margin, placements, parents, work, sols,
                                       Q[n + i], Tw)
             else:
@@ -136,9 +136,10 @@ def _bisect(chart, x, y, qa, qb, resolution, max_depth, check, frames, limits, s
                 return CHART_FAILED, T, Q, cls, n + i
             T[n + i] = t
             if check:  # each state as soon as it exists: after a collision, the level's later states are not made
-                status, c = _check(Q[n + i], chart, q_lo, q_hi, placements, parents, sph_parent, sph_local,
-                                   body_info, box_parent, box_local, box_half, pair_ab, pair_margin, hulls, Tw, W, WB,
-                                   C, D, placed, PP, S, lam)
+                # on its joint frames from phi, or from the projection's last (converged) evaluation
+                status, c = _check(Q[n + i], True, q_lo, q_hi, placements, parents, sph_parent, sph_local,
+                                   body_info, box_parent, box_local, box_half, pair_ab, pair_margin, hulls,
+                                   Tw if chart else pT, W, WB, C, D, placed, PP, S, lam)
                 cls[n + i] = c
                 if status != COMPUTED:
                     return status, T, Q, cls, n + i + 1

@@ -318,7 +318,8 @@ def project_state(q0: np.ndarray, placements: np.ndarray, parents: np.ndarray, t
     max |h| is not < 10 (NaN included), or when the summed step sizes exceed `max_displacement` and some joint has
     moved further than `max_displacement` (rad) from q0. Scratch as in `grasp_error_state` plus H (6, 14) (the
     step, in its first row), h (6,), S (6, 6). A damped normal matrix that is not numerically positive
-    definite ends the iteration unconverged.
+    definite ends the iteration unconverged. On convergence T holds the joint frames of q (its last evaluation),
+    which the edge kernels' collision test takes.
     """
     step = H[0]
     for i in range(14):
