@@ -76,3 +76,32 @@ def _subtree(tree, i):
         out.add(j)
         stack.extend(tree.children(j))
     return out
+
+
+def test_the_cheapest_bridge_is_numpys_argmin_of_the_path_costs():
+    """_Bridges keeps every added row through its growth, and `best` gives np.argmin's bridge and path cost of
+    g_start[a] + c + g_goal[b] (the same sums, the first of equal ones, the first NaN) as the trees' costs change."""
+    from workbench.planning.grrt import _Bridges
+
+    rng = np.random.default_rng(5)
+    typical = np.eye(3)
+    trees = [_Tree(np.zeros(3), 400, typical), _Tree(np.ones(3), 400, typical)]
+    for tree in trees:
+        for i in range(1, 300):
+            tree.add(rng.standard_normal(3), int(rng.integers(i)), float(rng.uniform(0.1, 1.0)))
+    bridges, rows = _Bridges(cap=4), []
+    for _ in range(200):
+        row = (int(rng.integers(300)), int(rng.integers(300)), float(rng.choice([0.5, 1.0, rng.uniform()])))
+        bridges.append(row)
+        rows.append(row)
+        a, b, c = (np.array(col) for col in zip(*rows, strict=True))
+        costs = trees[0].g[a] + c + trees[1].g[b]
+        k, cost = bridges.best(trees)
+        assert k == int(np.argmin(costs)) and cost == costs[k]
+        assert bridges[k] == rows[k]
+        trees[int(rng.integers(2))].g[int(rng.integers(1, 300))] *= 0.9  # as rewiring lowers costs-to-come
+    assert len(bridges) == 200 and [bridges[k] for k in range(200)] == rows
+    bridges.c[7] = np.nan
+    assert bridges.best(trees)[0] == 7
+    with pytest.raises(IndexError):
+        bridges[200]

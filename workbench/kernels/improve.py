@@ -318,3 +318,21 @@ def improve_iteration(a, x_rand, trees, counts, step, rewire_factor, candidates,
             return INSERTED, i, -1, 0.0
         near = _add(tb, counts[b], z, near, _cost(Xb[near], z, chart, cost_args, scratch, counters), typical)
         counts[b] += 1
+
+
+@nb.njit(cache=True)
+def best_bridge(g0, g1, a, b, c, n):
+    """(k, cost) of the cheapest start-to-goal path through one of the n bridges (a[k] in the start tree, b[k] in
+    the goal tree, edge cost c[k]): cost = g0[a[k]] + c[k] + g1[b[k]] with the trees' costs-to-come g0, g1; the
+    first such k (a NaN cost first, as numpy's argmin); (-1, inf) without bridges."""
+    k_best = -1
+    best = np.inf
+    for k in range(n):
+        v = g0[a[k]] + c[k] + g1[b[k]]
+        if v != v:
+            return k, v
+        if v < best or k_best < 0:
+            k_best = k
+            best = v
+    return k_best, best
+

@@ -167,6 +167,42 @@ class _Tree:
         return out
 
 
+class _Bridges:
+    """The edges that join the two trees: (node in the start tree, node in the goal tree, edge cost) rows in arrays
+    that grow by doubling, so that adding one is O(1) and the cheapest path through them is one compiled pass
+    (`best`)."""
+
+    def __init__(self, cap: int = 64) -> None:
+        self.a = np.empty(cap, dtype=np.int64)
+        self.b = np.empty(cap, dtype=np.int64)
+        self.c = np.empty(cap)
+        self.n = 0
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, k: int) -> tuple[int, int, float]:
+        if not 0 <= k < self.n:
+            raise IndexError(k)
+        return int(self.a[k]), int(self.b[k]), float(self.c[k])
+
+    def append(self, bridge: tuple[int, int, float]) -> None:
+        if self.n == len(self.a):
+            for name in ("a", "b", "c"):
+                old = getattr(self, name)
+                grown = np.empty(2 * len(old), dtype=old.dtype)
+                grown[: self.n] = old
+                setattr(self, name, grown)
+        self.a[self.n], self.b[self.n], self.c[self.n] = bridge
+        self.n += 1
+
+    def best(self, trees: list[_Tree]) -> tuple[int, float]:
+        """(k, cost) of the bridge with the cheapest path cost g_start + edge + g_goal (the first of equal ones),
+        under the trees' current costs-to-come (rewiring may have lowered any of them)."""
+        k, cost = improve_kernels.best_bridge(trees[0].g, trees[1].g, self.a, self.b, self.c, self.n)
+        return int(k), float(cost)
+
+
 class GRRTStar:
     """G-RRT* over a PlanningSpace. `solve` is deterministic for a given seed (and stops on the budget, so the
     number of iterations, hence the path, can vary with machine speed; pass `max_iterations` for exact repeats)."""
@@ -382,16 +418,17 @@ class GRRTStar:
         """The node closest to x under the typical metric (the first of `_candidates(tree, x, 1)`, by argmin)."""
         return int(np.argmin(self.space.typical_distances(x, tree.X[: tree.n])))
 
-    def _fill_costs(self, trees: list[_Tree], bridges: list[tuple[int, int, float]]) -> None:
+    def _fill_costs(self, trees: list[_Tree], bridges: _Bridges) -> None:
         """Compute the exact edge costs deferred during the greedy phase (parents precede children)."""
         for tree in trees:
             for i in range(1, tree.n):
                 if math.isnan(tree.edge[i]):
                     tree.edge[i] = self.space.cost(tree.X[tree.parent[i]], tree.X[i])
                 tree.g[i] = tree.g[tree.parent[i]] + tree.edge[i]
-        for k, (a, b, c) in enumerate(bridges):
+        for k in range(len(bridges)):
+            a, b, c = bridges[k]
             if math.isnan(c):
-                bridges[k] = (a, b, self.space.cost(trees[0].X[a], trees[1].X[b]))
+                bridges.c[k] = self.space.cost(trees[0].X[a], trees[1].X[b])
 
     # --------------------------------------------------------------------------------------------- solve
     def solve(self, start: np.ndarray, goal: np.ndarray, rng: np.random.Generator,
@@ -412,8 +449,7 @@ class GRRTStar:
         t0 = time.perf_counter()
         typical = np.ascontiguousarray(space.typical_factor)
         trees = [_Tree(start, s.max_nodes, typical), _Tree(goal, s.max_nodes, typical)]
-        bridges: list[tuple[int, int, float]] = []  # (node in start tree, node in goal tree, edge cost)
-        columns: tuple = (np.empty(0, dtype=np.int64),) * 3  # bridges' columns, built after the deferred costs
+        bridges = _Bridges()
         best_cost, best_bridge, first_time = math.inf, None, math.nan
         informed_c = math.inf
         history: list[tuple[float, float]] = []
@@ -442,13 +478,9 @@ class GRRTStar:
                 self._step = s.improve_range
                 self._fill_costs(trees, bridges)
             if bridges:
-                if len(columns[0]) != len(bridges):  # a bridge was added: the columns again (bridges only grow)
-                    a_, b_, c_ = zip(*bridges, strict=True)
-                    columns = (np.array(a_, dtype=np.int64), np.array(b_, dtype=np.int64), np.array(c_))
-                costs = trees[0].g[columns[0]] + columns[2] + trees[1].g[columns[1]]  # every bridge's path cost
-                k = int(np.argmin(costs))
-                if costs[k] < best_cost - 1e-12:
-                    best_cost, best_bridge = float(costs[k]), bridges[k]
+                k, cost = bridges.best(trees)
+                if cost < best_cost - 1e-12:
+                    best_cost, best_bridge = cost, bridges[k]
                     if math.isnan(first_time):
                         first_time = elapsed
                     history.append((elapsed, best_cost))
