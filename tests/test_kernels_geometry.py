@@ -141,7 +141,8 @@ def test_chart_matches_frankik_chart(ws, test_u, margin):
 def test_phi_on_the_models_joint_frames_is_phi(ws, test_u, scene):
     """phi_frames_state (the edge kernels' phi, on the model's joint frames instead of the DH chains) decides as
     phi_state on every test point, gives its configurations to 1e-12, and the joint frames of the configuration it
-    returns exactly (`joint_transforms`, which the sphere checker would compute)."""
+    returns exactly (`joint_transforms`, which the sphere checker would compute); Dphi on those frames
+    (`dphi_frames`) is `dphi_state`'s exactly."""
     from workbench.kernels.kinematics import joint_transforms
     from workbench.scene import DEFAULT_SCENE
     from workbench.workspace import Workspace
@@ -151,6 +152,8 @@ def test_phi_on_the_models_joint_frames_is_phi(ws, test_u, scene):
     placements, parents = w.robot.kinematic_arrays()
     work, sols = np.empty((4, 4, 4)), np.empty((4, 7))
     q_ref, q, T = np.empty(14), np.empty(14), np.empty((14, 4, 4))
+    _, _, tcp, ad = w.explicit.dphi_kernel_args
+    D_ref = np.empty((14, 8))
     inside = 0
     for u in test_u if scene is None else test_u[::4]:
         ok_ref = kc.phi_state(u, frames, limits, shoulder, wrist, margin, work, sols, q_ref)
@@ -160,6 +163,11 @@ def test_phi_on_the_models_joint_frames_is_phi(ws, test_u, scene):
             inside += 1
             assert np.max(np.abs(q - q_ref)) < 1e-12
             np.testing.assert_array_equal(T, joint_transforms(q, placements, parents))
+            if inside % 10 == 0:
+                D = np.empty((14, 8))
+                ok_d = kc.dphi_frames(T, tcp, ad, *kc.dphi_scratch()[1:], D)
+                assert ok_d == kc.dphi_one(q, *w.explicit.dphi_kernel_args, D_ref)
+                np.testing.assert_array_equal(D, D_ref)
     assert inside > (3000 if scene is None else 200)
 
 

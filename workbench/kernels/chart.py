@@ -453,7 +453,19 @@ def dphi_state(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: 
     j7 = J_R^b[:, 6]. ad_grasp_inv (6, 6): Ad(X_grasp^-1), (v; w) order; the model arrays as in
     `tcp_poses_and_jacobians_into`. Scratch: T (14, 4, 4), X (2, 4, 4), J (2, 6, 7), A (6, 6), rhs (6, 8).
     False (D undefined) when J6 is exactly singular."""
-    tcp_poses_and_jacobians_into(q, placements, parents, tcp, T, X, J)
+    joint_transforms_into(q, placements, parents, T)
+    return dphi_frames(T, tcp, ad_grasp_inv, X, J, A, rhs, D)
+
+
+@nb.njit(cache=True)
+def dphi_frames(T: np.ndarray, tcp: np.ndarray, ad_grasp_inv: np.ndarray, X: np.ndarray, J: np.ndarray,
+                A: np.ndarray, rhs: np.ndarray, D: np.ndarray) -> bool:
+    """`dphi_state` at the configuration whose joint frames are T (14, 4, 4) (from `phi_frames_state`): the TCP
+    poses into X and the body Jacobians into J from T, then Dphi into D (14, 8). False when J6 is exactly
+    singular."""
+    mul_homogeneous(T[6], tcp[0], X[0])
+    mul_homogeneous(T[13], tcp[1], X[1])
+    body_jacobians_into(T, X, J)
     for r in range(6):
         for c in range(7):
             s = 0.0

@@ -1,8 +1,9 @@
 """The explicit chart's midpoint distance, compiled with numba: c(u, v) = |Dphi(m) (v - u)|_G(phi(m)) at the chord
 midpoint m = (u + v) / 2, G the identity (Euclidean) or the mass matrix (kinetic-energy) at phi(m).
 
-One call per batch of pairs (`chart_distances_batch`; `chart_distance_pair` for one) runs phi (`chart.phi_state`),
-Dphi (`chart.dphi_state`) and, for the kinetic-energy metric, M (`dynamics.metric_norm`) at each midpoint.
+One call per batch of pairs (`chart_distances_batch`; `chart_distance_pair` for one) runs phi with its joint frames
+(`chart.phi_frames_state`), Dphi on those frames (`chart.dphi_frames`) and, for the kinetic-energy metric, M
+(`dynamics.metric_norm`) at each midpoint.
 Arguments: the chart's (frames, limits, shoulder, wrist, margin: `ExplicitManifold.kernel_args`), the kinematics
 (placements, parents, tcp) and ad_grasp_inv of Dphi, then kinetic (bool) and the bodies (mass, com, inertia,
 armature: `BimanualPanda.inertia_arrays`; unread when not kinetic).
@@ -13,7 +14,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from workbench.kernels.chart import dphi_state, phi_state
+from workbench.kernels.chart import dphi_frames, phi_frames_state
 from workbench.kernels.dynamics import metric_norm
 
 
@@ -39,9 +40,9 @@ def chart_distance_pair(u: np.ndarray, v: np.ndarray, frames: np.ndarray, limits
     for i in range(8):
         m[i] = 0.5 * (u[i] + v[i])
         d[i] = v[i] - u[i]
-    if not phi_state(m, frames, limits, shoulder, wrist, margin, work, sols, q):
+    if not phi_frames_state(m, frames, limits, shoulder, wrist, margin, placements, parents, work, sols, q, T):
         return np.inf
-    if not dphi_state(q, placements, parents, tcp, ad_grasp_inv, T, X, J, A, rhs, D):
+    if not dphi_frames(T, tcp, ad_grasp_inv, X, J, A, rhs, D):
         return np.nan
     for r in range(14):
         s = 0.0

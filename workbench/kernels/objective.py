@@ -33,7 +33,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from workbench.kernels.chart import dphi_scratch, dphi_state, lu_solve_into, phi_state
+from workbench.kernels.chart import dphi_frames, dphi_scratch, dphi_state, lu_solve_into, phi_frames_state, phi_state
 from workbench.kernels.clearance import TOUCHING as PAIR_TOUCHING
 from workbench.kernels.clearance import penalty_batch
 from workbench.kernels.edges import COMPUTED, _check
@@ -127,7 +127,8 @@ def explicit_objective(z, anchor, lifted_first, lifted_last, flat, chart, dphi, 
     """(status, f, gradient (n, 8)) at offsets z (n, 8) of the interior of the chart path anchor (n + 2, 8).
     lifted_first, lifted_last: the lifted path's end points (configurations (14,), or chart points (8,) when
     `flat`); chart: phi's arguments after u (`phi_state`: frames, limits, shoulder, wrist, margin), dphi: Dphi's
-    after q (`dphi_state`: placements, parents, tcp, ad_grasp_inv), as tuples; then the shared ones."""
+    after q (`dphi_state`: placements, parents, tcp, ad_grasp_inv), as tuples; then the shared ones. The vertices'
+    phi and Dphi share their joint frames (`phi_frames_state`, `dphi_frames`)."""
     n = z.shape[0]
     grad = np.zeros((n, 8))
     X = np.empty((n, 8))
@@ -139,9 +140,9 @@ def explicit_objective(z, anchor, lifted_first, lifted_last, flat, chart, dphi, 
     for i in range(n):
         for c in range(8):
             X[i, c] = anchor[i + 1, c] + z[i, c]
-        if not phi_state(X[i], *chart, work, sols, S[i]):
+        if not phi_frames_state(X[i], *chart, dphi[0], dphi[1], work, sols, S[i], T):
             return INVALID, 0.0, grad
-        if not dphi_state(S[i], *dphi, T, XT, J, A, rhs, JQ[i]):
+        if not dphi_frames(T, dphi[2], dphi[3], XT, J, A, rhs, JQ[i]):
             JQ[i, :, :] = np.nan  # as `dphi_batch`: J6 exactly singular
     if not _vertices_valid(S, n, q_lo, q_hi, checker, exact):
         return INVALID, 0.0, grad
