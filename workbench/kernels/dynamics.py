@@ -32,8 +32,15 @@ def mass_matrix_into(q: np.ndarray, placements: np.ndarray, parents: np.ndarray,
                      out: np.ndarray) -> None:
     """M(q) (J, J) into out for one configuration q (J,) rad. Scratch: T (J, 4, 4) (the joint frames, world),
     composite (J, 13) (each subtree's m_s, h_s (3,) and I_s (3, 3) row-major)."""
-    n = placements.shape[0]
     joint_transforms_into(q, placements, parents, T)
+    mass_matrix_frames(T, parents, mass, com, inertia, armature, composite, out)
+
+
+@nb.njit(cache=True)
+def mass_matrix_frames(T: np.ndarray, parents: np.ndarray, mass: np.ndarray, com: np.ndarray, inertia: np.ndarray,
+                       armature: np.ndarray, composite: np.ndarray, out: np.ndarray) -> None:
+    """`mass_matrix_into` at the configuration whose joint frames (world) are T (J, 4, 4)."""
+    n = T.shape[0]
     for j in range(n):
         R = T[j]
         m = mass[j]
@@ -104,13 +111,17 @@ def mass_matrix_batch(Q: np.ndarray, placements: np.ndarray, parents: np.ndarray
 @nb.njit(cache=True)
 def metric_norm(q: np.ndarray, v: np.ndarray, kinetic: bool, placements: np.ndarray, parents: np.ndarray,
                 mass: np.ndarray, com: np.ndarray, inertia: np.ndarray, armature: np.ndarray, T: np.ndarray,
-                composite: np.ndarray, G: np.ndarray) -> float:
+                composite: np.ndarray, G: np.ndarray, framed: bool = False) -> float:
     """|v|_G(q) = sqrt(v^T G(q) v) for a joint velocity v (J,) at q (J,): G the identity, or with `kinetic` the mass
-    matrix M(q) (`mass_matrix_into` on the bodies, unread when not kinetic; scratch T, composite as there, G (J, J))."""
+    matrix M(q) (`mass_matrix_into` on the bodies, unread when not kinetic; scratch T, composite as there, G (J, J)).
+    `framed`: T holds q's joint frames already."""
     n = v.shape[0]
     total = 0.0
     if kinetic:
-        mass_matrix_into(q, placements, parents, mass, com, inertia, armature, T, composite, G)
+        if framed:
+            mass_matrix_frames(T, parents, mass, com, inertia, armature, composite, G)
+        else:
+            mass_matrix_into(q, placements, parents, mass, com, inertia, armature, T, composite, G)
         for r in range(n):
             s = 0.0
             for c in range(n):

@@ -49,7 +49,7 @@ def chart_distance_pair(u: np.ndarray, v: np.ndarray, frames: np.ndarray, limits
         for c in range(8):
             s += D[r, c] * d[c]
         Dd[r] = s
-    return metric_norm(q, Dd, kinetic, placements, parents, mass, com, inertia, armature, T, composite, G)
+    return metric_norm(q, Dd, kinetic, placements, parents, mass, com, inertia, armature, T, composite, G, True)
 
 
 @nb.njit(cache=True)
