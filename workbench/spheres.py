@@ -412,7 +412,7 @@ def _load(path: Path, checker) -> SphereGeometry | None:
     bodies = tuple(Body(n, tuple(int(g) for g in np.flatnonzero(arrays["geom_body"] == b)))
                    for b, n in enumerate(names))
     geo = SphereGeometry(**arrays, bodies=bodies)
-    if len(geo.geom_body) != len(checker.geom_model.geometryObjects):
+    if len(geo.geom_body) != len(checker.geom_model.geometryObjects) or geo.body_info.shape[1:] != (8,):
         return None
     return geo
 

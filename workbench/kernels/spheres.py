@@ -46,7 +46,8 @@ checker. They return 1 (certainly free), -1 (certainly colliding: some geometry 
 some pair within MARGIN_TOLERANCE of its margin, or not decided in HULL_ITERATIONS).
 
 Entry points (all take the model arrays above after the configurations; `classify_*` and `first_undecided` also take
-`hulls`, the `*_one` kernels and `uncertain_pairs` caller-owned scratch):
+`hulls`, the `*_one` kernels and `uncertain_pairs` caller-owned scratch, from `checker_scratch`, which places the
+world):
     certainly_free_batch(Q, ...) -> (N,) bool       first_uncertain(Q, start, ...) -> first index not certainly free
     classify_batch(Q, ..., hulls) -> (N,) int8      first_undecided(Q, start, ..., hulls) -> (index, class)
     certainly_free_one / classify_one (one state)   uncertain_pairs(q, ..., out) -> pairs an exact check must see
