@@ -406,13 +406,17 @@ class GRRTStar:
         return (int(i), int(j), float(c)) if a == 0 else (int(j), int(i), float(c))
 
     def load_kernels(self, start: np.ndarray, goal: np.ndarray) -> None:
-        """Run one compiled improvement iteration on two one-node trees (start, goal; the goal is the sample) so that
-        numba loads, or compiles, its kernel now (`motion.load_kernels`). Nothing is kept; the space's statistics
-        count it."""
+        """Run the best-bridge pass and one compiled improvement iteration on two one-node trees (start, goal; the
+        goal is the sample) so that numba loads, or compiles, their kernels now (`motion.load_kernels`). Nothing is
+        kept; the space's statistics count the iteration."""
+        typical = np.ascontiguousarray(self.space.typical_factor)
+        trees = [_Tree(start, 4, typical), _Tree(goal, 4, typical)]
+        bridges = _Bridges()
+        bridges.append((0, 0, 0.0))
+        bridges.best(trees)
         args = self._improvement_kernel_args()
         if args is not None:
-            typical = np.ascontiguousarray(self.space.typical_factor)
-            self._compiled_iteration([_Tree(start, 4, typical), _Tree(goal, 4, typical)], 0, goal, args)
+            self._compiled_iteration(trees, 0, goal, args)
 
     def _nearest_typical(self, tree: _Tree, x: np.ndarray) -> int:
         """The node closest to x under the typical metric (the first of `_candidates(tree, x, 1)`, by argmin)."""
