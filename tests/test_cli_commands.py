@@ -80,3 +80,6 @@ def test_bench_first_solutions_reports_both_modes(tmp_path):
             r = result[rep][mode]
             assert r["cases"] == 6 and r["solved"] == 6 and r["median_iterations"] > 0
             assert f"| {rep} | {mode} | 6/6 |" in done.stdout
+            # per problem: one seed each, so each problem's 95th percentile is its median (pooled they differ)
+            assert list(r["per_problem"]) == result["problems"]
+            assert r["max_p95_ratio_cpu"] == 1.0 and r["max_p95_ratio_iterations"] == 1.0

@@ -218,6 +218,21 @@ def test_first_solution_figures_equal_first_solutions_json():
            i["compiled"]["median_iterations"], i["python"]["median_iterations"])
     runs = sum(r[m]["solved"] for r in (e, i) for m in ("compiled", "python"))
     expect(text, rf"All ({NUMBER}) runs solved", runs)
+    ec, ic = e["compiled"], i["compiled"]
+    expect(text, rf"the largest 95th percentile is ({NUMBER}) × its median in CPU seconds and ({NUMBER}) × in "
+                 rf"iterations \(explicit\), ({NUMBER}) × and ({NUMBER}) × \(implicit\)", ec["max_p95_ratio_cpu"],
+           ec["max_p95_ratio_iterations"], ic["max_p95_ratio_cpu"], ic["max_p95_ratio_iterations"])
+    short = [ec["per_problem"][p] for p in ("M->T", "T->M")]
+    expect(text, rf"connects in a median of ({NUMBER})–({NUMBER}) iterations and at the 95th percentile in "
+                 rf"({NUMBER})–({NUMBER})", *sorted(c["median_iterations"] for c in short),
+           *sorted(c["p95_iterations"] for c in short))
+
+    def within(r: dict) -> int:
+        return sum(c["p95_cpu_s"] <= 4 * c["median_cpu_s"] for c in r["per_problem"].values())
+
+    assert within(ic) == len(ic["per_problem"]) and "on every problem for the implicit planner" in text
+    expect(text, rf"and on ({NUMBER}) of 6 for the explicit one \(T→M: ({NUMBER}) s median, ({NUMBER}) s p95\)",
+           within(ec), ec["per_problem"]["T->M"]["median_cpu_s"], ec["per_problem"]["T->M"]["p95_cpu_s"])
     assert runs == sum(r[m]["cases"] for r in (e, i) for m in ("compiled", "python"))
 
 
@@ -336,7 +351,7 @@ def _implicit_within(summary: dict, block: str, metric: str, measure: str, toler
 
 
 SWEEP_SECTIONS = ("### The implicit planner with chart informed draws", "### The 20 × 10 s protocol at 9b82bd1",
-                  "### The 20 × 10 s protocol at 5a347d5")
+                  "### The 20 × 10 s protocol at 5a347d5", "### The 20 × 10 s protocol at ee763fb")
 
 
 @pytest.mark.parametrize("heading", SWEEP_SECTIONS)
@@ -422,6 +437,64 @@ def test_protocol_at_5a347d5_states_its_optima_post_processing_and_percentiles()
                     rf"its median for a Euclidean or kinetic-energy planner .* and ({NUMBER}) × for the flat one",
            min(p95["explicit"]), max(p95["explicit"]), min(p95["implicit"]), max(p95["implicit"]),
            max(r for v, r in ratio.items() if v != "explicit-flat"), ratio["explicit-flat"])
+
+
+def test_protocol_at_ee763fb_states_its_first_solutions_post_processing_and_percentiles():
+    """The ee763fb section against 5a347d5's records: first solutions of the same cost and their time ratio, the
+    post-processing medians per variant and their fall, the first solutions' 95th percentiles, the smoother's
+    agreement and the explicit kinetic-energy planner's trials below 1.60 on B->M and M->B."""
+    section = re.sub(r"\s+", " ", _readme_section("### The 20 × 10 s protocol at ee763fb"))
+    new, old = (RESULTS / r for r in re.findall(r"--out docs/results/(\S+?)`", section))
+    _expect_smoother_agreement(section, new)
+    records = {f: {r["key"]: r for r in map(json.loads, (f / "results.jsonl").read_text(encoding="utf-8").splitlines())}
+               for f in (new, old)}
+    assert records[new].keys() == records[old].keys()
+    same, ratios = 0, []
+    for key, r in records[new].items():
+        for variant, run in r["planners"].items():
+            was = records[old][key]["planners"][variant]
+            if run["history"] and was["history"] and run["history"][0][1] == pytest.approx(was["history"][0][1],
+                                                                                          rel=1e-9):
+                same += 1
+                ratios.append(run["first_solution_s"] / was["first_solution_s"])
+    expect(section, rf"All ({NUMBER}) first solutions have the same cost as at 5a347d5 .*? found a median ({NUMBER}) "
+                    rf"× later", same, float(np.median(ratios)))
+    assert same == sum(len(r["planners"]) for r in records[new].values())
+
+    def below(folder, problem: str) -> int:
+        return sum(r["planners"]["explicit-kinetic"]["length_kinetic"] < 1.60 for r in records[folder].values()
+                   if r["problem"] == problem)
+
+    expect(section, rf"on B→M in ({NUMBER}) of 20 trials \(was ({NUMBER})\) and on M→B in ({NUMBER}) of 20 \(was "
+                    rf"({NUMBER})\)", below(new, "B->M"), below(old, "B->M"), below(new, "M->B"), below(old, "M->B"))
+    variants = ("explicit-euclidean", "explicit-flat", "explicit-kinetic", "implicit-euclidean", "implicit-kinetic")
+    pp = {f: [float(np.median([r["planners"][v]["postprocess_s"] for r in records[f].values()])) for v in variants]
+          for f in (new, old)}
+    expect(section, rf"({NUMBER}) s explicit Euclidean \(was ({NUMBER}) s\), ({NUMBER}) s explicit flat \(was "
+                    rf"({NUMBER}) s\), ({NUMBER}) s explicit kinetic-energy \(was ({NUMBER}) s\), ({NUMBER}) s "
+                    rf"implicit Euclidean \(was ({NUMBER}) s\) and ({NUMBER}) s implicit kinetic-energy \(was "
+                    rf"({NUMBER}) s\): "
+                    rf"({NUMBER})–({NUMBER}) % less", *(x for pair in zip(pp[new], pp[old], strict=True) for x in pair),
+           min(100 * (1 - a / b) for a, b in zip(pp[new], pp[old], strict=True)),
+           max(100 * (1 - a / b) for a, b in zip(pp[new], pp[old], strict=True)))
+    planning = {f: json.loads((f / "summary.json").read_text(encoding="utf-8"))["planning"] for f in (new, old)}
+    p95 = {rep: [c["p95_first_solution_s"] for v, per in planning[new].items() if v.startswith(rep)
+                 for c in per.values()] for rep in ("explicit", "implicit")}
+    ratio = {f: {(v, p): c["p95_first_solution_s"] / c["median_first_solution_s"] for v, per in planning[f].items()
+                 for p, c in per.items()} for f in (new, old)}
+    worst = max((k for k in ratio[new] if k[0] != "explicit-flat"), key=ratio[new].get)
+    assert worst == ("explicit-euclidean", "T->M")
+    expect(section, rf"is ({NUMBER})–({NUMBER}) s explicit and ({NUMBER})–({NUMBER}) s implicit, at most ({NUMBER}) × "
+                    rf"its median for a Euclidean or kinetic-energy planner \(explicit Euclidean T→M: ({NUMBER}) s "
+                    rf"median, ({NUMBER}) s p95; was ({NUMBER}) ×\) and ({NUMBER}) × for the flat one \(was ({NUMBER}) "
+                    rf"×\); within 4 × in ({NUMBER}) of the ({NUMBER}) planner and problem cells",
+           min(p95["explicit"]), max(p95["explicit"]), min(p95["implicit"]), max(p95["implicit"]),
+           ratio[new][worst], planning[new][worst[0]][worst[1]]["median_first_solution_s"],
+           planning[new][worst[0]][worst[1]]["p95_first_solution_s"],
+           max(r for k, r in ratio[old].items() if k[0] != "explicit-flat"),
+           max(r for k, r in ratio[new].items() if k[0] == "explicit-flat"),
+           max(r for k, r in ratio[old].items() if k[0] == "explicit-flat"),
+           sum(r <= 4 for r in ratio[new].values()), len(ratio[new]))
 
 
 def test_protocol_at_9b82bd1_states_its_smoother_agreement_and_its_reruns():
