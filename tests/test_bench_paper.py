@@ -53,3 +53,12 @@ def test_capped_paper_sweep_writes_all_tables_and_plots(tmp_path):
     # a rerun skips every finished trial
     assert paper.run(todo, out, workers=2) == records
     assert (out / "results.jsonl").read_text().splitlines() == lines
+
+
+def test_anytime_median_counts_unsolved_trials_as_infinite():
+    """The anytime plot's median is over every trial: inf until half of them have a solution, then the median of
+    the trials' best costs with the unsolved ones at inf (not the median of the solved ones alone)."""
+    curves = [[(1.0, 5.0), (3.0, 3.0)], [(2.0, 4.0)], []]
+    got = paper.anytime_median(curves, np.array([0.5, 1.5, 2.5, 3.5]))
+    assert np.isinf(got[0]) and np.isinf(got[1])  # 0 and 1 of 3 solved
+    assert got[2] == 5.0 and got[3] == 4.0  # [5, 4, inf] and [3, 4, inf]

@@ -320,9 +320,25 @@ def format_markdown(s: dict) -> str:
     return "\n".join(lines)
 
 
+def anytime_median(curves: list[list], grid: np.ndarray) -> np.ndarray:
+    """The median best cost (len(grid),) over trials at each time of `grid` (s), each trial's curve a list of
+    (time s, best cost) pairs in time order (empty: never solved). A trial without a solution yet counts as infinite
+    cost, so the median is inf until half the trials have one (the median first solution's convention: failures
+    count at the budget)."""
+    vals = np.full((len(curves), len(grid)), np.inf)
+    for row, c in zip(vals, curves, strict=True):
+        if c:
+            t = np.array([p[0] for p in c])
+            v = np.array([p[1] for p in c])
+            idx = np.searchsorted(t, grid, side="right") - 1
+            row[idx >= 0] = v[idx[idx >= 0]]
+    return np.median(vals, axis=0)
+
+
 def plot(records: list[dict], out_dir: Path) -> list[Path]:
-    """Anytime cost against time per planner (median over trials, B->T panel per problem) and box plots of
-    lengths; PNG and SVG."""
+    """Anytime cost against time per planner (median over every trial of the problem, one panel per problem: a trial
+    without a solution yet counts as infinite cost, so a curve starts once half the trials have one) and box plots
+    of lengths; PNG and SVG."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -333,18 +349,12 @@ def plot(records: list[dict], out_dir: Path) -> list[Path]:
     for ax, problem in zip(axes.ravel(), PROBLEM_NAMES, strict=True):
         for name in PLANNERS:
             curves = [r["planners"].get(name, {}).get("history") or [] for r in records if r["problem"] == problem]
-            curves = [c for c in curves if c]
-            if not curves:
+            if not any(curves):
                 continue
-            tmax = max(c[-1][0] for c in curves)
+            tmax = max(c[-1][0] for c in curves if c)
             grid = np.linspace(0, max(tmax, 1e-3), 100)
-            vals = []
-            for c in curves:
-                t = np.array([p[0] for p in c])
-                v = np.array([p[1] for p in c])
-                idx = np.searchsorted(t, grid, side="right") - 1
-                vals.append(np.where(idx >= 0, v[np.clip(idx, 0, None)], np.nan))
-            ax.step(grid, np.nanmedian(np.array(vals), axis=0), where="post", label=name)
+            median = anytime_median(curves, grid)
+            ax.step(grid, np.where(np.isfinite(median), median, np.nan), where="post", label=name)
         ax.set_title(problem)
         ax.set_xlabel("time (s)")
         ax.set_ylabel("best cost (planning metric)")
