@@ -83,3 +83,22 @@ def test_compiled_edges_count_the_states_they_classify(ws, representation):
         compared += 1
         colliding += not valid
     assert compared > 20 and colliding > 5  # both kinds of edge are compared
+
+
+@pytest.mark.parametrize("representation", ["explicit", "implicit"])
+def test_the_planners_batched_edge_check_equals_edge_valid(ws, representation):
+    """`GRRTStar.edges_free` (the compiled loops' edge check, all edges in one call, end configurations given) answers
+    as `PlanningSpace.edge_valid` edge by edge and counts the states it classifies as the space's check does: the
+    `_compiled` edge rates of `bench kernels` measure the same work."""
+    from workbench.planning.grrt import GRRTStar, PlannerSettings
+
+    space = spaces.make_space(ws.geometry(representation, "euclidean"), ws.collision, seed=0)
+    edges = _edges(space, np.random.default_rng(13), 90 if representation == "explicit" else 45)
+    edges = [(a, b) for a, b in edges if space.point_valid(a)]
+    space.checker.reset_fast_stats()
+    expected = [space.edge_valid(a, b) for a, b in edges]
+    counted = space.checker.fast_stats["states"]
+    free, states = GRRTStar(space, PlannerSettings()).edges_free(np.array([a for a, _ in edges]),
+                                                                  np.array([b for _, b in edges]))
+    assert free.tolist() == expected and 0 < sum(expected) < len(edges)
+    assert int(states.sum()) == counted

@@ -116,6 +116,12 @@ def test_kernel_figures_equal_kernels_json():
            d["edge_states_per_second_explicit_coal"], d["edge_states_per_second_implicit_coal"])
     expect(text, rf"leaves ({NUMBER}) % \(explicit\) and ({NUMBER}) % \(implicit\)",
            100 * d["coal_fraction_explicit"], 100 * d["coal_fraction_implicit"])
+    expect(text, rf"at its nodes\): ({NUMBER}) explicit and ({NUMBER}) implicit, the two checks agreeing on every edge",
+           d["edge_states_per_second_explicit_compiled"], d["edge_states_per_second_implicit_compiled"])
+    assert all(d[f"{k}_{rep}"] == 1.0 for k in ("compiled_agreement", "compiled_state_count_ratio")
+               for rep in ("explicit", "implicit"))
+    expect(text, rf"({NUMBER}) and ({NUMBER}) µs an edge", d["edge_microseconds_explicit"],
+           d["edge_microseconds_implicit"])
 
 
 def _range(cells: list[dict], key: str) -> tuple[float, float]:

@@ -125,9 +125,15 @@ def edge_rates(ws: Workspace, edges: int = 300, seed: int = 0) -> dict[str, floa
     validated states that needed coal (`coal_fraction_<repr>`). The same seeded edges are checked both ways.
 
     `edge_states_per_second_*` times the planning space's edge check (curve points by phi or projection, then
-    collision); `edge_collision_states_per_second_*` the collision part alone, `CollisionChecker.edge_valid` on the
-    same edges' precomputed states (coarse to fine order is the planner's; counted: states examined before an edge's
-    first collision)."""
+    collision), one Python call an edge as post-processing makes them; `edge_states_per_second_*_compiled` the same
+    edges through the planner's compiled edge check (`GRRTStar.edges_free`, the one its compiled loops call, all
+    edges in one call, end configurations given as the planner keeps them at its nodes), and
+    `compiled_agreement_*` the fraction of edges on which the two agree (1.0: every one) and
+    `compiled_state_count_ratio_*` the ratio of the states they count (1.0: the same states);
+    `edge_collision_states_per_second_*` the collision part alone, `CollisionChecker.edge_valid` on the same edges'
+    precomputed states (coarse to fine order is the planner's; counted: states examined before an edge's first
+    collision)."""
+    from workbench.planning.grrt import GRRTStar, PlannerSettings
     from workbench.planning.space import make_space
 
     out: dict[str, float] = {}
@@ -161,15 +167,25 @@ def edge_rates(ws: Workspace, edges: int = 300, seed: int = 0) -> dict[str, floa
             space.reset()
             checker.reset_fast_stats()
             t0 = time.process_time()
-            valid = sum(space.edge_valid(x, z) for x, z in pairs)
+            valid = [space.edge_valid(x, z) for x, z in pairs]
             elapsed = time.process_time() - t0
             states = checker.fast_stats["states"]
             out[f"edge_states_per_second_{representation}{label}"] = states / elapsed
             if not label:
                 out[f"edge_microseconds_{representation}"] = 1e6 * elapsed / len(pairs)
                 out[f"coal_fraction_{representation}"] = checker.fast_stats["coal"] / max(1, states)
-                out[f"valid_edge_fraction_{representation}"] = valid / len(pairs)
+                out[f"valid_edge_fraction_{representation}"] = sum(valid) / len(pairs)
+                python_valid, python_states = np.array(valid), states
         space.checker = ws.collision
+        planner = GRRTStar(space, PlannerSettings())
+        X, Z = np.array([x for x, _ in pairs]), np.array([z for _, z in pairs])
+        planner.edges_free(X[:10], Z[:10])  # warm up
+        t0 = time.process_time()
+        free, counts = planner.edges_free(X, Z)
+        elapsed = time.process_time() - t0
+        out[f"edge_states_per_second_{representation}_compiled"] = float(counts.sum()) / elapsed
+        out[f"compiled_agreement_{representation}"] = float(np.mean(free == python_valid))
+        out[f"compiled_state_count_ratio_{representation}"] = float(counts.sum()) / max(1, python_states)
     return out
 
 

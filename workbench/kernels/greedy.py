@@ -173,6 +173,25 @@ def edge_free(chart, x, y, qa, qb, exact, resolution, max_depth, frames, limits,
 
 
 @nb.njit(cache=True)
+def edges_free_batch(chart, X, Y, QA, QB, exact, resolution, max_depth, frames, limits, shoulder, wrist, margin, tcp,
+                     grasp_inv, proj, q_lo, q_hi, placements, parents, sph_parent, sph_local, body_info, box_parent,
+                     box_local, box_half, pair_ab, pair_margin, hulls):
+    """`edge_free` of the local curves X[i] -> Y[i] (N, dim) from configurations QA[i] to QB[i] (N, 14), one after
+    the other in one call, as the planner's compiled loops call it: (free (N,) bool, states (N,) int, the states
+    each edge classified, y's included and x's not: k - 1)."""
+    n = X.shape[0]
+    free = np.empty(n, dtype=np.bool_)
+    states = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        f, k = edge_free(chart, X[i], Y[i], QA[i], QB[i], exact, resolution, max_depth, frames, limits, shoulder,
+                         wrist, margin, tcp, grasp_inv, proj, q_lo, q_hi, placements, parents, sph_parent, sph_local,
+                         body_info, box_parent, box_local, box_half, pair_ab, pair_margin, hulls)
+        free[i] = f
+        states[i] = max(k - 1, 0)
+    return free, states
+
+
+@nb.njit(cache=True)
 def greedy_connect(chart, X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, last, samples, k, goal_bias, eta,
                    typical, exact, resolution, max_depth, max_nodes, frames, limits, shoulder, wrist, margin, tcp,
                    grasp_inv, proj, sample_proj, residual_max, q_lo, q_hi, placements, parents, sph_parent, sph_local,

@@ -317,6 +317,27 @@ class GRRTStar:
         return (False, lim.q_lo, lim.q_hi, np.empty((3, 4, 4)), np.empty((6, 8)), 1, 1, 0.0, tcp, grasp_inv, proj,
                 sample_proj, CONSTRAINT_TOLERANCE, *tail)
 
+    def edges_free(self, X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The planner's compiled edge check (`kernels.greedy.edges_free_batch`, the `edge_free` its compiled loops
+        call, with coal for the states the sphere checker leaves undecided) of the local curves X[i] -> Y[i] (N, dim),
+        their end configurations computed first as the planner keeps them at its nodes: (free (N,) bool, states
+        classified per edge (N,) int), or None without the sphere checker. The same answers as
+        `PlanningSpace.edge_valid`."""
+        args = self._greedy_kernel_args()
+        if args is None:
+            return None
+        chart, _, _, frames, limits, shoulder, wrist, margin, tcp, grasp_inv, proj, _, _, *tail = args
+        space = self.space
+        X = np.ascontiguousarray(X, dtype=float).reshape(len(X), space.dim)
+        Y = np.ascontiguousarray(Y, dtype=float).reshape(len(Y), space.dim)
+        QA, QB = ([space.configuration(x) for x in P] for P in (X, Y))
+        if any(q is None for q in QA + QB):
+            raise ValueError("an edge's end point has no configuration (outside the chart)")
+        QA, QB = (np.array(Q, dtype=float).reshape(len(X), 14) for Q in (QA, QB))
+        with greedy_kernels.exact_checker(space.checker.exact_free):
+            return greedy_kernels.edges_free_batch(chart, X, Y, QA, QB, True, space.resolution, 14, frames, limits,
+                                                   shoulder, wrist, margin, tcp, grasp_inv, proj, *tail)
+
     def _compiled_greedy(self, trees: list[_Tree], rng: np.random.Generator, t0: float,
                          progress: Callable[[dict], None] | None, cancel: Callable[[], bool] | None,
                          max_iterations: int | None) -> tuple[int, tuple[int, int] | None]:
