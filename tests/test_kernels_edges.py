@@ -102,3 +102,5 @@ def test_the_planners_batched_edge_check_equals_edge_valid(ws, representation):
                                                                   np.array([b for _, b in edges]))
     assert free.tolist() == expected and 0 < sum(expected) < len(edges)
     assert int(states.sum()) == counted
+    with pytest.raises(ValueError, match="as many end points"):
+        GRRTStar(space, PlannerSettings()).edges_free(np.array([a for a, _ in edges]), np.array([edges[0][1]]))

@@ -328,6 +328,8 @@ class GRRTStar:
             return None
         chart, _, _, frames, limits, shoulder, wrist, margin, tcp, grasp_inv, proj, _, _, *tail = args
         space = self.space
+        if len(X) != len(Y):
+            raise ValueError(f"edges_free needs as many end points as start points ({len(Y)} and {len(X)})")
         X = np.ascontiguousarray(X, dtype=float).reshape(len(X), space.dim)
         Y = np.ascontiguousarray(Y, dtype=float).reshape(len(Y), space.dim)
         QA, QB = ([space.configuration(x) for x in P] for P in (X, Y))
