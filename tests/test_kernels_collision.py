@@ -185,7 +185,8 @@ def test_closest_points_on_random_shapes():
     """Random hulls and boxes as in the test above: where they are apart, `closest_points` gives coal's distance, and
     its witness points certify it: they are |b - a| = distance apart, and the plane through each, normal to b - a,
     supports its own set (no vertex of A beyond a along b - a, none of B before b), which makes them closest points
-    whatever pair of them (on parallel faces there are many) it returns. Touching or overlapping sets give -1."""
+    whatever pair of them (on parallel faces there are many) it returns. Touching or overlapping sets give -1; with
+    `beyond` below the distance, inf."""
     rng = np.random.default_rng(48)
     req = coal.DistanceRequest()
     req.gjk_tolerance = 1e-9
@@ -194,7 +195,8 @@ def test_closest_points_on_random_shapes():
         Va, Vb, V, (Ra, ta), (Rb, tb), d = _random_shape_pair(rng, req)
         PA, PB = np.column_stack([Ra, ta]), np.column_stack([Rb, tb])
         out = np.empty((2, 3))
-        got = hulls.closest_points(PA, V, 0, len(Va), PB, len(Va), len(V), 64, np.empty((5, 6)), np.empty(10), out)
+        got = hulls.closest_points(PA, V, 0, len(Va), PB, len(Va), len(V), np.inf, 64, np.empty((5, 6)),
+                                   np.empty(10), out)
         if d <= 1e-9:
             assert got == -1.0, trial
             continue
@@ -205,6 +207,10 @@ def test_closest_points_on_random_shapes():
         n = (b - a) / got
         assert np.max((Va @ Ra.T + ta) @ n) <= a @ n + 1e-9, trial
         assert np.min((Vb @ Rb.T + tb) @ n) >= b @ n - 1e-9, trial
+        # `beyond`: inf once the sets are certainly farther apart than it, else the same answer
+        scratch = (np.empty((5, 6)), np.empty(10), np.empty((2, 3)))
+        assert hulls.closest_points(PA, V, 0, len(Va), PB, len(Va), len(V), 0.5 * d, 64, *scratch) == np.inf, trial
+        assert hulls.closest_points(PA, V, 0, len(Va), PB, len(Va), len(V), d + 1e-3, 64, *scratch) == got, trial
     assert 50 < apart < 550
 
 
@@ -535,3 +541,56 @@ def test_disk_cache_is_verified_before_use(ws, tmp_path, monkeypatch):
     np.savez(path, body_names=np.array([b.name for b in rebuilt.bodies]), **small)
     monkeypatch.setattr(spheres, "_CACHE", spheres.weakref.WeakKeyDictionary())
     np.testing.assert_array_equal(spheres.sphere_geometry(cc).sph_local, reference.sph_local)
+
+
+def _nearest_point_of_simplex(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The point of conv(P) (n <= 4 rows) nearest the origin and its barycentric coordinates over P's rows, by trying
+    every face: the origin's projection onto each face's affine hull, kept when its coordinates are all >= 0 (numpy
+    least squares)."""
+    best, best_lam = None, None
+    n = len(P)
+    for mask in range(1, 1 << n):
+        rows = [i for i in range(n) if mask >> i & 1]
+        F = P[rows]
+        E = (F[1:] - F[0]).T
+        mu = np.linalg.lstsq(E, -F[0], rcond=None)[0] if len(F) > 1 else np.zeros(0)
+        lam = np.concatenate([[1.0 - mu.sum()], mu])
+        if lam.min() < -1e-12:
+            continue
+        x = F[0] + E @ mu
+        if best is None or x @ x < best @ best:
+            best, best_lam = x, np.zeros(n)
+            best_lam[rows] = lam
+    return best, best_lam
+
+
+def test_simplex_reduction_keeps_the_nearest_face():
+    """`hulls._closest` tries only the faces that hold the newest point. On simplices made as GJK makes them (a face
+    whose nearest point to the origin is v, its coordinates in lam, then a point w with v . w < |v|^2), the face it
+    keeps holds the nearest point of the whole simplex, as trying every face finds it, and contains w."""
+    rng = np.random.default_rng(5)
+    checked = 0
+    for trial in range(3000):
+        m = int(rng.integers(1, 4))  # the face before w: 1 to 3 points
+        F = rng.normal(size=(m, 3)) + rng.normal(scale=2.0, size=3)
+        v, lam_v = _nearest_point_of_simplex(F)
+        if np.any(lam_v <= 1e-9):  # GJK's faces hold their nearest point inside
+            continue
+        w = rng.normal(scale=2.0, size=3)
+        if not v @ w < v @ v - 1e-6:
+            continue
+        S = np.zeros((5, 6))
+        S[:m, :3], S[m, :3] = F, w
+        S[:m + 1, 3:] = rng.normal(size=(m + 1, 3))  # columns that move with their rows
+        before = S.copy()
+        lam = np.zeros(10)
+        lam[:m] = lam_v
+        k = hulls._closest(S, m + 1, lam)
+        expected, _ = _nearest_point_of_simplex(before[:m + 1, :3])
+        assert lam[:k] @ S[:k, :3] == pytest.approx(expected, abs=1e-9), trial
+        assert np.all(lam[:k] > 0.0) and lam[:k].sum() == pytest.approx(1.0)
+        assert any(np.array_equal(row, before[m]) for row in S[:k]), trial  # w is in the kept face
+        for row in S[:k]:  # each kept row is one of the simplex's rows, with its own extra columns
+            assert any(np.array_equal(row, b) for b in before[:m + 1])
+        checked += 1
+    assert checked > 1000

@@ -153,6 +153,67 @@ def test_penalty_batch_equals_the_witness_rows(ws, near_states, monkeypatch):
         model.penalty_batch(batches[0], margins + model.check_distance, BUFFER)
 
 
+def test_penalty_on_given_frames_equals_the_penalty(ws, near_states):
+    """`kernels.clearance.penalty_frames_batch` with the joint frames of the first K states given (as the path
+    objective passes its vertices' frames from phi) returns exactly what `penalty_batch` computes from the
+    configurations alone, for every K."""
+    from workbench.clearance import CLOSEST_ITERATIONS
+    from workbench.kernels import clearance as clearance_kernels
+    from workbench.kernels.kinematics import joint_transforms_batch
+
+    model = _clearance(ws)
+    margins = np.array([r.security_margin for r in ws.collision.geom_data.collisionRequests])
+    tail = (*model.penalty_kernel_args, margins, BUFFER, CLOSEST_ITERATIONS)
+    placements, parents = ws.robot.kinematic_arrays()
+    single = [clearance_kernels.penalty_batch(np.ascontiguousarray(q[None]), *tail) for q in near_states]
+    near = [i for i, (status, total, _) in enumerate(single) if status == clearance_kernels.PENALIZED and total > 0]
+    S = np.ascontiguousarray(near_states[near[:12]])
+    frames = joint_transforms_batch(S, placements, parents)
+    status, total, G = clearance_kernels.penalty_batch(S, *tail)
+    assert status == clearance_kernels.PENALIZED and total > 0
+    for k in (0, 1, 5, len(S)):
+        got = clearance_kernels.penalty_frames_batch(S, np.ascontiguousarray(frames[:k]), 0, 0.0, *tail)
+        assert got[0] == status and got[1] == total and np.array_equal(got[2], G), k
+
+
+def test_penalty_classes_are_the_checkers_decisions(ws, near_states):
+    """The classes `penalty_frames_batch` gives the states it decides (the path objective's vertex validity, on the
+    penalty's GJK bounds) agree with coal and with the sphere checker wherever that decides: free (1) only where
+    coal finds no collision and never where the checker finds one, COLLIDING only where coal finds one, and every
+    state the checker calls free or colliding gets that answer. The gate stands for every exact pair once."""
+    from workbench.clearance import CLOSEST_ITERATIONS
+    from workbench.kernels import clearance as clearance_kernels
+    from workbench.kernels import spheres as sphere_kernels
+    from workbench.spheres import MARGIN_TOLERANCE
+
+    model = _clearance(ws)
+    checker = ws.collision
+    member_list = model.penalty_kernel_args[1]
+    assert sorted(member_list.tolist()) == list(range(len(checker.geom_data.collisionRequests)))
+    margins = np.array([r.security_margin for r in checker.geom_data.collisionRequests])
+    tail = (*model.penalty_kernel_args, margins, BUFFER, CLOSEST_ITERATIONS)
+    frames = np.empty((0, 14, 4, 4))
+    classes = sphere_kernels.classify_batch(near_states, *checker.classify_args)
+    seen = {"free": 0, "colliding": 0, "undecided": 0}
+    for q, c in zip(near_states, classes, strict=True):
+        status, _, _, cls = clearance_kernels.penalty_frames_batch(np.ascontiguousarray(q[None]), frames, 1,
+                                                                   MARGIN_TOLERANCE, *tail)
+        free = checker.coal_free(q)
+        if status == clearance_kernels.COLLIDING:
+            seen["colliding"] += 1
+            assert not free and c != 1
+        elif status == clearance_kernels.PENALIZED:
+            seen["free" if cls[0] == 1 else "undecided"] += 1
+            assert c != -1
+            assert free or cls[0] == 0
+            assert cls[0] == 1 or c != 1
+        else:  # TOUCHING: a gated pair overlaps, which the classes never call free
+            assert status == clearance_kernels.TOUCHING and c != 1
+        if c == -1:
+            assert status == clearance_kernels.COLLIDING
+    assert seen["free"] > 50 and seen["colliding"] > 10
+
+
 def _reference_value_and_gradient(obj: PathObjective, z: np.ndarray):
     """The per-state objective that `PathObjective.value_and_gradient` replaced (one clearance query per near
     vertex and midpoint, pinocchio's Jacobians): the reference of the batched one."""

@@ -113,10 +113,26 @@ def _closest(S, n, lam):
     """Reduce the simplex S[:n] (n <= 4 rows, the points in columns 0..2; further columns, e.g. the support points
     of A in `closest_points`, move with their rows) to the face holding its point closest to the origin, in place
     (rows 0..m-1, barycentric coordinates lam[:m]; lam[5:9] is scratch); returns m. m == 4: the origin lies inside
-    the tetrahedron."""
-    best_mask, best_norm = 1, math.inf
-    lam[0] = 1.0
-    for mask in range(1, 1 << n):
+    the tetrahedron.
+
+    GJK calls it after adding w, the support point along -v, to the face S[:n - 1] whose nearest point to the origin
+    is v = lam[:n - 1] . S[:n - 1] (as the previous call left them), and only when v . w < |v|^2 (else the bounds
+    have met). Then points of the segment from v towards w lie nearer the origin than v, so the nearest point of
+    conv(S[:n]) is not in conv(S[:n - 1]) and its face contains w: only those faces are tried (half of them), and
+    S[:n - 1] stays when none is nearer than v (rounding). Whatever face is kept, the bounds stay sound (any point
+    of the Minkowski difference gives the upper bound, the support values the lower)."""
+    best_mask, best_norm = 1 << (n - 1), math.inf
+    if n > 1:  # the face before w, with its coordinates lam[:n - 1], stays unless a face with w is nearer
+        best_mask = (1 << (n - 1)) - 1
+        x = y = z = 0.0
+        for j in range(n - 1):
+            x += lam[j] * S[j, 0]
+            y += lam[j] * S[j, 1]
+            z += lam[j] * S[j, 2]
+        best_norm = x * x + y * y + z * z
+    else:
+        lam[0] = 1.0
+    for mask in range(1 << (n - 1), 1 << n):
         idx0 = idx1 = idx2 = idx3 = 0
         m = 0
         for i in range(n):
@@ -226,16 +242,26 @@ def distance_bounds_one(PA, V, alo, ahi, PB, blo, bhi, above, below, max_iterati
 
 
 @nb.njit(cache=True, _nrt=False)
-def closest_points(PA, V, alo, ahi, PB, blo, bhi, max_iterations, S, lam, out):
+def closest_points(PA, V, alo, ahi, PB, blo, bhi, beyond, max_iterations, S, lam, out):
     """Distance (m) between conv(V[alo:ahi]) placed by PA (3, 4) and conv(V[blo:bhi]) placed by PB, and its witness
     points: out[0] (3,) in A and out[1] (3,) in B, world frame, |out[1] - out[0]| the returned distance. GJK as in
     `distance_bounds`, run until the bounds agree to CONVERGED (or max_iterations); S (5, 6) keeps each simplex
     point w = a - b (columns 0..2) with its support point a (columns 3..5), so the witness points are the same convex
     combination of the kept a's and b's. Returns -1.0 when the sets touch or overlap (no witness: the caller asks
-    the exact checker, whose penetration query gives one)."""
-    _, upper, n = _gjk(PA, V, alo, ahi, PB, blo, bhi, math.inf, -math.inf, max_iterations, S, lam)
+    the exact checker, whose penetration query gives one), and math.inf (out not written) as soon as the lower bound
+    exceeds `beyond` (m; math.inf: never), for a caller that needs no distance farther than that."""
+    return closest_points_bounds(PA, V, alo, ahi, PB, blo, bhi, beyond, max_iterations, S, lam, out)[0]
+
+
+@nb.njit(cache=True, _nrt=False)
+def closest_points_bounds(PA, V, alo, ahi, PB, blo, bhi, beyond, max_iterations, S, lam, out):
+    """(distance, lower, upper): `closest_points` with the GJK bounds it ended on (m; lower <= the distance between
+    the sets <= upper, see `distance_bounds`), for a caller that also decides on them."""
+    lower, upper, n = _gjk(PA, V, alo, ahi, PB, blo, bhi, beyond, -math.inf, max_iterations, S, lam)
+    if lower > beyond:
+        return math.inf, lower, upper
     if n == 0 or upper <= CONVERGED:
-        return -1.0
+        return -1.0, lower, upper
     d2 = 0.0
     for c in range(3):
         a = 0.0
@@ -246,7 +272,7 @@ def closest_points(PA, V, alo, ahi, PB, blo, bhi, max_iterations, S, lam, out):
         out[0, c] = a
         out[1, c] = a - w
         d2 += w * w
-    return math.sqrt(d2)
+    return math.sqrt(d2), lower, upper
 
 
 @nb.njit(cache=True, _nrt=False, inline="always")
@@ -290,6 +316,6 @@ def closest_points_batch(Q, counts, pairs, pair_geoms, placements, parents, geom
             geometry_pose(T, geom_info, geom_local, ga, PP[0])
             geometry_pose(T, geom_info, geom_local, gb, PP[1])
             dist[k] = closest_points(PP[0], vertices, geom_info[ga, 1], geom_info[ga, 2], PP[1], geom_info[gb, 1],
-                                     geom_info[gb, 2], max_iterations, S, lam, points[k])
+                                     geom_info[gb, 2], math.inf, max_iterations, S, lam, points[k])
             k += 1
     return dist, points

@@ -8,11 +8,14 @@ interior of an anchor path (n + 2, 14) on Q with tangent bases B_i (14, 8), the 
 the damped Newton projection (`kernels.projection.project_state`), J_i = P(q_i) B_i with the tangent projector
 P = I - H^T (H H^T)^-1 H at q_i, and the joint chords' midpoints.
 
-Both: the validity of every q_i as the planner's checker decides it (the joint box first, then each state in order:
-the sphere checker, and the exact checker installed with `kernels.greedy.exact_checker` for a state it leaves
-undecided); the discrete energy sum_k d_k^T G_k d_k / E_0 over the steps d_k of the lifted path (configurations, or
-the chart points themselves for the flat metric); the joint-limit penalty of every q_i; the clearance penalty of the
-vertices and the midpoints (`kernels.clearance.penalty_batch`), carried to the offsets through J_i.
+Both: the validity of every q_i as the planner's checker decides it: the joint box, then collision, decided on the
+clearance penalty's own GJK bounds (`kernels.clearance.penalty_frames_batch`: free when every exact pair is farther
+than its margin plus `tolerance`, colliding when one is closer than its margin minus it, as the sphere checker's
+`classify` decides on its hulls), and by the exact checker installed with `kernels.greedy.exact_checker` for a
+vertex left between; the discrete energy sum_k d_k^T G_k d_k / E_0 over the steps d_k of the lifted path
+(configurations, or the chart points themselves for the flat metric); the joint-limit penalty of every q_i; the
+clearance penalty of the vertices and the midpoints, carried to the offsets through J_i. The vertices' joint frames
+are computed once (by phi, or by the constraint's evaluation at q_i) and serve Dphi, the gate and GJK.
 
 Status OK (value and gradient returned), INVALID (a vertex or midpoint outside the chart, a projection that fails, a
 vertex out of the joint box or in collision: the objective's None) or TOUCHING (a gated pair of the clearance penalty
@@ -21,11 +24,11 @@ coal there).
 
 Arguments shared by both after the representation's own: G (n + 1, 14, 14) the metric of each step, or (0, 14, 14)
 for the identity (Euclidean); energy0 the anchor's energy; q_lo, q_hi (14,) the joint box; joint_buffer (rad) and
-weight (one penalty row at gap 1 costs `weight`); `checker`, the checker's classify arguments (`kernels.spheres`:
-placements .. pair_margin, hulls) as a tuple, and `exact` (ask the installed exact checker for undecided states;
-without it they are invalid); `penalty`, the clearance penalty's arguments after S (`penalty_batch`: the gate's members
-and arrays, the exact pairs' geometries and parent joints, the vertex sets, the pairs' margins, buffer (m) and GJK
-iterations) as a tuple.
+weight (one penalty row at gap 1 costs `weight`); `tolerance` (m), the checker's MARGIN_TOLERANCE
+(`workbench.spheres`), and `exact` (ask the installed exact checker for undecided states; without it they are
+invalid); `penalty`, the clearance penalty's arguments after S, TS, decided and tolerance (`penalty_frames_batch`:
+the gate's members and arrays, the exact pairs' geometries and parent joints, the vertex sets, the planner checker's
+margins of the exact pairs, buffer (m) and GJK iterations) as a tuple.
 """
 
 from __future__ import annotations
@@ -34,30 +37,47 @@ import numba as nb
 import numpy as np
 
 from workbench.kernels.chart import dphi_frames, dphi_scratch, dphi_state, lu_solve_into, phi_frames_state, phi_state
+from workbench.kernels.clearance import COLLIDING as PAIR_COLLIDING
 from workbench.kernels.clearance import TOUCHING as PAIR_TOUCHING
-from workbench.kernels.clearance import penalty_batch
-from workbench.kernels.edges import COMPUTED, _check
+from workbench.kernels.clearance import penalty_frames_batch
 from workbench.kernels.greedy import _decided_free
 from workbench.kernels.projection import _scratch, constraint_state, project_state
-from workbench.kernels.spheres import checker_scratch, hull_scratch, within_box
+from workbench.kernels.spheres import within_box
 
 OK, INVALID, TOUCHING = 0, 1, 2
 
 
 @nb.njit(cache=True)
-def _vertices_valid(S, n, q_lo, q_hi, checker, exact):
-    """Whether the configurations S[:n] are valid, as `CollisionChecker.edge_valid` decides: the joint box of all,
-    then each state in order (certainly colliding, or undecided and not free under the exact checker, ends it)."""
-    for i in range(n):
+def _within_joint_box(S, n, q_lo, q_hi):
+    """Whether every configuration S[:n] lies in the joint box [q_lo, q_hi] (rad)."""
+    for i in range(n):  # noqa: SIM110 - a loop: numba compiles no generator into all()
         if not within_box(S[i], q_lo, q_hi):
             return False
-    T, W, WB, C, D, placed = checker_scratch(checker[0], checker[3], checker[4], checker[6])
-    PP, hs, lam = hull_scratch()
-    for i in range(n):
-        status, c = _check(S[i], False, q_lo, q_hi, *checker, T, W, WB, C, D, placed, PP, hs, lam)
-        if status != COMPUTED or not _decided_free(S[i], c, exact):
+    return True
+
+
+@nb.njit(cache=True)
+def _undecided_free(S, cls, exact):
+    """Whether each configuration S[i] of class cls[i] == 0 (left to the exact checker by `penalty_frames_batch`) is
+    free under the installed exact checker, in order (without one, `exact` False: not free)."""
+    for i in range(cls.shape[0]):  # noqa: SIM110 - a loop: numba compiles no generator into all()
+        if cls[i] == 0 and not _decided_free(S[i], 0, exact):
             return False
     return True
+
+
+@nb.njit(cache=True)
+def _penalty_and_validity(S, TS, n, tolerance, exact, penalty):
+    """(status, total, GS): the clearance penalty of S (`penalty_frames_batch`, the first len(TS) frames given) and
+    the vertices' validity, decided on its GJK bounds: INVALID when a vertex S[:n] is certainly in collision or, left
+    undecided, not free under the exact checker; TOUCHING when a gated pair touches (the numpy path decides); else
+    OK."""
+    status, total, GS, cls = penalty_frames_batch(S, TS, n, tolerance, *penalty)
+    if status == PAIR_COLLIDING:
+        return INVALID, total, GS
+    if status == PAIR_TOUCHING:
+        return TOUCHING, total, GS
+    return (OK if _undecided_free(S, cls, exact) else INVALID), total, GS
 
 
 @nb.njit(cache=True)
@@ -123,7 +143,7 @@ def _add_vertex_clearance(GS, JQ, weight, grad):
 
 @nb.njit(cache=True)
 def explicit_objective(z, anchor, lifted_first, lifted_last, flat, chart, dphi, G, energy0, q_lo, q_hi, joint_buffer,
-                       weight, checker, exact, penalty):
+                       weight, tolerance, exact, penalty):
     """(status, f, gradient (n, 8)) at offsets z (n, 8) of the interior of the chart path anchor (n + 2, 8).
     lifted_first, lifted_last: the lifted path's end points (configurations (14,), or chart points (8,) when
     `flat`); chart: phi's arguments after u (`phi_state`: frames, limits, shoulder, wrist, margin), dphi: Dphi's
@@ -134,17 +154,18 @@ def explicit_objective(z, anchor, lifted_first, lifted_last, flat, chart, dphi, 
     X = np.empty((n, 8))
     S = np.empty((2 * n + 1, 14))  # the vertices' configurations, then the n + 1 midpoints'
     JQ = np.empty((n, 14, 8))
+    TS = np.empty((n, dphi[0].shape[0], 4, 4))  # the vertices' joint frames, for Dphi, validity and the penalty
     work = np.empty((4, 4, 4))
     sols = np.empty((4, 7))
     T, XT, J, A, rhs = dphi_scratch()
     for i in range(n):
         for c in range(8):
             X[i, c] = anchor[i + 1, c] + z[i, c]
-        if not phi_frames_state(X[i], *chart, dphi[0], dphi[1], work, sols, S[i], T):
+        if not phi_frames_state(X[i], *chart, dphi[0], dphi[1], work, sols, S[i], TS[i]):
             return INVALID, 0.0, grad
-        if not dphi_frames(T, dphi[2], dphi[3], XT, J, A, rhs, JQ[i]):
+        if not dphi_frames(TS[i], dphi[2], dphi[3], XT, J, A, rhs, JQ[i]):
             JQ[i, :, :] = np.nan  # as `dphi_batch`: J6 exactly singular
-    if not _vertices_valid(S, n, q_lo, q_hi, checker, exact):
+    if not _within_joint_box(S, n, q_lo, q_hi):
         return INVALID, 0.0, grad
     f = _energy_and_joint_limits(X if flat else S[:n], lifted_first, lifted_last, G, energy0, flat, S, JQ, q_lo,
                                  q_hi, joint_buffer, weight, grad)
@@ -156,9 +177,9 @@ def explicit_objective(z, anchor, lifted_first, lifted_last, flat, chart, dphi, 
             m[c] = 0.5 * (a + b)
         if not phi_state(m, *chart, work, sols, S[n + k]):
             return INVALID, 0.0, grad
-    status, total, GS = penalty_batch(S, *penalty)
-    if status == PAIR_TOUCHING:
-        return TOUCHING, 0.0, grad
+    status, total, GS = _penalty_and_validity(S, TS, n, tolerance, exact, penalty)
+    if status != OK:
+        return status, 0.0, grad
     if total == 0.0:
         return OK, f, grad
     _add_vertex_clearance(GS, JQ, weight, grad)
@@ -188,7 +209,7 @@ def explicit_objective(z, anchor, lifted_first, lifted_last, flat, chart, dphi, 
 
 @nb.njit(cache=True)
 def implicit_objective(z, anchor, bases, constraint, projection, residual_max, G, energy0, q_lo, q_hi, joint_buffer,
-                       weight, checker, exact, penalty):
+                       weight, tolerance, exact, penalty):
     """(status, f, gradient (n, 8)) at offsets z (n, 8) of the interior of the path anchor (n + 2, 14) on Q, with
     bases (n, 14, 8) the anchor vertices' tangent bases; constraint: the constraint's arguments after q
     (`constraint_state`, `project_state`: placements, parents, tcp, grasp_inv) as a tuple, `projection` the
@@ -198,6 +219,7 @@ def implicit_objective(z, anchor, bases, constraint, projection, residual_max, G
     grad = np.zeros((n, 8))
     S = np.empty((2 * n + 1, 14))  # the vertices' configurations, then the n + 1 midpoints'
     JQ = np.empty((n, 14, 8))
+    TS = np.empty((n, constraint[0].shape[0], 4, 4))  # the vertices' joint frames, for validity and the penalty
     pT, pX, pJ, pW, pK, pH, ph, pS = _scratch()
     L = np.empty((6, 6))
     H = np.empty((6, 14))
@@ -215,7 +237,7 @@ def implicit_objective(z, anchor, bases, constraint, projection, residual_max, G
         if not (ok and residual <= residual_max):
             return INVALID, 0.0, grad
         # J_i = B_i - H^T (H H^T)^-1 H B_i, H the constraint's Jacobian at the vertex
-        constraint_state(S[i], *constraint, True, False, pT, pX, pJ, pW, L, pK, ph, H)
+        constraint_state(S[i], *constraint, True, False, TS[i], pX, pJ, pW, L, pK, ph, H)  # TS[i]: S[i]'s frames
         for a in range(6):
             for c in range(8):
                 s = 0.0
@@ -235,7 +257,7 @@ def implicit_objective(z, anchor, bases, constraint, projection, residual_max, G
                 for a in range(6):
                     s -= H[a, j] * HB[a, c]
                 JQ[i, j, c] = s
-    if not _vertices_valid(S, n, q_lo, q_hi, checker, exact):
+    if not _within_joint_box(S, n, q_lo, q_hi):
         return INVALID, 0.0, grad
     f = _energy_and_joint_limits(S[:n], anchor[0], anchor[n + 1], G, energy0, False, S, JQ, q_lo, q_hi,
                                  joint_buffer, weight, grad)
@@ -244,9 +266,9 @@ def implicit_objective(z, anchor, bases, constraint, projection, residual_max, G
             a = anchor[0, j] if k == 0 else S[k - 1, j]
             b = anchor[n + 1, j] if k == n else S[k, j]
             S[n + k, j] = 0.5 * (a + b)
-    status, total, GS = penalty_batch(S, *penalty)
-    if status == PAIR_TOUCHING:
-        return TOUCHING, 0.0, grad
+    status, total, GS = _penalty_and_validity(S, TS, n, tolerance, exact, penalty)
+    if status != OK:
+        return status, 0.0, grad
     if total == 0.0:
         return OK, f, grad
     both = np.empty(14)

@@ -51,6 +51,7 @@ world):
     certainly_free_batch(Q, ...) -> (N,) bool       first_uncertain(Q, start, ...) -> first index not certainly free
     classify_batch(Q, ..., hulls) -> (N,) int8      first_undecided(Q, start, ..., hulls) -> (index, class)
     certainly_free_one / classify_one (one state)   uncertain_pairs(q, ..., out) -> pairs an exact check must see
+    uncertain_pairs_frames(T, ...): the same on given joint frames T (J, 4, 4)
     uncertain_pairs_batch(Q, ...) -> (counts (N,), pairs): uncertain_pairs of every state, concatenated
     uncertain_members_batch(Q, member_start, member_list, ...): the same, as the exact checker's pairs
     within_box(q, lo, hi), world_spheres(q, ...), boxes_apart(...) (tests, drawing)
@@ -525,6 +526,15 @@ def uncertain_pairs(q, placements, parents, sph_parent, sph_local, body_info, bo
     rad; returns their number (0: certainly free). Every other pair is separated by more than its margin, so an exact
     checker needs to look only at these. Scratch as certainly_free_one."""
     joint_transforms_into(q, placements, parents, T)
+    return uncertain_pairs_frames(T, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab,
+                                  pair_margin, W, WB, C, D, placed, out)
+
+
+@nb.njit(cache=True, _nrt=False)
+def uncertain_pairs_frames(T, sph_parent, sph_local, body_info, box_parent, box_local, box_half, pair_ab, pair_margin,
+                           W, WB, C, D, placed, out):
+    """`uncertain_pairs` of the state whose joint frames are T (J, 4, 4), which it only reads (the frames a caller
+    has already, e.g. from `chart.phi_frames_state`)."""
     _place_bounds(T, sph_parent, sph_local, body_info, box_parent, box_local, box_half, W, WB, placed)
     n = 0
     P = pair_ab.shape[0]

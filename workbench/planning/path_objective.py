@@ -26,6 +26,7 @@ from workbench.collision import CollisionChecker
 from workbench.kernels.greedy import exact_checker
 from workbench.kernels.objective import INVALID, OK, explicit_objective, implicit_objective
 from workbench.planning.space import CONSTRAINT_TOLERANCE, PlanningSpace
+from workbench.spheres import MARGIN_TOLERANCE
 
 BUFFER = 0.01  # m: a collision pair closer than its margin plus this pays the clearance penalty
 JOINT_BUFFER = 0.05  # rad: a joint closer than this to a limit pays the joint-limit penalty
@@ -63,7 +64,7 @@ class PathObjective:
             return None
         manifold = space.manifold
         G = np.zeros((0, 14, 14)) if self.G is None else np.ascontiguousarray(self.G)
-        shared = (G, self.energy0, self.lo, self.hi, JOINT_BUFFER, PENALTY, tuple(space.checker.classify_args), True,
+        shared = (G, self.energy0, self.lo, self.hi, JOINT_BUFFER, PENALTY, MARGIN_TOLERANCE, True,
                   (*penalty, np.ascontiguousarray(self.margins), BUFFER, CLOSEST_ITERATIONS))
         anchor = np.ascontiguousarray(self.anchor)
         if self.explicit:
