@@ -527,3 +527,93 @@ def test_chart_informed_sweep_first_solutions_equal_the_records():
     ratio = float(sorted(y["first_solution_s"] / x["first_solution_s"] for x, y in runs)[len(runs) // 2])
     expect(section, rf"({NUMBER}) of the ({NUMBER}) first solutions have the same cost as at 1cddc5a, found a median "
                     rf"({NUMBER}) × faster", same, len(runs), ratio)
+
+
+def test_postprocess_ab_at_f965bde_equals_postprocess_json():
+    """The Post-processing bullet's interleaved runs of f965bde and a906bb0: every case's lengths and verification
+    the same in all twelve runs, each case's fastest run per commit, the medians of the runs' medians, and in how
+    many cases the median run of f965bde is the faster."""
+    text, d = _bullet("Post-processing"), _load("postprocess.json")
+    runs = {c: [d[f"{c}-ab{i}"] for i in range(1, 7)] for c in ("f965bde", "a906bb0")}
+    for c, rs in runs.items():
+        assert all(r["commit"] == c for r in rs)
+    base = runs["a906bb0"][0]["records"]
+    for r in runs["f965bde"] + runs["a906bb0"]:
+        assert all(a["lengths"] == b["lengths"] and a["verification"] == b["verification"] and a["success"]
+                   for a, b in zip(base, r["records"], strict=True))
+    expect(text, r"pinned to one core \(`a906bb0-ab1` … `f965bde-ab(" + NUMBER + ")`", len(runs["f965bde"]))
+    expect(text, r"the same lengths and verifications in all (" + NUMBER + ") cases", len(base))
+    new, old = runs["f965bde"], runs["a906bb0"]
+    explicit = [r["median_postprocess_s_explicit"] for r in new]
+    expect(text, rf"one commit's run medians as far apart as ({NUMBER}) and ({NUMBER}) s explicit", min(explicit),
+           max(explicit))
+
+    def fastest(rs: list[dict]) -> list[float]:
+        return [min(r["records"][j]["postprocess_s"] for r in rs) for j in range(len(base))]
+
+    def median_run(rs: list[dict]) -> list[float]:
+        return [float(np.median([r["records"][j]["postprocess_s"] for r in rs])) for j in range(len(base))]
+
+    order = [[j for j, x in enumerate(base) if x["representation"] == rep and x["metric"] == "euclidean"]
+             for rep in ("explicit", "implicit")] + [[j for j, x in enumerate(base) if x["metric"] == "kinetic"]]
+    assert [len(o) for o in order] == [3, 3, 1]
+    f_new, f_old = fastest(new), fastest(old)
+    expect(text, rf"each case's fastest run ({NUMBER}), ({NUMBER}) and ({NUMBER}) s explicit \(a906bb0: ({NUMBER}), "
+                 rf"({NUMBER}) and ({NUMBER}) s\), ({NUMBER}), ({NUMBER}) and ({NUMBER}) s implicit \(({NUMBER}), "
+                 rf"({NUMBER}) and ({NUMBER}) s\) and ({NUMBER}) s kinetic-energy \(({NUMBER}) s\)",
+           *(f[j] for o in order[:2] for f in (f_new, f_old) for j in o), f_new[order[2][0]], f_old[order[2][0]])
+    expect(text, rf"the runs' medians a median ({NUMBER}) s explicit \(({NUMBER}) s\) and ({NUMBER}) s implicit "
+                 rf"\(({NUMBER}) s\)", *(float(np.median([r[f"median_postprocess_s_{rep}"] for r in rs]))
+                                         for rep in ("explicit", "implicit") for rs in (new, old)))
+    faster = sum(a < b for a, b in zip(median_run(new), median_run(old), strict=True))
+    expect(text, rf"each case's median run faster in ({NUMBER}) of the ({NUMBER}) cases", faster, len(base))
+
+
+def test_postprocessing_at_f965bde_states_its_ten_trials():
+    """The f965bde section against ee763fb's records of the same trials: every trial solved, first solutions of the
+    same cost and their time ratio (the machine's speed), the post-processing medians per variant and their change,
+    and the paper's checks on the 10 trials (implicit rows within 5 %, own-metric ordering and the problem where it
+    fails, smoothed rows within 1 %)."""
+    section = re.sub(r"\s+", " ", _readme_section("### Post-processing at f965bde, 10 trials × 10 s"))
+    new, old = (RESULTS / r for r in re.findall(r"--out docs/results/(\S+?)`", section))
+    records = {f: {r["key"]: r for r in map(json.loads, (f / "results.jsonl").read_text(encoding="utf-8").splitlines())}
+               for f in (new, old)}
+    keys = list(records[new])
+    assert len(keys) == 60 and all(k in records[old] for k in keys)
+    runs = [(run, records[old][k]["planners"][v]) for k in keys for v, run in records[new][k]["planners"].items()]
+    expect(section, rf"Every planner solved every trial \(({NUMBER}) of ({NUMBER})\)",
+           sum(run["success"] for run, _ in runs), len(runs))
+    same = [run["first_solution_s"] / was["first_solution_s"] for run, was in runs
+            if run["history"] and was["history"] and run["history"][0][1] == pytest.approx(was["history"][0][1],
+                                                                                          rel=1e-9)]
+    expect(section, rf"all ({NUMBER}) first solutions have the same cost as at ee763fb, found a median ({NUMBER}) ×",
+           len(same), float(np.median(same)))
+    assert len(same) == len(runs)
+    variants = ("explicit-euclidean", "explicit-flat", "explicit-kinetic", "implicit-euclidean", "implicit-kinetic")
+    pp = {f: [float(np.median([records[f][k]["planners"][v]["postprocess_s"] for k in keys])) for v in variants]
+          for f in (new, old)}
+    change = [100 * (a / b - 1) for a, b in zip(pp[new], pp[old], strict=True)]
+    assert max(change) == change[3] > 0  # "from ... more (implicit Euclidean)"
+    expect(section, rf"({NUMBER}) s explicit Euclidean \(ee763fb, same trials: ({NUMBER}) s\), ({NUMBER}) s explicit "
+                    rf"flat \(({NUMBER}) s\), ({NUMBER}) s explicit kinetic-energy \(({NUMBER}) s\), ({NUMBER}) s "
+                    rf"implicit Euclidean \(({NUMBER}) s\) and ({NUMBER}) s implicit kinetic-energy \(({NUMBER}) s\): "
+                    rf"from ({NUMBER}) % more \(implicit Euclidean\) to ({NUMBER}) % less, on a machine ({NUMBER}) % "
+                    rf"slower by the first solutions",
+           *(x for pair in zip(pp[new], pp[old], strict=True) for x in pair), max(change), -min(change),
+           100 * (float(np.median(same)) - 1))
+    assert min(pp[new]) > 0.5  # "every variant above the 0.5 s target"
+    summary = json.loads((new / "summary.json").read_text(encoding="utf-8"))
+    expect(section, rf"Euclidean row ({NUMBER}) and ({NUMBER}), kinetic-energy row ({NUMBER}) and ({NUMBER}) "
+                    rf"\(Euclidean and kinetic-energy measure\)",
+           *(_implicit_within(summary, "planner", metric, m) for metric in ("euclidean", "kinetic")
+             for m in ("euclidean", "kinetic")))
+    blocks = ("planner:implicit", "planner:explicit", "smoothed:explicit", "smoothed:implicit")
+    expect(section, rf"ordering on ({NUMBER}), ({NUMBER}), ({NUMBER}) and ({NUMBER}) of 6 problems",
+           *(sum(bool(c["own"]) for c in summary["table_ii_checks"][b].values()) for b in blocks))
+    failed = [p for p, c in summary["table_ii_checks"]["planner:implicit"].items() if not c["own"]]
+    assert failed == ["B->M"]
+    rows = summary["table_ii"]
+    expect(section, rf"B→M median ({NUMBER}) under its own measure, against the implicit Euclidean planner's "
+                    rf"({NUMBER})", rows["planner:implicit-kinetic"]["B->M"]["kinetic"],
+           rows["planner:implicit-euclidean"]["B->M"]["kinetic"])
+    _expect_smoother_agreement(section, new)
