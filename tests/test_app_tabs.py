@@ -50,7 +50,7 @@ def test_two_tabs_share_one_workspace_and_survive_a_close_mid_plan(tmp_path):
         with sync_playwright() as p:
             browser = headless.launch(p)
             try:
-                first = headless.open_workbench(browser, url)
+                first = headless.open_workbench(browser, url, timeout=SAFETY_MS / 1000)
                 first.set_default_timeout(SAFETY_MS)
                 headless.dismiss_toasts(first)
                 headless.choose(first, "Start", "M")
@@ -66,7 +66,7 @@ def test_two_tabs_share_one_workspace_and_survive_a_close_mid_plan(tmp_path):
                 first.get_by_text(re.compile(r"playing")).first.wait_for()
 
                 # the second tab sees the same workspace: the first tab's problem and its result
-                second = headless.open_workbench(browser, url)
+                second = headless.open_workbench(browser, url, timeout=SAFETY_MS / 1000)
                 second.set_default_timeout(SAFETY_MS)
                 headless.dismiss_toasts(second)
                 assert second.get_by_label("Start", exact=True).input_value() == "M"

@@ -45,7 +45,7 @@ def test_plan_in_the_browser(tmp_path):
         with sync_playwright() as p:
             browser = headless.launch(p)
             try:
-                page = headless.open_workbench(browser, f"http://127.0.0.1:{port}")
+                page = headless.open_workbench(browser, f"http://127.0.0.1:{port}", timeout=300)
                 page.set_default_timeout(300_000)  # a safety net: software WebGL on a busy machine is slow
                 headless.choose(page, "Start", "B")
                 headless.choose(page, "Goal", "T")
@@ -190,7 +190,7 @@ def test_drag_the_goal_in_the_browser(tmp_path):
         with sync_playwright() as p:
             browser = headless.launch(p)
             try:
-                page = headless.open_workbench(browser, f"http://127.0.0.1:{port}")
+                page = headless.open_workbench(browser, f"http://127.0.0.1:{port}", timeout=120)
                 page.set_default_timeout(120_000)  # a safety net: software WebGL on a busy machine is slow
                 headless.dismiss_toasts(page)
                 headless.choose(page, "Goal", CUSTOM)
