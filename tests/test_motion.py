@@ -149,6 +149,29 @@ def test_warm_up_plans_once_per_representation(ws, monkeypatch):
     assert all(0 < it <= motion.WARMUP_ITERATIONS for _, _, it in seen)  # each really ran the planner
 
 
+
+def test_warm_up_samples_every_spaces_metric_bounds_at_the_default_seed(ws, monkeypatch):
+    """After `warm_up` of a new workspace, the planning space of every representation and metric at the default seed
+    takes the metric bounds sampled then (none are sampled on a plan's clock); another seed samples its own."""
+    from workbench import motion
+    from workbench.geometry.names import REPRESENTATIONS, metrics_for
+    from workbench.planning import space as spaces
+    from workbench.workspace import Workspace
+
+    fresh = Workspace(ws.scene)
+    motion.warm_up(fresh)
+    sampled = []
+    for cls in (spaces.ExplicitSpace, spaces.ImplicitSpace):
+        monkeypatch.setattr(cls, "_metric_bounds", lambda self, rng, n, real=cls._metric_bounds:
+                            sampled.append(type(self).__name__) or real(self, rng, n))
+    for representation in REPRESENTATIONS:
+        for metric in metrics_for(representation):
+            spaces.make_space(fresh.geometry(representation, metric), fresh.collision, seed=PlanRequest.seed,
+                              chart=fresh.explicit)
+    assert sampled == []
+    spaces.make_space(fresh.geometry("explicit", "kinetic"), fresh.collision, seed=PlanRequest.seed + 1)
+    assert sampled == ["ExplicitSpace"]
+
 WARM_PROCESS = """
 import importlib, pkgutil, sys
 import numba

@@ -271,3 +271,25 @@ def test_the_steering_step_changes_to_improve_range_at_the_first_solution(ws, mo
     assert result.success and steps[0] == 1.1 and 0.7 in steps and set(steps) == {1.1, 0.7}
     assert 1.1 not in steps[steps.index(0.7):]  # the greedy step never comes back in the run
     assert GRRTStar(make_space(ws.geometry("implicit", "euclidean"), ws.collision)).settings.improve_range == 0.6
+
+
+@pytest.mark.parametrize("representation, metric", [("explicit", "euclidean"), ("implicit", "kinetic")])
+def test_metric_bounds_are_sampled_once_per_geometry_and_seed(ws, representation, metric, monkeypatch):
+    """A space's metric bounds A (its lower bounds' matrix) are those sampled from its seed, bit for bit; a second
+    space of the same geometry and seed takes them without sampling again, as a copy of its own; another seed
+    samples anew."""
+    geo = ws.geometry(representation, metric)
+    first = make_space(geo, ws.collision, seed=11, chart=ws.explicit)
+    sampled, _ = first._metric_bounds(np.random.default_rng(11), 300)
+    np.testing.assert_array_equal(first.A, sampled)
+    calls = []
+    original = type(first)._metric_bounds
+    monkeypatch.setattr(type(first), "_metric_bounds",
+                        lambda self, rng, n: calls.append(n) or original(self, rng, n))
+    second = make_space(geo, ws.collision, seed=11, chart=ws.explicit)
+    assert calls == []
+    np.testing.assert_array_equal(second.A, first.A)
+    second.A[:] = 0.0
+    np.testing.assert_array_equal(make_space(geo, ws.collision, seed=11, chart=ws.explicit).A, first.A)
+    other = make_space(geo, ws.collision, seed=12, chart=ws.explicit)
+    assert calls == [300] and not np.array_equal(other.A, first.A)

@@ -211,9 +211,10 @@ WARMUP_ITERATIONS = 30  # a capped plan per representation loads the compiled ke
 def warm_up(ws: Workspace) -> None:
     """Load the compiled kernels and the workspace's cached models in this process, off the clock of the first real
     request: one tiny capped plan per representation between the scene's first two compartments, its result
-    dropped, then `load_kernels`. The first plan call in a process otherwise spends ~0.3-0.6 s loading numba's cache
-    inside its budget (in a fresh checkout, tens of seconds compiling)."""
-    from workbench.geometry.names import REPRESENTATIONS
+    dropped, every planning space's metric bounds at the default seed (`PlanRequest.seed`; the explicit chart's take
+    ~26 ms, sampled once per workspace), then `load_kernels`. The first plan call in a process otherwise spends
+    ~0.3-0.6 s loading numba's cache inside its budget (in a fresh checkout, tens of seconds compiling)."""
+    from workbench.geometry.names import REPRESENTATIONS, metrics_for
 
     ws.collision, ws.explicit, ws.implicit  # noqa: B018 - build the cached models now
     a, b = list(ws.scene.compartments)[:2]
@@ -221,6 +222,8 @@ def warm_up(ws: Workspace) -> None:
         with contextlib.suppress(WorkbenchError):  # a warm-up only: the real request reports its own errors
             plan(PlanRequest(a, b, representation, "euclidean", 60.0, 0, postprocess=False,
                              max_iterations=WARMUP_ITERATIONS, restarts=1, scene_path=str(ws.scene.path)), ws)
+        for metric in metrics_for(representation):
+            make_space(ws.geometry(representation, metric), ws.collision, seed=PlanRequest.seed, chart=ws.explicit)
     load_kernels(ws)
 
 

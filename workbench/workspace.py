@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -22,6 +22,8 @@ class Workspace:
     """Everything built from one scene. Attributes are created on first use."""
 
     scene: Scene
+    _geometries: dict[tuple[str, str], InducedGeometry] = field(default_factory=dict, init=False, repr=False,
+                                                                compare=False)
 
     @classmethod
     def load(cls, path=None) -> Workspace:
@@ -55,9 +57,14 @@ class Workspace:
         return {"explicit": self.explicit, "implicit": self.implicit}[check_representation(representation)]
 
     def geometry(self, representation: str, metric: str) -> InducedGeometry:
-        """InducedGeometry for `representation` ('explicit'|'implicit') and `metric` ('flat'|'euclidean'|'kinetic')."""
+        """InducedGeometry for `representation` ('explicit'|'implicit') and `metric` ('flat'|'euclidean'|'kinetic'),
+        built once per pair: what is derived from it once (a planning space's metric bounds, `planning.space`) is
+        then shared by every plan on it."""
         check_pair(representation, metric)
-        return InducedGeometry(self.manifold(representation), make_metric(metric, self.robot))
+        key = (representation, metric)
+        if key not in self._geometries:
+            self._geometries[key] = InducedGeometry(self.manifold(representation), make_metric(metric, self.robot))
+        return self._geometries[key]
 
 
 def load_workspace(path=None) -> Workspace:

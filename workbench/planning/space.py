@@ -10,6 +10,7 @@ the induced metric (estimated by sampling, times a safety factor).
 from __future__ import annotations
 
 import itertools
+import weakref
 
 import numpy as np
 
@@ -22,6 +23,10 @@ from workbench.kernels import edges as edge_kernels
 CONSTRAINT_TOLERANCE = 1e-8  # |h| accepted on edge states (max-abs)
 CHART_DRAWS = 1024  # u drawn at a time by `ImplicitSpace.chart_informed_points`
 _BALL8_VOLUME = np.pi**4 / 24  # of the unit ball of R^8
+
+
+# geometry -> {(space type, seed, samples, safety): (A, T)}: each space's metric bounds, computed once (`PlanningSpace`)
+_METRIC_BOUNDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def metric_bounds(matrices: np.ndarray, safety: float) -> tuple[np.ndarray, np.ndarray]:
@@ -52,7 +57,7 @@ class PlanningSpace:
         self.robot = geometry.robot
         self.resolution = resolution
         self.bound_safety = bound_safety
-        self.A, typical = self._metric_bounds(np.random.default_rng(seed), bound_samples)
+        self.A, typical = self._shared_metric_bounds(seed, bound_samples)
         self.L = np.linalg.cholesky(self.A)  # A = L L^T; whitened coordinates y = L^T x
         self._typical = np.linalg.cholesky(typical)  # typical_distances(x, Y) = |(Y - x) @ _typical|^2 per row
         self.stats = {"edges_checked": 0, "states_checked": 0, "cost_evaluations": 0}
@@ -61,6 +66,17 @@ class PlanningSpace:
         self._informed_pending: list[tuple[np.ndarray, np.ndarray]] = []  # (drawn, admitted) points
         self._uniform_pending: list[np.ndarray] = []  # admitted uniform points
         self._edge_tail: tuple | None = None  # (checker, the compiled edge kernel's arguments after `check`)
+
+    def _shared_metric_bounds(self, seed: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(A, T) of `_metric_bounds` on a generator seeded with `seed`, computed once per geometry, space type, seed,
+        sample count and safety and copied out: every plan makes its space anew, and the explicit chart's 300 metric
+        matrices (~26 ms) would otherwise delay each plan's start."""
+        shared = _METRIC_BOUNDS.setdefault(self.geometry, {})
+        key = (type(self), seed, n, self.bound_safety)
+        if key not in shared:
+            shared[key] = self._metric_bounds(np.random.default_rng(seed), n)
+        A, T = shared[key]
+        return A.copy(), T.copy()
 
     def reset(self) -> None:
         """Forget per-run state (sample buffers, counters) so that a run depends only on its seed."""
