@@ -1,4 +1,5 @@
 import dataclasses
+import itertools
 
 import numpy as np
 import pytest
@@ -152,3 +153,46 @@ def test_retime_is_deterministic(path, traj):
     again = retime(path, LIMITS, safety=SAFETY)
     np.testing.assert_array_equal(again.q, traj.q)
     assert again.duration == traj.duration
+
+
+def kinked_path(seed: int, corners: int = 6, step: float = 0.05) -> np.ndarray:
+    """A densified polyline (n, 14) through `corners` seeded waypoints about mid-range, no joint moving more than
+    `step` rad between points: kinked, as the pipeline's paths are."""
+    rng = np.random.default_rng(seed)
+    mid, half = (LIMITS.q_lo + LIMITS.q_hi) / 2, (LIMITS.q_hi - LIMITS.q_lo) / 2
+    W = mid + 0.4 * half * rng.uniform(-1, 1, (corners, 14))
+    pieces = [W[:1]]
+    for a, b in itertools.pairwise(W):
+        k = max(1, int(np.ceil(np.max(np.abs(b - a)) / step)))
+        pieces.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
+    return np.concatenate(pieces)
+
+
+def test_a_small_excess_slows_the_motion_without_running_toppra_again(monkeypatch):
+    """On kinked paths TOPP-RA's filtered profile exceeds the acceleration target: a large excess lowers TOPP-RA's
+    limit and runs it again, a small one (at most STRETCH_BELOW) is removed by slowing the whole motion down on the
+    same profile. Every TOPP-RA run after the first follows a pass with a large excess, small excesses occur, and the
+    trajectories meet every limit, near time-optimal."""
+    import workbench.timing as timing
+
+    runs, excess = [], []
+    toppra = timing._toppra_profile
+    monkeypatch.setattr(timing, "_toppra_profile", lambda *a, **k: runs.append(len(excess)) or toppra(*a, **k))
+
+    def measured(traj, limits, *a, **k):
+        report = check(traj, limits, *a, **k)
+        excess.append(max(report.vel_ratio, report.envelope_ratio, report.acc_ratio) / SAFETY)
+        return report
+
+    monkeypatch.setattr(timing, "check", measured)
+    stretched = 0
+    for seed in range(6):
+        runs.clear()
+        excess.clear()
+        report = check(timing.retime(kinked_path(seed), LIMITS, safety=SAFETY), LIMITS)
+        assert report.ok, report.violations()
+        assert max(report.vel_ratio, report.acc_ratio, report.jerk_ratio) <= SAFETY
+        assert report.vel_ratio > 0.85 and report.acc_ratio > 0.85
+        assert runs[0] == 0 and all(excess[k - 1] > timing.STRETCH_BELOW for k in runs[1:])
+        stretched += sum(e <= timing.STRETCH_BELOW for e in excess[:-1])
+    assert stretched >= 2

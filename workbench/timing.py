@@ -15,8 +15,9 @@ jerk limits scaled by `safety` at every sample:
    so that the motion leaves and reaches rest smoothly. Filtering s(t), not q(t), keeps the motion on the path.
 4. The result is checked by `check` at every sample. Where a ratio still exceeds `safety` (TOPP-RA holds its limits
    only at the gridpoints, the filter averages over a moving window, a kinked path adds jerk at any timing), the
-   TOPP-RA velocity or acceleration limit is lowered, or the whole motion slowed down uniformly (jerk), or the
-   ramp lengthened (rest), and the loop repeats.
+   TOPP-RA velocity or acceleration limit is lowered, or the whole motion slowed down uniformly (jerk, and a
+   velocity or acceleration excess of at most STRETCH_BELOW: time scaling is exact, so TOPP-RA's profile is kept and
+   not computed again), or the ramp lengthened (rest), and the loop repeats.
 
 With a position-dependent velocity envelope in the limits (the FR3's, `JointLimits.velocity_envelope`), TOPP-RA gets
 the envelope along the path as a varying velocity constraint, and `check` measures it at every sample too.
@@ -37,6 +38,12 @@ from workbench.errors import TimingError
 from workbench.robot import JointLimits, VelocityEnvelope
 
 _MARGIN = 1.002  # aim this much below a target: TOPP-RA and the filter overshoot by up to ~0.2 % between samples
+# A velocity or acceleration excess (ratio to its target) up to this is removed by slowing the whole motion down, as
+# jerk is: lowering TOPP-RA's limit for it costs one more TOPP-RA run each time (~40 ms), and close to the target the
+# filtered profile's peak follows that limit only weakly (on B->M kinetic 0.904, 0.903, 0.900 of the acceleration
+# limit in three runs). Measured on ten pipeline paths (seed 0): 21 TOPP-RA runs instead of 28, durations within
+# -0.18 % and +0.15 %.
+STRETCH_BELOW = 1.02
 
 
 @dataclass(frozen=True)
@@ -137,9 +144,15 @@ def retime(
     tau_j = float(np.max(2.0 * limits.ddq_max / limits.dddq_max))  # a full -a..+a swing within the jerk limit
     tau_r = tau_j
     slow = 1.0
+    profile, s = None, None
     for _ in range(max_iter):
-        s0, T0 = _toppra_profile(path, _velocity_constraint(path, limits, scale_v), scale_a * limits.ddq_max, n_grid)
-        s = _moving_average(_moving_average(s0, tau_j), tau_r)
+        if profile is None:
+            profile = _toppra_profile(path, _velocity_constraint(path, limits, scale_v), scale_a * limits.ddq_max,
+                                      n_grid)
+            s = None
+        s0, T0 = profile
+        if s is None:
+            s = _moving_average(_moving_average(s0, tau_j), tau_r)
         traj = _sample(path, s, T0 + tau_j + tau_r, slow, rate_hz)
         report = check(traj, limits)
         r_v, r_a, r_j = (r / safety for r in (max(report.vel_ratio, report.envelope_ratio), report.acc_ratio,
@@ -147,11 +160,17 @@ def retime(
         at_rest = report.starts_at_rest and report.ends_at_rest
         if max(r_v, r_a, r_j) <= 1.0 and at_rest:
             return traj
-        scale_v /= max(r_v * _MARGIN, 1.0)
-        scale_a /= max(r_a * _MARGIN, 1.0)
-        slow *= max(r_j * _MARGIN, 1.0) ** (1.0 / 3.0)  # jerk scales with slow^-3, whatever its source
+        # velocity, acceleration and jerk scale with slow^-1, slow^-2 and slow^-3, whatever their source
+        if max(r_v, r_a) <= STRETCH_BELOW:
+            slow *= max(r_v * _MARGIN, (r_a * _MARGIN) ** 0.5, (r_j * _MARGIN) ** (1.0 / 3.0), 1.0)
+        else:
+            scale_v /= max(r_v * _MARGIN, 1.0)
+            scale_a /= max(r_a * _MARGIN, 1.0)
+            slow *= max(r_j * _MARGIN, 1.0) ** (1.0 / 3.0)
+            profile = None
         if not at_rest:
             tau_r *= 2.0
+            s = None
     raise TimingError(
         f"no trajectory within {safety:g} x the limits after {max_iter} iterations; last ratios to the limits: "
         f"velocity {max(report.vel_ratio, report.envelope_ratio):.4f}, acceleration {report.acc_ratio:.4f}, "
