@@ -460,7 +460,8 @@ def test_edge_lengths_are_inf_when_no_edge_is_admitted(ws, raw_paths, rep, metri
     assert got.shape == (4,) and np.isinf(got).all()
 
 
-@pytest.mark.parametrize("rep, metric", [("explicit", "euclidean"), ("explicit", "kinetic"), ("implicit", "euclidean")])
+@pytest.mark.parametrize("rep, metric", [("explicit", "euclidean"), ("explicit", "kinetic"), ("explicit", "flat"),
+                                         ("implicit", "euclidean")])
 def test_batched_shortcuts_equal_one_attempt_at_a_time(ws, raw_paths, rep, metric):
     from workbench.planning.postprocess import partial_shortcut, shortcut
 

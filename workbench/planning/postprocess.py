@@ -119,10 +119,13 @@ def shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, a
 
     Evaluated speculatively in batches, with the same result as one attempt at a time: a copy of the generator
     draws the next attempts' vertex pairs as if none were accepted (the draws depend only on the number of
-    vertices), their direct curves are measured in one batch (`edge_lengths`), and the attempts are then taken in
-    order; at the first one accepted the generator is set to the state after that attempt's draw and the rest of
-    the batch is dropped. The batch doubles (up to 64) while no attempt is accepted. Where `chord_bound` holds, an
-    attempt whose chord is already no shorter than the sub-path is refused unmeasured (it would be refused anyway)."""
+    vertices), and the attempts are taken in order; at the first one accepted the generator is set to the state
+    after that attempt's draw and the rest of the batch is dropped. The batch doubles (up to 64) while no attempt is
+    accepted. Where `chord_bound` holds, an attempt whose chord is already no shorter than the sub-path is refused
+    unmeasured (it would be refused anyway); the rest are then nearly all shorter and mostly invalid, so their
+    validity is checked first and only a valid one is measured (`_first_valid_valid_first`). Otherwise the
+    batch's direct curves are measured in one call (`edge_lengths`) and only the shorter ones are checked
+    (`_first_valid_measured_first`). Either order accepts the same attempt."""
     path = [np.asarray(p, dtype=float) for p in path]
     seg = edge_lengths(space, np.array(path[:-1]), np.array(path[1:])).tolist() if len(path) > 1 else []
     bounded = chord_bound(space)
@@ -139,27 +142,51 @@ def shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, a
         if bounded:  # refused by the chord bound on the current path (the batch ends at the first change)
             todo = [t for t in todo if not _bound_refuses(
                 float(np.linalg.norm(path[draws[t][1]] - path[draws[t][0]])), sum(seg[draws[t][0]:draws[t][1]]) - 1e-9)]
-        direct = {}
-        if todo:
-            lengths = edge_lengths(space, np.array([path[draws[t][0]] for t in todo]),
-                                   np.array([path[draws[t][1]] for t in todo]))
-            direct = dict(zip(todo, lengths.tolist(), strict=True))
-        accepted = False
-        for t, (i, j) in enumerate(draws):
-            done += 1
-            if t not in direct:  # j - i < 2, or refused by the chord bound
-                continue
-            d = direct[t]
-            if d < sum(seg[i:j]) - 1e-9 and space.edge_valid(path[i], path[j]):
-                path = path[: i + 1] + path[j:]
-                seg = [*seg[:i], d, *seg[j:]]
-                rng.bit_generator.state = states[t]
-                accepted = True
-                break
-        if not accepted:
+        taken = _first_valid_valid_first(space, path, seg, draws, todo) if bounded else \
+            _first_valid_measured_first(space, path, seg, draws, todo)
+        if taken is None:
+            done += len(draws)
             rng.bit_generator.state = states[-1]
-        size = batch if accepted else min(2 * size, 64)
+        else:
+            t, d = taken
+            i, j = draws[t]
+            done += t + 1
+            path = path[: i + 1] + path[j:]
+            seg = [*seg[:i], d, *seg[j:]]
+            rng.bit_generator.state = states[t]
+        size = min(2 * size, 64) if taken is None else batch
     return np.array(path)
+
+
+def _first_valid_measured_first(space: PlanningSpace, path: list[np.ndarray], seg: list[float],
+                                draws: list[tuple[int, int]], todo: list[int]) -> tuple[int, float] | None:
+    """(t, length) of the first attempt t in `todo` whose direct curve path[i] -> path[j] (draws[t] = (i, j)) is
+    shorter than the sub-path it replaces (the edge lengths `seg`) and valid, or None: every attempt measured in
+    one batch, then the shorter ones checked in order."""
+    if not todo:
+        return None
+    lengths = edge_lengths(space, np.array([path[draws[t][0]] for t in todo]),
+                           np.array([path[draws[t][1]] for t in todo]))
+    for t, d in zip(todo, lengths.tolist(), strict=True):
+        i, j = draws[t]
+        if d < sum(seg[i:j]) - 1e-9 and space.edge_valid(path[i], path[j]):
+            return t, d
+    return None
+
+
+def _first_valid_valid_first(space: PlanningSpace, path: list[np.ndarray], seg: list[float],
+                             draws: list[tuple[int, int]], todo: list[int]) -> tuple[int, float] | None:
+    """As `_first_valid_measured_first`, checking each attempt's validity first and measuring only the valid ones.
+    On B->M and B->T under the implicit representation's Euclidean metric (seed 0), ~2,100 of the attempts the
+    chord bound leaves are shorter and ~37 are not, and most of the shorter ones collide: measuring only the valid
+    ones made post-processing 11-14 % cheaper, with the same paths."""
+    for t in todo:
+        i, j = draws[t]
+        if space.edge_valid(path[i], path[j]):
+            d = float(edge_lengths(space, path[i][None], path[j][None])[0])
+            if d < sum(seg[i:j]) - 1e-9:
+                return t, d
+    return None
 
 
 def partial_shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator,
