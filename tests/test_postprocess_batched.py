@@ -448,6 +448,36 @@ def test_edge_lengths_equal_one_edge_at_a_time(ws, raw_paths, rep, metric):
     assert np.isfinite(got).sum() >= 40
 
 
+@pytest.mark.parametrize("metric", ["euclidean", "kinetic"])
+def test_edge_lengths_stop_only_edges_longer_than_their_budgets(ws, raw_paths, metric):
+    """With budgets, an edge's length is the unbudgeted one, or inf when that is longer than its budget; the
+    compiled chart's steps are each the midpoint distance between the ends `curve_step` gives (as the singular
+    steps' fallback measures them)."""
+    from workbench.geometry.induced import curve_step
+    from workbench.kernels.midpoint import CURVE_MEASURED
+    from workbench.planning.postprocess import SUBSTEP, edge_lengths
+
+    space = make_space(ws.geometry("explicit", metric), ws.collision, seed=0)
+    path = densify(space, raw_paths["explicit"], 0.1)
+    rng = np.random.default_rng(5)
+    pairs = rng.integers(0, len(path), size=(80, 2))
+    X, Y = path[pairs[:, 0]], path[pairs[:, 1]]
+    full = edge_lengths(space, X, Y)
+    budgets = full * rng.uniform(0.5, 1.5, size=len(full))
+    got = edge_lengths(space, X, Y, budgets)
+    stopped = np.isinf(got) & np.isfinite(full)
+    np.testing.assert_array_equal(got[~stopped], full[~stopped])
+    assert np.all(full[stopped] > budgets[stopped])
+    np.testing.assert_array_equal(stopped, np.isfinite(full) & (full > budgets))  # all beyond rounding
+    assert stopped.sum() >= 10 and (~stopped & np.isfinite(got)).sum() >= 10
+    measured = np.flatnonzero(np.isfinite(full))[:6]
+    costs, m, status, _ = space.geometry.chart_curve_costs(X[measured], Y[measured], SUBSTEP, np.full(6, np.inf))
+    assert np.all(status == CURVE_MEASURED) and m.sum() > 6
+    for s in range(int(m.sum())):
+        a, b = curve_step(X[measured], Y[measured], m, s)
+        assert costs[s] == space.geometry.pair_distances(a[None], b[None])[0]
+
+
 @pytest.mark.parametrize("rep, metric", [("explicit", "kinetic"), ("implicit", "euclidean"), ("implicit", "kinetic")])
 def test_edge_lengths_are_inf_when_no_edge_is_admitted(ws, raw_paths, rep, metric):
     """Every edge leaves the manifold's domain (3 rad past the path on every coordinate): no sub-step to measure,

@@ -119,6 +119,27 @@ class InducedGeometry:
             out[k] = np.sqrt(Dd @ self.metric.matrix(q) @ Dd)
         return out
 
+    def chart_curve_costs(self, X: np.ndarray, Y: np.ndarray, step: float, budgets: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int] | None:
+        """The sub-step midpoint distances of the chart's chords X[k] -> Y[k] (K, 8) rad, each cut into equal steps
+        of at most `step` rad in every parameter, in one compiled call (`kernels.midpoint.chart_curve_costs`: its
+        costs (sum m_k,) edge after edge, m (K,), status (K,) and the number of costs computed), with the steps
+        whose midpoint is exactly singular measured by `pair_distances`. A curve stops at its first inner point
+        outside the chart, or once its running cost is certainly above budgets[k] (K,). None when the compiled
+        chart distance does not know the metric (flat, another AmbientMetric) or the geometry is implicit."""
+        if self._chart_metric_args is None:
+            return None
+        X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 8)
+        Y = np.ascontiguousarray(Y, dtype=np.float64).reshape(-1, 8)
+        costs, m, status, computed, singular = _midpoint.chart_curve_costs(
+            X, Y, float(step), np.ascontiguousarray(budgets, dtype=np.float64), *self.manifold.kernel_args,
+            *self._chart_metric_args)
+        if singular:
+            for s in np.flatnonzero(np.isnan(costs)):  # a step's cost is NaN only where it was computed
+                a, b = curve_step(X, Y, m, int(s))
+                costs[s] = self.pair_distances(a[None], b[None])[0]
+        return costs, m, status, computed
+
     def _chart_distances_numpy(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """`_chart_distances` for any AmbientMetric, on the batched chart and the metric's `matrix_batch`."""
         Q, ok = self.manifold.phi_batch(0.5 * (X + Y))
@@ -240,3 +261,13 @@ class InducedGeometry:
         JQ = self.robot.book_translation_jacobian(q) @ T
         g = np.eye(8) if self.flat else T.T @ self.metric.matrix(q) @ T
         return JQ @ np.linalg.solve(g, JQ.T)
+
+
+def curve_step(X: np.ndarray, Y: np.ndarray, m: np.ndarray, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ends (dim,), (dim,) of step s of `InducedGeometry.chart_curve_costs`' concatenated steps (the chords
+    X[k] -> Y[k] (K, dim) cut into m (K,) steps), with the kernel's arithmetic."""
+    k = int(np.searchsorted(np.cumsum(m), s, side="right"))
+    i, n = s - int(np.sum(m[:k])), int(m[k])
+    a = X[k] if i == 0 else X[k] + (Y[k] - X[k]) * (i / n)
+    b = Y[k] if i + 1 == n else X[k] + (Y[k] - X[k]) * ((i + 1) / n)
+    return a, b

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from workbench.kernels.chart import dphi_frames, phi_frames_state
+from workbench.kernels.chart import dphi_frames, phi_frames_state, phi_state
 from workbench.kernels.dynamics import metric_norm
 
 
@@ -70,3 +70,69 @@ def chart_distances_batch(U: np.ndarray, V: np.ndarray, frames: np.ndarray, limi
         if np.isnan(out[k]):
             singular += 1
     return out, singular
+
+
+CURVE_MEASURED, CURVE_OUTSIDE, CURVE_OVER = 0, 1, 2  # chart_curve_costs' status of a curve
+
+
+@nb.njit(cache=True)
+def chart_curve_costs(X: np.ndarray, Y: np.ndarray, step: float, budgets: np.ndarray, frames: np.ndarray,
+                      limits: np.ndarray, shoulder: int, wrist: int, margin: float, placements: np.ndarray,
+                      parents: np.ndarray, tcp: np.ndarray, ad_grasp_inv: np.ndarray, kinetic: bool, mass: np.ndarray,
+                      com: np.ndarray, inertia: np.ndarray, armature: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
+    """The sub-step midpoint distances of the chords X[k] -> Y[k] (K, 8) rad in the chart, each cut into
+    m_k = max(1, ceil(max_i |Y[k, i] - X[k, i]| / step)) equal steps whose inner points X[k] + (Y[k] - X[k]) (i / m_k)
+    must lie in the chart (phi exists there), with the same arithmetic as `workbench.planning.postprocess`'s numpy
+    (so the same values bit for bit). A curve stops at its first inner point outside the chart (CURVE_OUTSIDE), or
+    once the running sum of its costs exceeds budgets[k] (1 + 1e-12) (CURVE_OVER): far beyond the rounding in which
+    any order of summing all its costs could differ, so its whole length exceeds budgets[k] (inf: no budget).
+
+    Returns (costs (sum m_k,), the curves' steps concatenated in order (unset after a stop), m (K,) int64, status
+    (K,) int8, the number of costs computed, the number of NaN costs: the follower's J6 exactly singular at a
+    midpoint, where the caller computes that step's distance itself). Chart and metric arguments after `budgets`
+    as `chart_distances_batch`'s."""
+    K, dim = X.shape
+    m = np.empty(K, dtype=np.int64)
+    for k in range(K):
+        widest = 0.0
+        for c in range(dim):
+            widest = max(widest, abs(Y[k, c] - X[k, c]))
+        m[k] = max(1, int(np.ceil(widest / step)))
+    costs = np.zeros(int(np.sum(m)))
+    status = np.zeros(K, dtype=np.int8)
+    scratch = chart_distance_scratch()
+    work = np.empty((4, 4, 4))
+    sols = np.empty((4, 7))
+    q = np.empty(14)
+    a = np.empty(dim)
+    b = np.empty(dim)
+    computed, singular, at = 0, 0, 0
+    for k in range(K):
+        n = m[k]
+        limit = budgets[k] + abs(budgets[k]) * 1e-12
+        a[:] = X[k]
+        total = 0.0
+        for i in range(1, n + 1):
+            if i == n:
+                b[:] = Y[k]
+            else:
+                t = i / n
+                for c in range(dim):
+                    b[c] = X[k, c] + (Y[k, c] - X[k, c]) * t
+                if not phi_state(b, frames, limits, shoulder, wrist, margin, work, sols, q):
+                    status[k] = CURVE_OUTSIDE
+                    break
+            c_ab = chart_distance_pair(a, b, frames, limits, shoulder, wrist, margin, placements, parents, tcp,
+                                       ad_grasp_inv, kinetic, mass, com, inertia, armature, scratch)
+            costs[at + i - 1] = c_ab
+            computed += 1
+            if np.isnan(c_ab):
+                singular += 1
+            total += c_ab
+            if total > limit:
+                status[k] = CURVE_OVER
+                break
+            a[:] = b
+        at += n
+    return costs, m, status, computed, singular

@@ -15,6 +15,7 @@ from scipy.optimize import minimize
 
 from workbench.clearance import ClearanceModel
 from workbench.errors import WorkbenchError
+from workbench.kernels.midpoint import CURVE_MEASURED
 from workbench.planning.path_objective import PathObjective, Whitening
 from workbench.planning.space import PlanningSpace
 
@@ -53,16 +54,28 @@ def edge_length(space: PlanningSpace, x: np.ndarray, y: np.ndarray) -> float:
     return float(np.sum(step_costs(space, pts[:-1], pts[1:])))
 
 
-def edge_lengths(space: PlanningSpace, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """`edge_length` of each pair of rows of X, Y (K, dim), in one batch, with the same sub-steps: every edge's
-    sub-step points admitted in one call and every sub-step measured in one call (`step_costs`); inf for an edge
-    with a point not admitted."""
+def edge_lengths(space: PlanningSpace, X: np.ndarray, Y: np.ndarray, budgets: np.ndarray | None = None
+                 ) -> np.ndarray:
+    """`edge_length` of each pair of rows of X, Y (K, dim), in one batch, with the same sub-steps and the same
+    values: on the chart under a metric its compiled distance knows, one compiled call for every edge
+    (`InducedGeometry.chart_curve_costs`); otherwise every edge's sub-step points admitted in one call and every
+    sub-step measured in one call (`step_costs`). inf for an edge with a point not admitted, and, given
+    `budgets` (K,), possibly for an edge longer than its budget (its measurement stopped there)."""
     X = np.asarray(X, dtype=float).reshape(len(X), -1)
     Y = np.asarray(Y, dtype=float).reshape(len(Y), -1)
     K = len(X)
     out = np.full(K, np.inf)
     if not K:
         return out
+    if space.geometry.explicit:
+        curves = space.geometry.chart_curve_costs(X, Y, SUBSTEP, np.full(K, np.inf) if budgets is None else budgets)
+        if curves is not None:
+            costs, m, status, computed = curves
+            space.stats["cost_evaluations"] += computed
+            bounds = np.concatenate([[0], np.cumsum(m)]).tolist()
+            for k in np.flatnonzero(status == CURVE_MEASURED).tolist():
+                out[k] = float(np.sum(costs[bounds[k]:bounds[k + 1]]))
+            return out
     m = np.maximum(1, np.ceil(np.max(np.abs(Y - X), axis=1) / SUBSTEP).astype(np.int64))
     ok_edge = np.ones(K, dtype=bool)
     inner_count = m - 1
@@ -162,14 +175,16 @@ def _first_valid_measured_first(space: PlanningSpace, path: list[np.ndarray], se
                                 draws: list[tuple[int, int]], todo: list[int]) -> tuple[int, float] | None:
     """(t, length) of the first attempt t in `todo` whose direct curve path[i] -> path[j] (draws[t] = (i, j)) is
     shorter than the sub-path it replaces (the edge lengths `seg`) and valid, or None: every attempt measured in
-    one batch, then the shorter ones checked in order."""
+    one batch (each only until it is certainly not shorter: `edge_lengths`' budgets), then the shorter ones checked
+    in order."""
     if not todo:
         return None
+    beat = [sum(seg[draws[t][0]:draws[t][1]]) - 1e-9 for t in todo]
     lengths = edge_lengths(space, np.array([path[draws[t][0]] for t in todo]),
-                           np.array([path[draws[t][1]] for t in todo]))
-    for t, d in zip(todo, lengths.tolist(), strict=True):
+                           np.array([path[draws[t][1]] for t in todo]), np.array(beat))
+    for t, d, b in zip(todo, lengths.tolist(), beat, strict=True):
         i, j = draws[t]
-        if d < sum(seg[i:j]) - 1e-9 and space.edge_valid(path[i], path[j]):
+        if d < b and space.edge_valid(path[i], path[j]):
             return t, d
     return None
 
