@@ -529,21 +529,25 @@ def test_chart_informed_sweep_first_solutions_equal_the_records():
                     rf"({NUMBER}) × faster", same, len(runs), ratio)
 
 
-def test_postprocess_ab_at_f965bde_equals_postprocess_json():
-    """The Post-processing bullet's interleaved runs of f965bde and a906bb0: every case's lengths and verification
-    the same in all twelve runs, each case's fastest run per commit, the medians of the runs' medians, and in how
-    many cases the median run of f965bde is the faster."""
-    text, d = _bullet("Post-processing"), _load("postprocess.json")
-    runs = {c: [d[f"{c}-ab{i}"] for i in range(1, 7)] for c in ("f965bde", "a906bb0")}
-    for c, rs in runs.items():
+def _check_postprocess_ab(new_commit: str, old_commit: str, new_runs: range, old_runs: range) -> None:
+    """The Post-processing bullet's interleaved runs of `new_commit` against `old_commit`, in its sentence that
+    begins "At <new> against <old>": every case's lengths and verification the same in all runs, each case's
+    fastest run per commit, the medians of the runs' medians, and in how many cases the median run of the new
+    commit is the faster."""
+    bullet, d = _bullet("Post-processing"), _load("postprocess.json")
+    start = bullet.index(f"At {new_commit} against {old_commit}")
+    text = bullet[start:bullet.index(" cases.", start) + len(" cases.")]
+    new = [d[f"{new_commit}-ab{i}"] for i in new_runs]
+    old = [d[f"{old_commit}-ab{i}"] for i in old_runs]
+    for c, rs in ((new_commit, new), (old_commit, old)):
         assert all(r["commit"] == c for r in rs)
-    base = runs["a906bb0"][0]["records"]
-    for r in runs["f965bde"] + runs["a906bb0"]:
+    base = old[0]["records"]
+    for r in new + old:
         assert all(a["lengths"] == b["lengths"] and a["verification"] == b["verification"] and a["success"]
                    for a, b in zip(base, r["records"], strict=True))
-    expect(text, r"pinned to one core \(`a906bb0-ab1` … `f965bde-ab(" + NUMBER + ")`", len(runs["f965bde"]))
+    expect(text, rf"pinned to one core \(`{old_commit}-ab({NUMBER})` … `{new_commit}-ab({NUMBER})`",
+           min(old_runs), max(new_runs))
     expect(text, r"the same lengths and verifications in all (" + NUMBER + ") cases", len(base))
-    new, old = runs["f965bde"], runs["a906bb0"]
     explicit = [r["median_postprocess_s_explicit"] for r in new]
     expect(text, rf"one commit's run medians as far apart as ({NUMBER}) and ({NUMBER}) s explicit", min(explicit),
            max(explicit))
@@ -558,15 +562,25 @@ def test_postprocess_ab_at_f965bde_equals_postprocess_json():
              for rep in ("explicit", "implicit")] + [[j for j, x in enumerate(base) if x["metric"] == "kinetic"]]
     assert [len(o) for o in order] == [3, 3, 1]
     f_new, f_old = fastest(new), fastest(old)
-    expect(text, rf"each case's fastest run ({NUMBER}), ({NUMBER}) and ({NUMBER}) s explicit \(a906bb0: ({NUMBER}), "
-                 rf"({NUMBER}) and ({NUMBER}) s\), ({NUMBER}), ({NUMBER}) and ({NUMBER}) s implicit \(({NUMBER}), "
-                 rf"({NUMBER}) and ({NUMBER}) s\) and ({NUMBER}) s kinetic-energy \(({NUMBER}) s\)",
+    expect(text, rf"each case's fastest run ({NUMBER}), ({NUMBER}) and ({NUMBER}) s explicit \({old_commit}: "
+                 rf"({NUMBER}), ({NUMBER}) and ({NUMBER}) s\), ({NUMBER}), ({NUMBER}) and ({NUMBER}) s implicit "
+                 rf"\(({NUMBER}), ({NUMBER}) and ({NUMBER}) s\) and ({NUMBER}) s kinetic-energy \(({NUMBER}) s\)",
            *(f[j] for o in order[:2] for f in (f_new, f_old) for j in o), f_new[order[2][0]], f_old[order[2][0]])
     expect(text, rf"the runs' medians a median ({NUMBER}) s explicit \(({NUMBER}) s\) and ({NUMBER}) s implicit "
                  rf"\(({NUMBER}) s\)", *(float(np.median([r[f"median_postprocess_s_{rep}"] for r in rs]))
                                          for rep in ("explicit", "implicit") for rs in (new, old)))
     faster = sum(a < b for a, b in zip(median_run(new), median_run(old), strict=True))
     expect(text, rf"each case's median run faster in ({NUMBER}) of the ({NUMBER}) cases", faster, len(base))
+
+
+def test_postprocess_ab_at_f965bde_equals_postprocess_json():
+    _check_postprocess_ab("f965bde", "a906bb0", range(1, 7), range(1, 7))
+
+
+def test_postprocess_ab_at_b8f55aa_equals_postprocess_json():
+    """b8f55aa's six runs against 644de77's second to sixth (its first ran while numba compiled the worktree's
+    implicit kernels)."""
+    _check_postprocess_ab("b8f55aa", "644de77", range(1, 7), range(2, 7))
 
 
 def test_postprocessing_at_f965bde_states_its_ten_trials():

@@ -88,7 +88,7 @@ def chart_curve_costs(X: np.ndarray, Y: np.ndarray, step: float, budgets: np.nda
     once the running sum of its costs exceeds budgets[k] (1 + 1e-12) (CURVE_OVER): far beyond the rounding in which
     any order of summing all its costs could differ, so its whole length exceeds budgets[k] (inf: no budget).
 
-    Returns (costs (sum m_k,), the curves' steps concatenated in order (unset after a stop), m (K,) int64, status
+    Returns (costs (sum m_k,), the curves' steps concatenated in order (0 after a stop), m (K,) int64, status
     (K,) int8, the number of costs computed, the number of NaN costs: the follower's J6 exactly singular at a
     midpoint, where the caller computes that step's distance itself). Chart and metric arguments after `budgets`
     as `chart_distances_batch`'s."""

@@ -192,9 +192,10 @@ def _first_valid_measured_first(space: PlanningSpace, path: list[np.ndarray], se
 def _first_valid_valid_first(space: PlanningSpace, path: list[np.ndarray], seg: list[float],
                              draws: list[tuple[int, int]], todo: list[int]) -> tuple[int, float] | None:
     """As `_first_valid_measured_first`, checking each attempt's validity first and measuring only the valid ones.
-    On B->M and B->T under the implicit representation's Euclidean metric (seed 0), ~2,100 of the attempts the
-    chord bound leaves are shorter and ~37 are not, and most of the shorter ones collide: measuring only the valid
-    ones made post-processing 11-14 % cheaper, with the same paths."""
+    On B->M and B->T under the implicit representation's Euclidean metric (seed 0), ~2,000-2,100 of the attempts
+    the chord bound leaves are shorter and 21-37 are not, and most of the shorter ones collide: measuring only the
+    valid ones made post-processing 11-24 % cheaper on the seed-0 candidates of M->T, B->T and B->M, with the same
+    paths."""
     for t in todo:
         i, j = draws[t]
         if space.edge_valid(path[i], path[j]):
