@@ -448,6 +448,23 @@ def test_edge_lengths_equal_one_edge_at_a_time(ws, raw_paths, rep, metric):
     assert np.isfinite(got).sum() >= 40
 
 
+def test_edge_sums_equal_numpys_sum_of_each_run():
+    """Runs of 1-20 terms over six orders of magnitude (and an inf): each sum is np.sum's bit for bit, also for the
+    runs of fewer than SEQUENTIAL_BELOW terms that are added in vectorized passes."""
+    from workbench.planning.postprocess import SEQUENTIAL_BELOW, edge_sums
+
+    rng = np.random.default_rng(6)
+    m = rng.integers(1, 21, size=3000)
+    costs = rng.uniform(size=int(m.sum())) * 10.0 ** rng.integers(-3, 3, size=int(m.sum()))
+    costs[17] = np.inf
+    bounds = np.concatenate([[0], np.cumsum(m)])
+    expected = np.array([np.sum(costs[lo:hi]) for lo, hi in itertools.pairwise(bounds)])
+    np.testing.assert_array_equal(edge_sums(costs, m), expected)
+    short = m < SEQUENTIAL_BELOW
+    sequential = np.array([sum(costs[lo:hi].tolist()) for lo, hi in itertools.pairwise(bounds)])
+    assert short.sum() > 500 and np.any(sequential[~short] != expected[~short])  # numpy's long runs are not
+
+
 @pytest.mark.parametrize("metric", ["euclidean", "kinetic"])
 def test_edge_lengths_stop_only_edges_longer_than_their_budgets(ws, raw_paths, metric):
     """With budgets, an edge's length is the unbudgeted one, or inf when that is longer than its budget; the

@@ -72,9 +72,8 @@ def edge_lengths(space: PlanningSpace, X: np.ndarray, Y: np.ndarray, budgets: np
         if curves is not None:
             costs, m, status, computed = curves
             space.stats["cost_evaluations"] += computed
-            bounds = np.concatenate([[0], np.cumsum(m)]).tolist()
-            for k in np.flatnonzero(status == CURVE_MEASURED).tolist():
-                out[k] = float(np.sum(costs[bounds[k]:bounds[k + 1]]))
+            measured = status == CURVE_MEASURED
+            out[measured] = edge_sums(costs, m)[measured]
             return out
     m = np.maximum(1, np.ceil(np.max(np.abs(Y - X), axis=1) / SUBSTEP).astype(np.int64))
     ok_edge = np.ones(K, dtype=bool)
@@ -93,10 +92,25 @@ def edge_lengths(space: PlanningSpace, X: np.ndarray, Y: np.ndarray, budgets: np
     # sub-steps of the admitted edges: point k -> k + 1 within each edge
     keep = np.repeat(ok_edge, m)
     starts = (np.repeat(first, m) + np.arange(int(m.sum())) - np.repeat(np.cumsum(m) - m, m))[keep]
-    costs = step_costs(space, pts[starts], pts[starts + 1])
-    bounds = np.concatenate([[0], np.cumsum(m[ok_edge])])
-    for k, lo, hi in zip(np.flatnonzero(ok_edge).tolist(), bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
-        out[k] = float(np.sum(costs[lo:hi]))
+    out[ok_edge] = edge_sums(step_costs(space, pts[starts], pts[starts + 1]), m[ok_edge])
+    return out
+
+
+SEQUENTIAL_BELOW = 8  # numpy's pairwise summation adds fewer terms than this one after the other
+
+
+def edge_sums(costs: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """The sums (K,) of K runs of m (K,) terms laid end to end in costs (sum m,), each equal to np.sum of its run
+    bit for bit: the runs of fewer than SEQUENTIAL_BELOW terms added term after term in one vectorized pass per
+    position (as numpy adds them), the longer ones by np.sum itself. Replaces one np.sum call per edge (~3 µs)."""
+    first = np.concatenate([[0], np.cumsum(m)[:-1]]).astype(np.int64)
+    short = m < SEQUENTIAL_BELOW
+    out = np.zeros(len(m))
+    for i in range(int(m[short].max(initial=0))):
+        rows = np.flatnonzero(short & (m > i))
+        out[rows] += costs[first[rows] + i]
+    for k in np.flatnonzero(~short).tolist():
+        out[k] = np.sum(costs[first[k]:first[k] + m[k]])
     return out
 
 
@@ -120,6 +134,8 @@ def _bound_refuses(bound: float, threshold: float) -> bool:
 
 
 def _copy_generator(rng: np.random.Generator) -> np.random.Generator:
+    """A new generator of rng's kind in rng's state (the shortcut's speculative draws; later synced by setting its
+    state, which is cheaper than building another)."""
     spec = np.random.Generator(type(rng.bit_generator)())
     spec.bit_generator.state = rng.bit_generator.state
     return spec
@@ -143,9 +159,10 @@ def shortcut(space: PlanningSpace, path: np.ndarray, rng: np.random.Generator, a
     seg = edge_lengths(space, np.array(path[:-1]), np.array(path[1:])).tolist() if len(path) > 1 else []
     bounded = chord_bound(space)
     done, size = 0, batch
+    spec = _copy_generator(rng)
     while done < attempts and len(path) >= 3:
         n = len(path)
-        spec = _copy_generator(rng)
+        spec.bit_generator.state = rng.bit_generator.state
         draws, states = [], []
         for _ in range(min(size, attempts - done)):
             i, j = sorted(spec.choice(n, size=2, replace=False))
