@@ -22,7 +22,7 @@ from workbench.errors import SmoothingError, WorkbenchError
 from workbench.geometry.paths import dense_configurations, induced_lengths
 from workbench.planning.grrt import GRRTStar, PlannerSettings, solve_with_restarts
 from workbench.planning.path_objective import BUFFER, PathObjective
-from workbench.planning.postprocess import postprocess
+from workbench.planning.postprocess import SUBSTEP, postprocess
 from workbench.planning.request import PlanRequest, endpoint_point
 from workbench.planning.space import PlanningSpace, make_space
 from workbench.planning.verify import PathCheck, verify_path
@@ -230,8 +230,9 @@ def warm_up(ws: Workspace) -> None:
 def load_kernels(ws: Workspace) -> None:
     """Call once each, on two states at the scene's first resolved compartment, the compiled kernels that a plan
     reaches after the greedy phase (the improvement phase's iteration, distances and projections, post-processing's
-    charts, projections, mass matrices, clearance rows, path objective and edge checks, the verification), with the
-    argument kinds the pipeline passes, so that numba loads (or compiles) them now. The results are dropped."""
+    charts and edge lengths, projections, mass matrices, clearance rows, path objective and edge checks, the
+    verification), with the argument kinds the pipeline passes, so that numba loads (or compiles) them now. The
+    results are dropped."""
     from workbench.geometry.names import REPRESENTATIONS, metrics_for
 
     q = next((c.q for c in ws.scene.compartments.values() if c.q is not None), None)
@@ -253,6 +254,7 @@ def load_kernels(ws: Workspace) -> None:
             X = U if geometry.explicit else Q  # the planning points: chart parameters or configurations
             geometry.pair_distances(X[:1], X[1:])
             geometry.distances(X[0], X[1:])
+            geometry.chart_curve_costs(X[:1], X[1:], SUBSTEP, np.full(1, np.inf))  # post-processing's edge lengths
     ws.robot.mass_matrix_batch(Q)  # post-processing's metric matrices along a path (the kinetic-energy metric's)
     ws.collision.edge_valid(Q)
     ws.collision.uncertain_pairs(Q[0])  # the pairs coal decides for a state the spheres leave undecided
