@@ -572,11 +572,14 @@ def test_uncertain_pairs_cover_every_pair_coal_finds_within_the_margin(ws, near_
     assert flagged_total > 50
 
 
-def test_bench_postprocess_cli_smallest(tmp_path, capsys):
+def test_bench_postprocess_cli_smallest(tmp_path, capsys, monkeypatch):
     import json
 
+    import workbench.motion as motion
     from workbench.cli import main
 
+    warmed, warm_up = [], motion.warm_up
+    monkeypatch.setattr(motion, "warm_up", lambda ws: (warmed.append(ws), warm_up(ws)))
     out = tmp_path / "pp.json"
     assert main(["bench", "postprocess", "--cases", "M->T:explicit:euclidean", "--max-iterations", "1500",
                  "--json", str(out), "--label", "after"]) == 0
@@ -587,3 +590,4 @@ def test_bench_postprocess_cli_smallest(tmp_path, capsys):
     assert set(record["profile"]["cumulative_s"]) == {"postprocess", "verify_path", "induced_lengths"}
     assert record["lengths"]["euclidean"] > 0 and data["median_postprocess_s_explicit"] == record["postprocess_s"]
     assert "median explicit" in capsys.readouterr().out
+    assert len(warmed) == 1  # the cases' clocks do not include numba's cache loads

@@ -7,7 +7,9 @@ During that same call the three functions the stage consists of (`postprocess`, 
 `workbench.motion` names them) are wrapped to record the CPU seconds (`time.process_time`) of each, which other
 load on the machine changes little. With `profile`, the stage is then replayed under cProfile on the captured
 inputs (the planner's candidates and a copy of the generator, so the replay computes the same path) and the
-functions with the largest own time are listed. The load average is recorded before and after.
+functions with the largest own time are listed. The load average is recorded before and after. The process is
+warmed up first (`workbench.motion.warm_up`, as the browser's worker and the sweeps' trials are), so that no case
+pays numba's cache loads on its clock.
 """
 
 from __future__ import annotations
@@ -100,6 +102,7 @@ def run(cases=CASES, seed: int = 0, max_iterations: int = 6000, profile: bool = 
     from workbench.workspace import Workspace
 
     ws = Workspace.load(scene)
+    motion.warm_up(ws)
     load_before = os.getloadavg()
     records = []
     for problem, rep, metric in cases:
