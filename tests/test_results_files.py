@@ -583,6 +583,11 @@ def test_postprocess_ab_at_b8f55aa_equals_postprocess_json():
     _check_postprocess_ab("b8f55aa", "644de77", range(1, 7), range(2, 7))
 
 
+def test_postprocess_ab_at_08d4049_equals_postprocess_json():
+    """08d4049's five runs (its bench warms up first) against 8e15b21's five, interleaved."""
+    _check_postprocess_ab("08d4049", "8e15b21", range(1, 6), range(1, 6))
+
+
 def test_postprocessing_at_f965bde_states_its_ten_trials():
     """The f965bde section against ee763fb's records of the same trials: every trial solved, first solutions of the
     same cost and their time ratio (the machine's speed), the post-processing medians per variant and their change,
