@@ -138,6 +138,32 @@ def test_chart_matches_frankik_chart(ws, test_u, margin):
 
 
 @pytest.mark.parametrize("scene", [None, "bimanual_shelf_fr3.toml"])
+def test_reach_shell_rejects_only_draws_outside_the_chart(ws, test_u, scene):
+    """`within_reach`, the samplers' test before phi, is a necessary condition of phi: `phi_draws` gives phi_batch's
+    (Q, ok) bit for bit on 100,000 box draws and on the test points (scattered around chart points; the FR3 scene
+    has other joint ranges). Its point is the numpy reference's O7 (`ExplicitManifold.reachable`, which also has the
+    elbow's lower bound): every draw that reference admits it admits, and it rejects most of the box."""
+    from workbench.scene import DEFAULT_SCENE
+    from workbench.workspace import Workspace
+
+    ex = (ws if scene is None else Workspace.load(DEFAULT_SCENE.with_name(scene))).explicit
+    box = np.random.default_rng(20261225).uniform(ex.lower, ex.upper, size=(100000, 8))
+    for U in (box, test_u):
+        Q, ok = ex.phi_batch(U)
+        Q_draws, ok_draws = ex.phi_draws(U)
+        assert np.array_equal(ok_draws, ok) and np.array_equal(Q_draws, Q, equal_nan=True)
+    frames = ex.kernel_args[0]
+    U = box[:20000]
+    reach = np.array([kc.within_reach(u, frames) for u in U])
+    inside = ex.phi_batch(U)[1]
+    assert not np.any(inside & ~reach) and inside.sum() > 300
+    reference = ex.reachable(U)
+    assert not np.any(reference & ~reach)
+    assert np.sum(reach & ~reference) < 0.01 * len(U)  # the draws inside the elbow's lower bound only
+    assert reach.mean() < 0.35
+
+
+@pytest.mark.parametrize("scene", [None, "bimanual_shelf_fr3.toml"])
 def test_phi_on_the_models_joint_frames_is_phi(ws, test_u, scene):
     """phi_frames_state (the edge kernels' phi, on the model's joint frames instead of the DH chains) decides as
     phi_state on every test point, gives its configurations to 1e-12, and the joint frames of the configuration it

@@ -229,10 +229,10 @@ def warm_up(ws: Workspace) -> None:
 
 def load_kernels(ws: Workspace) -> None:
     """Call once each, on two states at the scene's first resolved compartment, the compiled kernels that a plan
-    reaches after the greedy phase (the improvement phase's iteration, distances and projections, post-processing's
-    charts and edge lengths, projections, mass matrices, clearance rows, path objective and edge checks, the
-    verification), with the argument kinds the pipeline passes, so that numba loads (or compiles) them now. The
-    results are dropped."""
+    reaches after the greedy phase (the improvement phase's iteration, its chart draws, distances and projections,
+    post-processing's charts and edge lengths, projections, mass matrices, clearance rows, path objective and edge
+    checks, the verification), with the argument kinds the pipeline passes, so that numba loads (or compiles) them
+    now. The results are dropped."""
     from workbench.geometry.names import REPRESENTATIONS, metrics_for
 
     q = next((c.q for c in ws.scene.compartments.values() if c.q is not None), None)
@@ -244,6 +244,7 @@ def load_kernels(ws: Workspace) -> None:
     Q, ok = ex.phi_batch(U)
     if not ok.all():
         return
+    ex.phi_draws(U)
     ex.dphi_batch(Q)
     im.project(Q[1])
     im.project_batch(Q)

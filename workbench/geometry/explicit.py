@@ -48,9 +48,9 @@ _DH = ((0.0, 0.0, 0.333), (-math.pi / 2, 0.0, 0.0), (math.pi / 2, 0.0, 0.316), (
        (-math.pi / 2, -0.0825, 0.384), (math.pi / 2, 0.0, 0.0), (math.pi / 2, 0.088, 0.0))
 L24, L46, A7 = math.hypot(D3, A4), math.hypot(D5, A4), 0.088
 # The follower's O7 must lie in this shell around its shoulder O2 = (0, 0, 0.333): |O6 - O2| <= L24 + L46, and
-# q4 >= -3.0718 (theta >= 0.537) keeps |O6 - O2| >= 0.2015; O7 = O6 + a7 x6.
+# q4 >= -3.0718 (theta >= q4 - BETA + 2 pi = 0.5368) keeps |O6 - O2| >= 0.2013; O7 = O6 + a7 x6.
 _REACH_MAX = L24 + L46 + A7
-_REACH_MIN = math.sqrt(L24**2 + L46**2 - 2 * L24 * L46 * math.cos(0.537)) - A7
+_REACH_MIN = math.sqrt(L24**2 + L46**2 - 2 * L24 * L46 * math.cos(-3.0718 - BETA + 2 * math.pi)) - A7
 
 
 def panda_tcp_batch(Q7: np.ndarray) -> np.ndarray:
@@ -218,6 +218,13 @@ class ExplicitManifold:
         U = np.ascontiguousarray(U, dtype=np.float64).reshape(-1, 8)
         m = self.singularity_margin if margin is None else margin
         return _chart.phi_batch(U, self._frames, self._limits, self._shoulder_int, self._wrist_int, float(m))
+
+    def phi_draws(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`phi_batch` (at the chart's margin) for a sampler's draws U (N, 8), the same (Q, ok): each row first
+        tested by the compiled reach shell (`kernels.chart.within_reach`), which rejects most of a box's draws at a
+        third of phi's cost."""
+        U = np.ascontiguousarray(U, dtype=np.float64).reshape(-1, 8)
+        return _chart.phi_draws(U, *self.kernel_args)
 
     def why_invalid(self, u: np.ndarray) -> str:
         """A sentence saying why u is outside the chart (for error messages)."""

@@ -44,6 +44,7 @@ L46 = math.hypot(D5, A4)
 BETA = math.atan(D3 / A4) + math.atan(D5 / A4)  # He's elbow offset, 2.674586 rad
 SHOULDER_SNAP_COS = 0.99999  # frankik sets q2 = 0 where |z3_z| exceeds this (|q2| < 4.5 mrad)
 FK_RESIDUAL_MAX = 1e-9
+REACH_SLACK = 1e-9  # m: `within_reach` rejects only this far beyond the arm's reach, far above any rounding
 PANDA_Q_LO = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 PANDA_Q_HI = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
 # modified DH rows (cos alpha, sin alpha, a, d), joints 1-7, with exact 0/+-1 for alpha in {0, +-pi/2}
@@ -334,6 +335,51 @@ def phi_one(u: np.ndarray, frames: np.ndarray, limits: np.ndarray, shoulder: int
     work = np.empty((4, 4, 4))
     sols = np.empty((4, 7))
     return phi_state(u, frames, limits, shoulder, wrist, margin, work, sols, q)
+
+
+@nb.njit(cache=True, inline="always")
+def within_reach(u: np.ndarray, frames: np.ndarray) -> bool:
+    """A necessary condition of `phi_state(u)` for a sampler's draw u (8,): False says u is certainly outside the
+    chart, True says nothing. The follower's joint-7 origin O7 for the grasp pose (frames as in `phi_state`) must
+    lie within L24 + L46 + A7 (+ REACH_SLACK) of its shoulder O2 = (0, 0, D1): the IK needs |O6 - O2| <= L24 + L46
+    (the elbow's triangle) and |O7 - O6| = A7. O7 is one point carried through the leader's chain (its seven cosines
+    and sines, no frame products), so a draw it rejects costs about a third of phi's rejection; it rejects ~73 % of
+    the parameter box's draws (of which ~4.6 % lie in the chart)."""
+    G, X, P = frames[2], frames[1], frames[0]
+    c0 = G[0, 3] - D_FLANGE * G[0, 2]  # O7 in the follower's TCP frame, then in the leader's TCP frame
+    c1 = G[1, 3] - D_FLANGE * G[1, 2]
+    c2 = G[2, 3] - D_FLANGE * G[2, 2]
+    a = X[0, 0] * c0 + X[0, 1] * c1 + X[0, 2] * c2 + X[0, 3]
+    b = X[1, 0] * c0 + X[1, 1] * c1 + X[1, 2] * c2 + X[1, 3]
+    c = X[2, 0] * c0 + X[2, 1] * c1 + X[2, 2] * c2 + X[2, 3]
+    x0, x1, x2 = _SQRT_HALF * (a + b), _SQRT_HALF * (b - a), c + D_FLANGE + D_TCP  # in the leader's frame 7
+    for i in range(6, -1, -1):  # frame i to frame i - 1, as `panda_tcp_into` composes them
+        ca, sa, ai, di = DH[i, 0], DH[i, 1], DH[i, 2], DH[i, 3]
+        co, si = math.cos(u[i]), math.sin(u[i])
+        t = si * x0 + co * x1
+        x0, x1, x2 = co * x0 - si * x1 + ai, ca * t - sa * x2 - sa * di, sa * t + ca * x2 + ca * di
+    p0 = P[0, 0] * x0 + P[0, 1] * x1 + P[0, 2] * x2 + P[0, 3]  # in the follower's base frame, from O2
+    p1 = P[1, 0] * x0 + P[1, 1] * x1 + P[1, 2] * x2 + P[1, 3]
+    p2 = P[2, 0] * x0 + P[2, 1] * x1 + P[2, 2] * x2 + P[2, 3] - D1
+    return math.sqrt(p0 * p0 + p1 * p1 + p2 * p2) <= L24 + L46 + A7 + REACH_SLACK
+
+
+@nb.njit(cache=True)
+def phi_draws(U: np.ndarray, frames: np.ndarray, limits: np.ndarray, shoulder: int, wrist: int,
+              margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """`phi_batch` for a sampler's draws U (N, 8): the same (Q, ok), each row first tested by `within_reach`."""
+    n = U.shape[0]
+    Q = np.empty((n, 14))
+    ok = np.zeros(n, dtype=np.bool_)
+    work = np.empty((4, 4, 4))
+    sols = np.empty((4, 7))
+    for i in range(n):
+        ok[i] = within_reach(U[i], frames) and phi_state(U[i], frames, limits, shoulder, wrist, margin, work, sols,
+                                                          Q[i])
+        if not ok[i]:
+            for j in range(14):
+                Q[i, j] = np.nan
+    return Q, ok
 
 
 @nb.njit(cache=True)

@@ -25,7 +25,7 @@ import math
 import numba as nb
 import numpy as np
 
-from workbench.kernels.chart import phi_state
+from workbench.kernels.chart import phi_state, within_reach
 from workbench.kernels.edges import COMPUTED, _bisect, _check
 from workbench.kernels.projection import _scratch, project_state
 from workbench.kernels.spheres import checker_scratch, hull_scratch, within_box
@@ -228,7 +228,9 @@ def greedy_connect(chart, X0, Q0, P0, W0, X1, Q1, P1, W1, counts, coins, first, 
             while k < samples.shape[0]:
                 k += 1
                 if chart:
-                    found = phi_state(samples[k - 1], frames, limits, shoulder, wrist, margin, work, sols, q_rand)
+                    found = within_reach(samples[k - 1], frames) and phi_state(samples[k - 1], frames, limits,
+                                                                               shoulder, wrist, margin, work, sols,
+                                                                               q_rand)
                     if found:
                         x_rand[:] = samples[k - 1]
                 else:

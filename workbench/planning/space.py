@@ -352,7 +352,7 @@ class ExplicitSpace(PlanningSpace):
 
     def admit_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         X = np.asarray(X, dtype=float)
-        return X, self.manifold.phi_batch(X)[1]
+        return X, self.manifold.phi_draws(X)[1]
 
     def steer(self, x: np.ndarray, y: np.ndarray, eta: float) -> np.ndarray | None:
         """The chord point at distance min(eta, |y - x|) from x, halved up to three times until it lies in the chart."""
@@ -473,7 +473,7 @@ class ImplicitSpace(PlanningSpace):
                 w = rng.standard_normal((CHART_DRAWS, 8))
                 w *= (rng.uniform(size=CHART_DRAWS) ** (1.0 / 8) / np.linalg.norm(w, axis=1))[:, None]
                 U = centre + w @ factor.T
-            Q, ok = self.chart.phi_batch(U)
+            Q, ok = self.chart.phi_draws(U)
             Q = Q[ok]
             Q = Q[self.in_informed_set(a, b, c, Q)][: n - count]
             found.append(Q)
