@@ -242,6 +242,23 @@ def test_first_solution_figures_equal_first_solutions_json():
     assert runs == sum(r[m]["cases"] for r in (e, i) for m in ("compiled", "python"))
 
 
+def test_first_solutions_ab_at_ca230ba_equals_its_runs():
+    """The First solutions bullet's interleaved bench runs of ca230ba and 8e15b21: the explicit compiled medians'
+    ranges per commit, and the same iteration counts (the reach test admits the same draws)."""
+    text, d = _bullet("First solutions"), _load("first_solutions_ab_ca230ba.json")
+    runs = {c: [r for r in d["runs"].values() if r["commit"] == c] for c in ("8e15b21", "ca230ba")}
+    assert [len(r) for r in runs.values()] == [3, 3]
+    medians = {c: [r["explicit"]["compiled"]["median_cpu_s"] for r in rs] for c, rs in runs.items()}
+    expect(text, rf"8e15b21 ({NUMBER})–({NUMBER}) s explicit, ca230ba ({NUMBER})–({NUMBER}) s",
+           min(medians["8e15b21"]), max(medians["8e15b21"]), min(medians["ca230ba"]), max(medians["ca230ba"]))
+    counts = {json.dumps({rep: {m: [r[rep][m]["per_problem"][p]["median_iterations"] for p in sorted(
+        r[rep][m]["per_problem"])] for m in ("compiled", "python")} for rep in ("explicit", "implicit")})
+        for rs in runs.values() for r in rs}
+    assert len(counts) == 1 and "the same iteration counts" in text
+    assert all(r[rep][m]["solved"] == r[rep][m]["cases"] for rs in runs.values() for r in rs
+               for rep in ("explicit", "implicit") for m in ("compiled", "python"))
+
+
 def test_peer_figures_equal_the_peer_runs_and_their_evidence():
     text = _bullet("OMPL peers")
     match = re.search(r"--planners-from docs/results/(\S+) .*?--json docs/results/(\S+\.json)`", text)
