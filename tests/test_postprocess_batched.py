@@ -370,7 +370,7 @@ def test_objective_hands_a_touching_pair_to_the_numpy_code(ws, raw_paths):
 
 # ------------------------------------------------------------------------------------------ shortcuts
 def _reference_edge_length(space, x, y):
-    """`edge_length` one edge at a time (the code `edge_lengths` replaced)."""
+    """One edge's induced length, one edge at a time (the code `edge_lengths` replaced)."""
     from workbench.planning.postprocess import SUBSTEP, step_costs
 
     m = max(1, int(np.ceil(np.max(np.abs(y - x)) / SUBSTEP)))

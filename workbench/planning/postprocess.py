@@ -46,18 +46,11 @@ def curve_points(space: PlanningSpace, x: np.ndarray, y: np.ndarray, step: float
     return np.concatenate([x[None], P, y[None]])
 
 
-def edge_length(space: PlanningSpace, x: np.ndarray, y: np.ndarray) -> float:
-    """Induced length of the local curve x -> y, summed over sub-steps of <= SUBSTEP."""
-    pts = curve_points(space, x, y, SUBSTEP)
-    if pts is None:
-        return np.inf
-    return float(np.sum(step_costs(space, pts[:-1], pts[1:])))
-
-
 def edge_lengths(space: PlanningSpace, X: np.ndarray, Y: np.ndarray, budgets: np.ndarray | None = None
                  ) -> np.ndarray:
-    """`edge_length` of each pair of rows of X, Y (K, dim), in one batch, with the same sub-steps and the same
-    values: on the chart under a metric its compiled distance knows, one compiled call for every edge
+    """Induced lengths (K,) of the local curves X[k] -> Y[k] (X, Y (K, dim)), each the sum of `step_costs` over its
+    `curve_points` at steps of <= SUBSTEP, every edge in one batch with the same sub-steps and the same values as
+    one edge at a time: on the chart under a metric its compiled distance knows, one compiled call for every edge
     (`InducedGeometry.chart_curve_costs`); otherwise every edge's sub-step points admitted in one call and every
     sub-step measured in one call (`step_costs`). inf for an edge with a point not admitted, and, given
     `budgets` (K,), possibly for an edge longer than its budget (its measurement stopped there)."""
@@ -120,11 +113,11 @@ def path_length(space: PlanningSpace, path: np.ndarray) -> float:
 
 
 def chord_bound(space: PlanningSpace) -> bool:
-    """Whether |y - x| (2-norm of the planning points) bounds `edge_length(x, y)` from below, so that an attempt
-    whose bound already exceeds what it must beat can be refused without measuring it: true when every sub-step
-    costs its own chord's 2-norm (the implicit representation under the Euclidean metric: joint chords between the
-    admitted points, and by the triangle inequality their sum is at least |y - x|; the flat metric: steps along the
-    chord itself). Refusals use the bound shrunk by 1e-12 (relative), far beyond rounding."""
+    """Whether |y - x| (2-norm of the planning points) bounds the length `edge_lengths` gives x -> y from below, so
+    that an attempt whose bound already exceeds what it must beat can be refused without measuring it: true when
+    every sub-step costs its own chord's 2-norm (the implicit representation under the Euclidean metric: joint
+    chords between the admitted points, and by the triangle inequality their sum is at least |y - x|; the flat
+    metric: steps along the chord itself). Refusals use the bound shrunk by 1e-12 (relative), far beyond rounding."""
     metric = space.geometry.metric.name
     return metric == "flat" or (not space.geometry.explicit and metric == "euclidean")
 
