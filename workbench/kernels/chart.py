@@ -365,17 +365,18 @@ def within_reach(u: np.ndarray, frames: np.ndarray) -> bool:
 
 
 @nb.njit(cache=True)
-def phi_draws(U: np.ndarray, frames: np.ndarray, limits: np.ndarray, shoulder: int, wrist: int,
-              margin: float) -> tuple[np.ndarray, np.ndarray]:
-    """`phi_batch` for a sampler's draws U (N, 8): the same (Q, ok), each row first tested by `within_reach`."""
+def _phi_rows(U: np.ndarray, frames: np.ndarray, limits: np.ndarray, shoulder: int, wrist: int, margin: float,
+              reach_first: bool) -> tuple[np.ndarray, np.ndarray]:
+    """phi of each row of U (N, 8) as `phi_batch` gives it; with `reach_first`, a row that `within_reach` rejects is
+    outside without phi (the same answer, cheaper for a sampler's draws)."""
     n = U.shape[0]
     Q = np.empty((n, 14))
     ok = np.zeros(n, dtype=np.bool_)
     work = np.empty((4, 4, 4))
     sols = np.empty((4, 7))
     for i in range(n):
-        ok[i] = within_reach(U[i], frames) and phi_state(U[i], frames, limits, shoulder, wrist, margin, work, sols,
-                                                          Q[i])
+        ok[i] = (not reach_first or within_reach(U[i], frames)) and phi_state(U[i], frames, limits, shoulder, wrist,
+                                                                              margin, work, sols, Q[i])
         if not ok[i]:
             for j in range(14):
                 Q[i, j] = np.nan
@@ -383,21 +384,18 @@ def phi_draws(U: np.ndarray, frames: np.ndarray, limits: np.ndarray, shoulder: i
 
 
 @nb.njit(cache=True)
+def phi_draws(U: np.ndarray, frames: np.ndarray, limits: np.ndarray, shoulder: int, wrist: int,
+              margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """`phi_batch` for a sampler's draws U (N, 8): the same (Q, ok), each row first tested by `within_reach`."""
+    return _phi_rows(U, frames, limits, shoulder, wrist, margin, True)
+
+
+@nb.njit(cache=True)
 def phi_batch(U: np.ndarray, frames: np.ndarray, limits: np.ndarray, shoulder: int, wrist: int,
               margin: float) -> tuple[np.ndarray, np.ndarray]:
     """phi of each row of U (N, 8): configurations (N, 14) rad (NaN rows outside the chart) and ok (N,) bool.
     Arguments as in `phi_state`."""
-    n = U.shape[0]
-    Q = np.empty((n, 14))
-    ok = np.zeros(n, dtype=np.bool_)
-    work = np.empty((4, 4, 4))
-    sols = np.empty((4, 7))
-    for i in range(n):
-        ok[i] = phi_state(U[i], frames, limits, shoulder, wrist, margin, work, sols, Q[i])
-        if not ok[i]:
-            for j in range(14):
-                Q[i, j] = np.nan
-    return Q, ok
+    return _phi_rows(U, frames, limits, shoulder, wrist, margin, False)
 
 
 # ------------------------------------------------------------------------------------------ Jacobians and Dphi
