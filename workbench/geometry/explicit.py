@@ -193,7 +193,8 @@ class ExplicitManifold:
 
     def reachable(self, U: np.ndarray) -> np.ndarray:
         """(N,) bool necessary condition for u in the chart, vectorized: the follower's joint-7 origin for the grasp
-        pose lies in the shell its arm can reach. False rows are certainly outside the chart; True rows may be."""
+        pose lies in the shell its arm can reach. False rows are certainly outside the chart; True rows may be. The
+        numpy reference of the samplers' compiled test (`kernels.chart.within_reach`, which has no lower bound)."""
         goal = self._pre @ panda_tcp_batch(U[:, :7]) @ self.grasp
         flange = goal @ _TCP_TO_IK  # the frame frankik's IK takes; O7 = flange origin - 0.107 z
         o7 = flange[:, :3, 3] - 0.107 * flange[:, :3, 2]
@@ -355,15 +356,15 @@ class ExplicitManifold:
         return u_target - u
 
     def sample(self, rng: np.random.Generator, n: int, max_tries: int | None = None) -> np.ndarray:
-        """n chart points (n, 8) drawn uniformly from the parameter box and kept when inside the chart."""
+        """n chart points (n, 8) drawn uniformly from the parameter box and kept when inside the chart (`phi_draws`:
+        the compiled reach test, then phi)."""
         out: list[np.ndarray] = []
         tries = 0
         limit = max_tries if max_tries is not None else 200 * n + 1000
         while len(out) < n and tries < limit:
             U = rng.uniform(self.lower, self.upper, size=(256, 8))
             tries += len(U)
-            U = U[self.reachable(U)]
-            for u in U[self.phi_batch(U)[1]]:
+            for u in U[self.phi_draws(U)[1]]:
                 out.append(u)
                 if len(out) == n:
                     break
