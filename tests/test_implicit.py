@@ -26,6 +26,7 @@ def test_projection_converges_from_small_perturbations(ws, chart_points, rng):
         res = im.project(q)
         assert res.converged and res.iterations <= 10
         assert np.max(np.abs(im.constraint(res.q))) <= 1e-10
+        assert (type(res.converged), type(res.iterations), type(res.residual)) == (bool, int, float)
 
 
 def test_projection_reports_failure_far_off(ws, rng):

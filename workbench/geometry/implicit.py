@@ -112,13 +112,13 @@ class ImplicitManifold:
         """
         if metric is not None:
             return self.project_reference(q, metric, tolerance, max_iterations)
-        tol = self.tolerance if tolerance is None else tolerance
-        iters = self.max_iterations if max_iterations is None else max_iterations
         out = np.empty(14)
-        converged, k, residual = _proj.project_one(
-            np.ascontiguousarray(q, dtype=np.float64), *self._kin, float(tol), int(iters), float(self.damping),
+        converged, k, residual = _proj.project_one(  # numba returns them as bool, int and float
+            np.ascontiguousarray(q, dtype=np.float64), *self._kin,
+            float(self.tolerance if tolerance is None else tolerance),
+            int(self.max_iterations if max_iterations is None else max_iterations), float(self.damping),
             float(self.max_step), float(self.max_displacement), out)
-        return ProjectionResult(out, bool(converged), int(k), float(residual))
+        return ProjectionResult(out, converged, k, residual)
 
     @property
     def constraint_kernel_args(self) -> tuple:

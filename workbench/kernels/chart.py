@@ -60,7 +60,7 @@ def _cross(ax, ay, az, bx, by, bz):
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def mul_homogeneous(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
     """out (4, 4) = A @ B for homogeneous transforms A, B (4, 4); out must not alias A or B."""
     for r in range(3):
@@ -399,7 +399,7 @@ def phi_batch(U: np.ndarray, frames: np.ndarray, limits: np.ndarray, shoulder: i
 
 
 # ------------------------------------------------------------------------------------------ Jacobians and Dphi
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def tcp_poses_into(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray, T: np.ndarray,
                    X: np.ndarray) -> None:
     """World poses of both TCPs for one configuration q (14,) rad of the bimanual model.
@@ -413,7 +413,7 @@ def tcp_poses_into(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, t
     mul_homogeneous(T[13], tcp[1], X[1])
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def body_jacobians_into(T: np.ndarray, X: np.ndarray, J: np.ndarray) -> None:
     """Body (LOCAL) Jacobians J (2, 6, 7) of both TCPs over each arm's own joints, (v; w) order, from the joint
     frames T (14, 4, 4) and TCP poses X (2, 4, 4) of `tcp_poses_into`: column j = (R^T (z_j x (p - o_j)), R^T z_j)

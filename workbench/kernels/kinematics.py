@@ -13,7 +13,7 @@ import numba as nb
 import numpy as np
 
 
-@nb.njit(cache=True, _nrt=False)
+@nb.njit(cache=True, _nrt=False, inline="always")
 def joint_transforms_into(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, out: np.ndarray) -> None:
     """World poses of every joint frame for one configuration, written into out (J, 4, 4).
 

@@ -39,7 +39,7 @@ INVERSE_RETRACTION_SLACK = 4
 
 
 # ------------------------------------------------------------------------------------------ SO(3), SE(3)
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def log3(R: np.ndarray) -> tuple[float, float, float, float]:
     """(wx, wy, wz, theta): the rotation vector w (rad) of a rotation matrix R (3x3 block of a 4x4 or 3x3 array),
     theta = |w| in [0, pi]."""
@@ -69,7 +69,7 @@ def log3(R: np.ndarray) -> tuple[float, float, float, float]:
     return k * nx, k * ny, k * nz, theta
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _beta(theta: float) -> tuple[float, float]:
     """(beta, beta'/theta) of the SE(3) logarithm (module docstring); Taylor series below theta = 0.05."""
     t2 = theta * theta
@@ -83,7 +83,7 @@ def _beta(theta: float) -> tuple[float, float]:
     return beta, -2.0 / (t2 * t2) + (1.0 + math.sin(theta) / theta) / (2.0 * t2 * one_minus_cos)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def log6_into(M: np.ndarray, out: np.ndarray) -> None:
     """log6(M) (6,) = (v (m), w (rad)) of a rigid transform M (4, 4), into out."""
     wx, wy, wz, theta = log3(M)
@@ -158,7 +158,7 @@ def jlog6_batch(M: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------------ the constraint
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _inverse_times(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
     """out (4, 4) = A^-1 B for rigid transforms A, B (4, 4)."""
     for r in range(3):
@@ -171,7 +171,7 @@ def _inverse_times(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
     out[3, 3] = 1.0
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def grasp_error_state(q: np.ndarray, placements: np.ndarray, parents: np.ndarray, tcp: np.ndarray,
                       grasp_inv: np.ndarray, with_jacobian: bool, poses_ready: bool, T: np.ndarray, X: np.ndarray,
                       J: np.ndarray, W: np.ndarray, K: np.ndarray, h: np.ndarray) -> None:
@@ -261,7 +261,7 @@ def _scratch():
             buf[540:546], buf[546:582].reshape((6, 6)))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _max_abs(x: np.ndarray) -> float:
     """max |x_i| with Python's max() semantics on the list of |x_i| (the first entry kept unless one is larger)."""
     m = abs(x[0])
@@ -272,7 +272,7 @@ def _max_abs(x: np.ndarray) -> float:
     return m
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def cholesky_solve_into(A: np.ndarray, b: np.ndarray) -> bool:
     """Solve A x = b in place for a symmetric positive definite A (n, n) (overwritten by its Cholesky factor
     in the lower triangle) and b (n,) (overwritten by x). False when A is not numerically positive definite."""
