@@ -124,6 +124,39 @@ def test_kernel_figures_equal_kernels_json():
            d["edge_microseconds_implicit"])
 
 
+def test_kernels_ab_at_7bf2342_equals_its_runs():
+    """The Kernels bullet's interleaved runs of 7bf2342 against 295a664: kernels.json is 7bf2342's second run, and
+    the sentence that begins "At 7bf2342 against 295a664" prints each side's fastest run (the highest rate), every
+    run's edge checks agreeing with the compiled ones, and the range of 7bf2342's φ."""
+    bullet, d = _bullet("Kernels"), _load("kernels_ab_7bf2342.json")
+    runs = d["runs"]
+    old, new = runs["295a664"], runs["7bf2342"]
+    assert len(old) == len(new) == 4 and new[1] == _load("kernels.json")
+    assert "the second of 7bf2342's four runs in `docs/results/kernels_ab_7bf2342.json`" in bullet
+    text = bullet[bullet.index("At 7bf2342 against 295a664"):]
+
+    def fastest(rs: list[dict], key: str) -> float:
+        return min(r[key]["median_us"] for r in rs)
+
+    def highest(rs: list[dict], key: str) -> float:
+        return max(r[key] for r in rs)
+
+    expect(text, rf"the projection ({NUMBER}) → ({NUMBER}) µs a call \(({NUMBER}) → ({NUMBER}) µs a state in batches",
+           fastest(old, "project"), fastest(new, "project"), fastest(old, "project_batch32_per_state"),
+           fastest(new, "project_batch32_per_state"))
+    expect(text, rf"implicit midpoint distances ({NUMBER})/({NUMBER}) → ({NUMBER})/({NUMBER}) µs",
+           *(fastest(rs, f"implicit_distance_{m}") for rs in (old, new) for m in ("euclidean", "kinetic")))
+    expect(text, rf"compiled edge check ({NUMBER}) → ({NUMBER}) explicit and ({NUMBER}) → ({NUMBER}) implicit edge",
+           *(highest(rs, f"edge_states_per_second_{rep}_compiled") for rep in ("explicit", "implicit")
+             for rs in (old, new)))
+    assert all(r[f"{k}_{rep}"] == 1.0 for r in old + new for k in ("compiled_agreement", "compiled_state_count_ratio")
+               for rep in ("explicit", "implicit"))
+    phi = [r["phi"]["median_us"] for r in new]
+    was = [r["phi"]["median_us"] for r in old]
+    expect(text, rf"Its runs gave φ ({NUMBER})–({NUMBER}) µs \(295a664's ({NUMBER})–({NUMBER}) µs\)",
+           min(phi), max(phi), min(was), max(was))
+
+
 def _range(cells: list[dict], key: str) -> tuple[float, float]:
     values = [c[key] for c in cells]
     return min(values), max(values)
@@ -598,6 +631,11 @@ def test_postprocess_ab_at_b8f55aa_equals_postprocess_json():
     """b8f55aa's six runs against 644de77's second to sixth (its first ran while numba compiled the worktree's
     implicit kernels)."""
     _check_postprocess_ab("b8f55aa", "644de77", range(1, 7), range(2, 7))
+
+
+def test_postprocess_ab_at_7bf2342_equals_postprocess_json():
+    """7bf2342's five runs (the projection's helpers inlined) against 295a664's five, interleaved."""
+    _check_postprocess_ab("7bf2342", "295a664", range(1, 6), range(1, 6))
 
 
 def test_postprocess_ab_at_08d4049_equals_postprocess_json():
