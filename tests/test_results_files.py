@@ -4,6 +4,7 @@ file's value rounded as the README prints it (same decimals, same significant fi
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import re
@@ -407,7 +408,8 @@ def _implicit_within(summary: dict, block: str, metric: str, measure: str, toler
 
 
 SWEEP_SECTIONS = ("### The implicit planner with chart informed draws", "### The 20 × 10 s protocol at 9b82bd1",
-                  "### The 20 × 10 s protocol at 5a347d5", "### The 20 × 10 s protocol at ee763fb")
+                  "### The 20 × 10 s protocol at 5a347d5", "### The 20 × 10 s protocol at ee763fb",
+                  "### The 20 × 10 s protocol at dedbedf")
 
 
 @pytest.mark.parametrize("heading", SWEEP_SECTIONS)
@@ -495,12 +497,20 @@ def test_protocol_at_5a347d5_states_its_optima_post_processing_and_percentiles()
            max(r for v, r in ratio.items() if v != "explicit-flat"), ratio["explicit-flat"])
 
 
-def test_protocol_at_ee763fb_states_its_first_solutions_post_processing_and_percentiles():
-    """The ee763fb section against 5a347d5's records: first solutions of the same cost and their time ratio, the
-    post-processing medians per variant and their fall, the first solutions' 95th percentiles, the smoother's
-    agreement and the explicit kinetic-energy planner's trials below 1.60 on B->M and M->B."""
-    section = re.sub(r"\s+", " ", _readme_section("### The 20 × 10 s protocol at ee763fb"))
+VARIANT_NAMES = {"explicit Euclidean": "explicit-euclidean", "explicit kinetic-energy": "explicit-kinetic",
+                 "explicit flat": "explicit-flat", "implicit Euclidean": "implicit-euclidean",
+                 "implicit kinetic-energy": "implicit-kinetic"}
+
+
+@pytest.mark.parametrize("heading", ["### The 20 × 10 s protocol at ee763fb", "### The 20 × 10 s protocol at dedbedf"])
+def test_protocol_states_its_first_solutions_post_processing_and_percentiles(heading):
+    """A protocol section against the earlier sweep it names: first solutions of the same cost and their time ratio,
+    the post-processing medians per variant and their change, the first solutions' 95th percentiles (the cell of the
+    largest ratio to the median is the one the section names), the smoother's agreement and the explicit
+    kinetic-energy planner's trials below 1.60 on B->M and M->B."""
+    section = re.sub(r"\s+", " ", _readme_section(heading))
     new, old = (RESULTS / r for r in re.findall(r"--out docs/results/(\S+?)`", section))
+    previous = old.name.rsplit("-", 1)[1]
     _expect_smoother_agreement(section, new)
     records = {f: {r["key"]: r for r in map(json.loads, (f / "results.jsonl").read_text(encoding="utf-8").splitlines())}
                for f in (new, old)}
@@ -513,9 +523,9 @@ def test_protocol_at_ee763fb_states_its_first_solutions_post_processing_and_perc
                                                                                           rel=1e-9):
                 same += 1
                 ratios.append(run["first_solution_s"] / was["first_solution_s"])
-    expect(section, rf"All ({NUMBER}) first solutions have the same cost as at 5a347d5 .*? found a median ({NUMBER}) "
-                    rf"× later", same, float(np.median(ratios)))
-    assert same == sum(len(r["planners"]) for r in records[new].values())
+    total = sum(len(r["planners"]) for r in records[new].values())
+    expect(section, rf"({NUMBER}) of the ({NUMBER}) first solutions have the same cost as at {previous} .*? found a "
+                    rf"median ({NUMBER}) × (?:later|as late)", same, total, float(np.median(ratios)))
 
     def below(folder, problem: str) -> int:
         return sum(r["planners"]["explicit-kinetic"]["length_kinetic"] < 1.60 for r in records[folder].values()
@@ -526,22 +536,23 @@ def test_protocol_at_ee763fb_states_its_first_solutions_post_processing_and_perc
     variants = ("explicit-euclidean", "explicit-flat", "explicit-kinetic", "implicit-euclidean", "implicit-kinetic")
     pp = {f: [float(np.median([r["planners"][v]["postprocess_s"] for r in records[f].values()])) for v in variants]
           for f in (new, old)}
+    change = [100 * (1 - a / b) for a, b in zip(pp[new], pp[old], strict=True)]
     expect(section, rf"({NUMBER}) s explicit Euclidean \(was ({NUMBER}) s\), ({NUMBER}) s explicit flat \(was "
                     rf"({NUMBER}) s\), ({NUMBER}) s explicit kinetic-energy \(was ({NUMBER}) s\), ({NUMBER}) s "
                     rf"implicit Euclidean \(was ({NUMBER}) s\) and ({NUMBER}) s implicit kinetic-energy \(was "
                     rf"({NUMBER}) s\): "
                     rf"({NUMBER})–({NUMBER}) % less", *(x for pair in zip(pp[new], pp[old], strict=True) for x in pair),
-           min(100 * (1 - a / b) for a, b in zip(pp[new], pp[old], strict=True)),
-           max(100 * (1 - a / b) for a, b in zip(pp[new], pp[old], strict=True)))
+           min(change), max(change))
     planning = {f: json.loads((f / "summary.json").read_text(encoding="utf-8"))["planning"] for f in (new, old)}
     p95 = {rep: [c["p95_first_solution_s"] for v, per in planning[new].items() if v.startswith(rep)
                  for c in per.values()] for rep in ("explicit", "implicit")}
     ratio = {f: {(v, p): c["p95_first_solution_s"] / c["median_first_solution_s"] for v, per in planning[f].items()
                  for p, c in per.items()} for f in (new, old)}
     worst = max((k for k in ratio[new] if k[0] != "explicit-flat"), key=ratio[new].get)
-    assert worst == ("explicit-euclidean", "T->M")
+    named = re.search(r"Euclidean or kinetic-energy planner \((\w+ [\w-]+) ([BMT])→([BMT]):", section)
+    assert named and (VARIANT_NAMES[named.group(1)], f"{named.group(2)}->{named.group(3)}") == worst, worst
     expect(section, rf"is ({NUMBER})–({NUMBER}) s explicit and ({NUMBER})–({NUMBER}) s implicit, at most ({NUMBER}) × "
-                    rf"its median for a Euclidean or kinetic-energy planner \(explicit Euclidean T→M: ({NUMBER}) s "
+                    rf"its median for a Euclidean or kinetic-energy planner \([\w -]+ [BMT]→[BMT]: ({NUMBER}) s "
                     rf"median, ({NUMBER}) s p95; was ({NUMBER}) ×\) and ({NUMBER}) × for the flat one \(was ({NUMBER}) "
                     rf"×\); within 4 × in ({NUMBER}) of the ({NUMBER}) planner and problem cells",
            min(p95["explicit"]), max(p95["explicit"]), min(p95["implicit"]), max(p95["implicit"]),
@@ -551,6 +562,45 @@ def test_protocol_at_ee763fb_states_its_first_solutions_post_processing_and_perc
            max(r for k, r in ratio[new].items() if k[0] == "explicit-flat"),
            max(r for k, r in ratio[old].items() if k[0] == "explicit-flat"),
            sum(r <= 4 for r in ratio[new].values()), len(ratio[new]))
+
+
+def _split_half_spread(lengths: np.ndarray) -> tuple[int, float]:
+    """Over every split of the trials' lengths (20,) into two halves of 10 (each split once: trial 0 in the first
+    half), the number of splits and the median relative difference of the halves' medians."""
+    n = len(lengths)
+    first = np.array([c for c in itertools.combinations(range(n), n // 2) if c[0] == 0])
+    chosen = np.zeros((len(first), n), dtype=bool)
+    chosen[np.arange(len(first))[:, None], first] = True
+    tiled = np.broadcast_to(lengths, chosen.shape)
+    a = np.median(tiled[chosen].reshape(len(first), -1), axis=1)
+    b = np.median(tiled[~chosen].reshape(len(first), -1), axis=1)
+    return len(first), float(np.median(np.abs(a - b) / np.minimum(a, b)))
+
+
+def test_protocol_at_dedbedf_states_the_kinetic_rows_split_half_spread():
+    """The dedbedf section's kinetic-energy rows under the Euclidean measure (explicit against implicit on B->T,
+    M->T and T->B) and the spread of one planner's own trials: the median relative difference of the halves' medians
+    over every split into two halves of 10."""
+    section = re.sub(r"\s+", " ", _readme_section("### The 20 × 10 s protocol at dedbedf"))
+    folder = RESULTS / re.search(r"--out docs/results/(\S+?)`", section).group(1)
+    summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))["table_ii"]
+    rows = [summary[f"planner:{rep}-kinetic"][p]["euclidean"] for rep in ("explicit", "implicit")
+            for p in ("B->T", "M->T", "T->B")]
+    expect(section, rf"\(B→T, M→T and T→B: explicit ({NUMBER}), ({NUMBER}) and ({NUMBER}) against implicit "
+                    rf"({NUMBER}), ({NUMBER}) and ({NUMBER})\)", *rows)
+    records = [json.loads(line) for line in (folder / "results.jsonl").read_text(encoding="utf-8").splitlines()]
+
+    def spread(variant: str, problem: str) -> tuple[int, float]:
+        lengths = [r["planners"][variant]["length_euclidean"] for r in sorted(records, key=lambda r: r["trial"])
+                   if r["problem"] == problem]
+        return _split_half_spread(np.array(lengths))
+
+    (splits, bt), (_, tb) = spread("explicit-kinetic", "B->T"), spread("implicit-kinetic", "T->B")
+    (_, mt_explicit), (_, mt_implicit) = spread("explicit-kinetic", "M->T"), spread("implicit-kinetic", "M->T")
+    expect(section, rf"\(({NUMBER}) splits\), the halves' medians are a median ({NUMBER}) % apart for the explicit "
+                    rf"planner on B→T and ({NUMBER}) % for the implicit one on T→B", splits, 100 * bt, 100 * tb)
+    expect(section, rf"the gap \(({NUMBER}) % explicit, ({NUMBER}) % implicit\)", 100 * mt_explicit, 100 * mt_implicit)
+    assert min(bt, tb) > 0.05 > max(mt_explicit, mt_implicit)
 
 
 def test_protocol_at_9b82bd1_states_its_smoother_agreement_and_its_reruns():
