@@ -215,6 +215,21 @@ def test_browser_figures_equal_browser_measure_json():
     assert d["server_tracebacks"] == 0
 
 
+def test_browser_runs_at_94d9ef6_equal_their_file():
+    """The Browser bullet's four runs at 94d9ef6: their final-motion times in order, their load averages and by how
+    much each missed budget + 1 s, as docs/results/browser_measure_ab_b8f55aa.json holds them."""
+    text = _bullet("Browser workbench")
+    runs = [r for k, r in _load("browser_measure_ab_b8f55aa.json")["runs"].items() if k.startswith("94d9ef6-alone-")]
+    assert len(runs) == 4 and all(r["server_tracebacks"] == 0 for r in runs)
+    loads = [r["load_average_1min"] for r in runs]
+    late = [r["final_motion_s"] - r["budget_s"] - 1.0 for r in runs]
+    assert min(late) > 0
+    expect(text, rf"At 94d9ef6 \(dedbedf's code, after its protocol; load average ({NUMBER})–({NUMBER})\) four "
+                 rf"runs gave ({NUMBER}), ({NUMBER}), ({NUMBER}) and ({NUMBER}) s: the target missed in all four, by "
+                 rf"({NUMBER})–({NUMBER}) s", min(loads), max(loads), *(r["final_motion_s"] for r in runs), min(late),
+           max(late))
+
+
 def test_scaling_figures_equal_scaling_json():
     text, d = _bullet("Scaling"), _load("scaling.json")
     assert "docs/results/scaling.json" in text
