@@ -37,6 +37,35 @@ def test_projection_reports_failure_far_off(ws, rng):
     assert not res.converged and res.residual > 1e-3
 
 
+def test_projection_settings_reach_the_compiled_projection(ws, chart_points, rng):
+    """A setting assigned after construction (as the planning space's sampling does with max_displacement) is the one
+    the compiled projection uses, coerced to the type it is compiled for; restoring it restores the results bit for
+    bit, and a per-call tolerance or iteration cap equals a manifold built with it."""
+    im = ws.implicit
+    q = ws.explicit.phi(chart_points[0]) + 1e-2 * rng.standard_normal(14)
+    before = im.project(q)
+    assert before.converged
+    moved = float(np.max(np.abs(before.q - q)))
+    saved = im.max_displacement, im.max_step, im.max_iterations
+    try:
+        im.max_displacement = 0.5 * moved  # a projection that must move a joint further than this fails
+        assert isinstance(im.max_displacement, float)
+        im.max_step = 0.25 * moved  # so that the summed steps pass max_displacement before convergence
+        assert not im.project(q).converged
+        assert not im.project_batch(q[None])[1][0]
+        im.max_iterations = 1.0  # coerced to int
+        assert type(im.max_iterations) is int and im.project(q).iterations <= 1
+    finally:
+        im.max_displacement, im.max_step, im.max_iterations = saved
+    again = im.project(q)
+    assert np.array_equal(again.q, before.q) and again[1:] == before[1:]
+    built = type(im)(ws.robot, tolerance=1e-6, max_iterations=2)
+    for res in (built.project(q), im.project(q, tolerance=1e-6, max_iterations=2)):
+        assert res.iterations <= 2
+    assert np.array_equal(built.project(q).q, im.project(q, tolerance=1e-6, max_iterations=2).q)
+    assert np.array_equal(built.project_batch(q[None])[0][0], im.project(q, tolerance=1e-6, max_iterations=2).q)
+
+
 def test_metric_weighted_projection(ws, chart_points, rng):
     """The metric-weighted step lands on Q with a correction G-orthogonal to the tangent space (first order)."""
     im = ws.implicit

@@ -39,23 +39,45 @@ class ProjectionResult(NamedTuple):
     residual: float
 
 
+class _ProjectionSetting:
+    """A setting of the Newton projection (`ImplicitManifold.project`), kept as `kind` (float or int: the types the
+    compiled projection is compiled for). Setting it rebuilds the manifold's arguments of the compiled call, which
+    `project` passes as they are: a single projection costs ~5 us, and converting five settings on every call was a
+    tenth of it."""
+
+    def __init__(self, kind: type) -> None:
+        self.kind = kind
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.slot = "_" + name
+
+    def __get__(self, manifold, owner: type | None = None):
+        return self if manifold is None else getattr(manifold, self.slot)
+
+    def __set__(self, manifold, value) -> None:
+        setattr(manifold, self.slot, self.kind(value))
+        manifold._settings_changed()
+
+
+_new_tuple = tuple.__new__  # builds a ProjectionResult from a tuple without the named tuple's Python __new__
+
+
 class ImplicitManifold:
     """Q = {q : h(q) = 0} of dimension 8 in joint space R^14."""
 
     dim = 8
     ambient_dim = 14
     representation = "implicit"
+    tolerance = _ProjectionSetting(float)  # max |h| of a converged projection (m and rad mixed, as h is)
+    max_iterations = _ProjectionSetting(int)  # Newton steps before a projection fails
+    damping = _ProjectionSetting(float)  # lambda of the damped normal matrix
+    max_step = _ProjectionSetting(float)  # rad: a longer Newton step is scaled down to it
+    max_displacement = _ProjectionSetting(float)  # rad: a projection that moves a joint further fails
 
     def __init__(self, robot: BimanualPanda, tolerance: float = 1e-12, max_iterations: int = 30,
                  damping: float = 1e-12, max_step: float = 0.5, max_displacement: float = 1.5) -> None:
         self.robot = robot
         self.grasp_inv = pin.SE3(robot.scene.grasp).inverse()
-        self.tolerance = tolerance
-        self.max_iterations = max_iterations
-        self.damping = damping
-        self.max_step = max_step
-        self.max_displacement = max_displacement
-        self._damping6 = damping * np.eye(6)
         placements, parents = robot.kinematic_arrays()
         tcp = np.stack([robot.model.frames[robot.tcp_frame[s]].placement.homogeneous for s in ("left", "right")])
         for s in ("left", "right"):
@@ -63,6 +85,17 @@ class ImplicitManifold:
                 raise RuntimeError(f"the {s} TCP frame is not attached to joint 7")
         # arrays of the compiled constraint (workbench.kernels.projection): model, TCP offsets, X_grasp^-1
         self._kin = (placements, parents, np.ascontiguousarray(tcp), np.ascontiguousarray(self.grasp_inv.homogeneous))
+        self._tolerance, self._max_iterations, self._damping = float(tolerance), int(max_iterations), float(damping)
+        self._max_step, self._max_displacement = float(max_step), float(max_displacement)
+        self._settings_changed()
+
+    def _settings_changed(self) -> None:
+        """Rebuild what depends on the projection's settings: the compiled projection's arguments after q,
+        (placements, parents, tcp, grasp_inv, tolerance, max_iterations, damping, max_step, max_displacement),
+        and the damping matrix of the metric-weighted projection."""
+        self._project_args = (*self._kin, self._tolerance, self._max_iterations, self._damping, self._max_step,
+                              self._max_displacement)
+        self._damping6 = self._damping * np.eye(6)
 
     # ------------------------------------------------------------------------------------------ constraint
     def constraint(self, q: np.ndarray) -> np.ndarray:
@@ -112,13 +145,19 @@ class ImplicitManifold:
         """
         if metric is not None:
             return self.project_reference(q, metric, tolerance, max_iterations)
+        args = self._project_args if tolerance is None and max_iterations is None else \
+            self._projection_args(tolerance, max_iterations)
         out = np.empty(14)
-        converged, k, residual = _proj.project_one(  # numba returns them as bool, int and float
-            np.ascontiguousarray(q, dtype=np.float64), *self._kin,
-            float(self.tolerance if tolerance is None else tolerance),
-            int(self.max_iterations if max_iterations is None else max_iterations), float(self.damping),
-            float(self.max_step), float(self.max_displacement), out)
-        return ProjectionResult(out, converged, k, residual)
+        converged, k, residual = _proj.project_one(np.ascontiguousarray(q, dtype=np.float64), *args, out)
+        return _new_tuple(ProjectionResult, (out, converged, k, residual))  # numba gives bool, int and float
+
+    def _projection_args(self, tolerance: float | None, max_iterations: int | None) -> tuple:
+        """The compiled projection's arguments after q (`_project_args`), with `tolerance` and `max_iterations` in
+        place of the manifold's settings where they are given."""
+        if tolerance is None and max_iterations is None:
+            return self._project_args
+        return (*self._kin, self._tolerance if tolerance is None else float(tolerance),
+                self._max_iterations if max_iterations is None else int(max_iterations), *self._project_args[-3:])
 
     @property
     def constraint_kernel_args(self) -> tuple:
@@ -138,11 +177,8 @@ class ImplicitManifold:
                       max_iterations: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`project` (no metric) of each row of X (N, 14): projected configurations (N, 14), converged (N,) bool and
         the final residuals max |h| (N,). One compiled call for the whole batch."""
-        tol = self.tolerance if tolerance is None else tolerance
-        iters = self.max_iterations if max_iterations is None else max_iterations
-        Q, converged, _, residual = _proj.project_batch(
-            np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 14), *self._kin, float(tol), int(iters),
-            float(self.damping), float(self.max_step), float(self.max_displacement))
+        Q, converged, _, residual = _proj.project_batch(np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 14),
+                                                        *self._projection_args(tolerance, max_iterations))
         return Q, converged, residual
 
     def midpoint_kernel_args(self, tolerance: float, max_iterations: int = INVERSE_RETRACTION_ITERATIONS) -> tuple:
