@@ -44,6 +44,21 @@ def _load(name: str) -> dict:
     return json.loads((RESULTS / name).read_text(encoding="utf-8"))
 
 
+def _lines(path: Path) -> list[dict]:
+    """The records of a JSON-lines file (a sweep's results.jsonl), in file order."""
+    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines()]
+
+
+def _summary(folder: Path) -> dict:
+    """A sweep folder's summary.json."""
+    return json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+
+
+def _by_key(folder: Path) -> dict[str, dict]:
+    """A sweep folder's results.jsonl records by their "key" (problem, trial, budget)."""
+    return {r["key"]: r for r in _lines(folder / "results.jsonl")}
+
+
 def as_printed(value: float, printed: str) -> str:
     """`value` rounded the way `printed` is written: 4.5e-8 (mantissa decimals), 3.0e3, 154,000 (significant
     figures of a number with thousands separators), 9.5 (decimals), 52 (an integer)."""
@@ -158,6 +173,23 @@ def test_kernels_ab_at_7bf2342_equals_its_runs():
            min(phi), max(phi), min(was), max(was))
 
 
+def test_kernels_ab_at_dbee605_equals_its_runs():
+    """The Kernels bullet's interleaved runs of dbee605 against 785752c: each side's fastest single projection, and
+    dbee605's runs in the machine's fast spells (phi at most 2.2 us): their range and how many are within 5 us."""
+    bullet, d = _bullet("Kernels"), _load("kernels_ab_dbee605.json")
+    old, new = d["runs"]["785752c"], d["runs"]["dbee605"]
+    assert len(old) == len(new) == 6
+    text = bullet[bullet.index("At dbee605 `project`"):]
+    expect(text, rf"\(`docs/results/kernels_ab_dbee605.json`\), ({NUMBER}) → ({NUMBER}) µs the fastest run of each "
+                 r"side",
+           min(r["project"]["median_us"] for r in old), min(r["project"]["median_us"] for r in new))
+    fast = [r["project"]["median_us"] for r in new if r["phi"]["median_us"] <= 2.2]
+    expect(text, rf"the ({NUMBER}) of dbee605's ({NUMBER}) runs in the machine's fast spells \(φ at most ({NUMBER}) "
+                 rf"µs\) gave ({NUMBER})–({NUMBER}) µs, within the ({NUMBER}) µs target in ({NUMBER}) of the "
+                 rf"({NUMBER})",
+           len(fast), len(new), 2.2, min(fast), max(fast), 5, sum(x <= 5.0 for x in fast), len(fast))
+
+
 def _range(cells: list[dict], key: str) -> tuple[float, float]:
     values = [c[key] for c in cells]
     return min(values), max(values)
@@ -228,6 +260,23 @@ def test_browser_runs_at_94d9ef6_equal_their_file():
                  rf"runs gave ({NUMBER}), ({NUMBER}), ({NUMBER}) and ({NUMBER}) s: the target missed in all four, by "
                  rf"({NUMBER})–({NUMBER}) s", min(loads), max(loads), *(r["final_motion_s"] for r in runs), min(late),
            max(late))
+
+
+def test_browser_runs_at_dbee605_equal_their_file():
+    """The Browser bullet's four runs at dbee605: their final-motion times in order, their load averages, how long
+    after the budget the two within budget + 1 s arrived and by how much the other two missed it."""
+    text = _bullet("Browser workbench")
+    runs = [r for k, r in _load("browser_measure_ab_b8f55aa.json")["runs"].items() if k.startswith("dbee605-alone-")]
+    assert len(runs) == 4 and all(r["server_tracebacks"] == 0 for r in runs)
+    loads = [r["load_average_1min"] for r in runs]
+    after = [r["final_motion_s"] - r["budget_s"] for r in runs]
+    assert [a <= 1.0 for a in after] == [True, True, False, False]
+    expect(text, rf"At dbee605 \(from a clean clone of it; load average ({NUMBER})–({NUMBER})\) four runs gave "
+                 rf"({NUMBER}), ({NUMBER}), ({NUMBER}) and ({NUMBER}) s: within the target in the first two, "
+                 rf"({NUMBER}) and ({NUMBER}) s after the budget, and missed by ({NUMBER}) and ({NUMBER}) s in the "
+                 r"others",
+           min(loads), max(loads), *(r["final_motion_s"] for r in runs), after[0], after[1], after[2] - 1.0,
+           after[3] - 1.0)
 
 
 def test_scaling_figures_equal_scaling_json():
@@ -369,7 +418,7 @@ def test_protocol_figures_equal_the_sweep_summary():
     """The protocol section's Table I sums, their agreement and the first-solution ranges equal summary.json."""
     section, sweep = _protocol_section()
     text = re.sub(r"\s+", " ", section)
-    d = json.loads((sweep / "summary.json").read_text(encoding="utf-8"))
+    d = _summary(sweep)
     t1 = d["table_i"]
     expect(text, rf"flat ({NUMBER}) \(Euclidean measure\) and ({NUMBER}) \(kinetic-energy measure\), Euclidean "
                  rf"({NUMBER}) and ({NUMBER}), kinetic-energy ({NUMBER}) and ({NUMBER}), the three measures agreeing "
@@ -441,7 +490,7 @@ def test_sweep_section_equals_its_files(heading):
     printed = [line for line in section.splitlines() if line.startswith("|")]
     assert all(line in tables for line in printed)
     assert all(line in printed for line in tables if line.startswith(("| planner:", "| smoothed:")))
-    s_new, s_old = (json.loads((f / "summary.json").read_text(encoding="utf-8")) for f in (new, old))
+    s_new, s_old = (_summary(f) for f in (new, old))
     text = re.sub(r"\s+", " ", section)
     counts = []
     for block in ("planner", "smoothed"):
@@ -468,7 +517,7 @@ def test_sweep_section_equals_its_files(heading):
 
 def _expect_smoother_agreement(section: str, folder) -> None:
     """The section's count of smoothed rows within 1 % (the smoother from either planner's motion)."""
-    summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+    summary = _summary(folder)
     expect(section, rf"within 1 %\) on ({NUMBER}) and ({NUMBER}) problems under the Euclidean objective and "
                     rf"({NUMBER}) and ({NUMBER}) under the kinetic-energy one",
            *(_implicit_within(summary, "smoothed", metric, m, 0.01) for metric in ("euclidean", "kinetic")
@@ -482,8 +531,7 @@ def test_protocol_at_5a347d5_states_its_optima_post_processing_and_percentiles()
     section = re.sub(r"\s+", " ", _readme_section("### The 20 × 10 s protocol at 5a347d5"))
     new, old = (RESULTS / r for r in re.findall(r"--out docs/results/(\S+?)`", section))
     _expect_smoother_agreement(section, new)
-    records = {f: [json.loads(line) for line in (f / "results.jsonl").read_text(encoding="utf-8").splitlines()]
-               for f in (new, old)}
+    records = {f: _lines(f / "results.jsonl") for f in (new, old)}
 
     def below(folder, problem: str) -> int:
         return sum(r["planners"]["explicit-kinetic"]["length_kinetic"] < 1.60 for r in records[folder]
@@ -501,7 +549,7 @@ def test_protocol_at_5a347d5_states_its_optima_post_processing_and_percentiles()
            pp(new, "explicit-euclidean"), pp(new, "explicit-flat"), pp(new, "explicit-kinetic"),
            pp(old, "explicit-kinetic"), pp(new, "implicit-euclidean"), pp(new, "implicit-kinetic"),
            pp(old, "implicit-kinetic"))
-    planning = json.loads((new / "summary.json").read_text(encoding="utf-8"))["planning"]
+    planning = _summary(new)["planning"]
     p95 = {rep: [c["p95_first_solution_s"] for v, per in planning.items() if v.startswith(rep)
                  for c in per.values()] for rep in ("explicit", "implicit")}
     ratio = {v: max(c["p95_first_solution_s"] / c["median_first_solution_s"] for c in per.values())
@@ -527,8 +575,7 @@ def test_protocol_states_its_first_solutions_post_processing_and_percentiles(hea
     new, old = (RESULTS / r for r in re.findall(r"--out docs/results/(\S+?)`", section))
     previous = old.name.rsplit("-", 1)[1]
     _expect_smoother_agreement(section, new)
-    records = {f: {r["key"]: r for r in map(json.loads, (f / "results.jsonl").read_text(encoding="utf-8").splitlines())}
-               for f in (new, old)}
+    records = {f: _by_key(f) for f in (new, old)}
     assert records[new].keys() == records[old].keys()
     same, ratios = 0, []
     for key, r in records[new].items():
@@ -558,7 +605,7 @@ def test_protocol_states_its_first_solutions_post_processing_and_percentiles(hea
                     rf"({NUMBER}) s\): "
                     rf"({NUMBER})–({NUMBER}) % less", *(x for pair in zip(pp[new], pp[old], strict=True) for x in pair),
            min(change), max(change))
-    planning = {f: json.loads((f / "summary.json").read_text(encoding="utf-8"))["planning"] for f in (new, old)}
+    planning = {f: _summary(f)["planning"] for f in (new, old)}
     p95 = {rep: [c["p95_first_solution_s"] for v, per in planning[new].items() if v.startswith(rep)
                  for c in per.values()] for rep in ("explicit", "implicit")}
     ratio = {f: {(v, p): c["p95_first_solution_s"] / c["median_first_solution_s"] for v, per in planning[f].items()
@@ -598,12 +645,12 @@ def test_protocol_at_dedbedf_states_the_kinetic_rows_split_half_spread():
     over every split into two halves of 10."""
     section = re.sub(r"\s+", " ", _readme_section("### The 20 × 10 s protocol at dedbedf"))
     folder = RESULTS / re.search(r"--out docs/results/(\S+?)`", section).group(1)
-    summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))["table_ii"]
+    summary = _summary(folder)["table_ii"]
     rows = [summary[f"planner:{rep}-kinetic"][p]["euclidean"] for rep in ("explicit", "implicit")
             for p in ("B->T", "M->T", "T->B")]
     expect(section, rf"\(B→T, M→T and T→B: explicit ({NUMBER}), ({NUMBER}) and ({NUMBER}) against implicit "
                     rf"({NUMBER}), ({NUMBER}) and ({NUMBER})\)", *rows)
-    records = [json.loads(line) for line in (folder / "results.jsonl").read_text(encoding="utf-8").splitlines()]
+    records = _lines(folder / "results.jsonl")
 
     def spread(variant: str, problem: str) -> tuple[int, float]:
         lengths = [r["planners"][variant]["length_euclidean"] for r in sorted(records, key=lambda r: r["trial"])
@@ -624,9 +671,9 @@ def test_protocol_at_9b82bd1_states_its_smoother_agreement_and_its_reruns():
     section = re.sub(r"\s+", " ", _readme_section("### The 20 × 10 s protocol at 9b82bd1"))
     folder = RESULTS / re.search(r"--out docs/results/(\S+?)`", section).group(1)
     _expect_smoother_agreement(section, folder)
-    cold = [json.loads(line) for line in (folder / "cold-cache.jsonl").read_text(encoding="utf-8").splitlines()]
+    cold = _lines(folder / "cold-cache.jsonl")
     assert len(cold) == 2 and all(r["planners"]["implicit-euclidean"]["planning_s"] > 11 for r in cold)
-    records = [json.loads(line) for line in (folder / "results.jsonl").read_text(encoding="utf-8").splitlines()]
+    records = _lines(folder / "results.jsonl")
     assert {r["key"] for r in cold} <= {r["key"] for r in records} and len(records) == 120
     assert max(p["planning_s"] for r in records for p in r["planners"].values()) < 10.02
 
@@ -635,8 +682,7 @@ def test_chart_informed_sweep_first_solutions_equal_the_records():
     """The section's first-solution comparison: how many of the planner runs' first solutions have the same cost in
     both sweeps (the greedy phase is unchanged), and the median per-run ratio of their times."""
     section = re.sub(r"\s+", " ", _readme_section("### The implicit planner with chart informed draws"))
-    new, old = (RESULTS / r / "results.jsonl" for r in re.findall(r"--out docs/results/(\S+?)`", section))
-    a, b = ({r["key"]: r for r in map(json.loads, f.read_text(encoding="utf-8").splitlines())} for f in (new, old))
+    a, b = (_by_key(RESULTS / r) for r in re.findall(r"--out docs/results/(\S+?)`", section))
     runs = [(a[k]["planners"][v], b[k]["planners"][v]) for k in a for v in a[k]["planners"]]
     same = sum(x["history"][0][1] == y["history"][0][1] for x, y in runs)
     ratio = float(sorted(y["first_solution_s"] / x["first_solution_s"] for x, y in runs)[len(runs) // 2])
@@ -715,8 +761,7 @@ def test_postprocessing_at_f965bde_states_its_ten_trials():
     fails, smoothed rows within 1 %)."""
     section = re.sub(r"\s+", " ", _readme_section("### Post-processing at f965bde, 10 trials × 10 s"))
     new, old = (RESULTS / r for r in re.findall(r"--out docs/results/(\S+?)`", section))
-    records = {f: {r["key"]: r for r in map(json.loads, (f / "results.jsonl").read_text(encoding="utf-8").splitlines())}
-               for f in (new, old)}
+    records = {f: _by_key(f) for f in (new, old)}
     keys = list(records[new])
     assert len(keys) == 60 and all(k in records[old] for k in keys)
     runs = [(run, records[old][k]["planners"][v]) for k in keys for v, run in records[new][k]["planners"].items()]
@@ -741,7 +786,7 @@ def test_postprocessing_at_f965bde_states_its_ten_trials():
            *(x for pair in zip(pp[new], pp[old], strict=True) for x in pair), max(change), -min(change),
            100 * (float(np.median(same)) - 1))
     assert min(pp[new]) > 0.5  # "every variant above the 0.5 s target"
-    summary = json.loads((new / "summary.json").read_text(encoding="utf-8"))
+    summary = _summary(new)
     expect(section, rf"Euclidean row ({NUMBER}) and ({NUMBER}), kinetic-energy row ({NUMBER}) and ({NUMBER}) "
                     rf"\(Euclidean and kinetic-energy measure\)",
            *(_implicit_within(summary, "planner", metric, m) for metric in ("euclidean", "kinetic")
@@ -756,3 +801,60 @@ def test_postprocessing_at_f965bde_states_its_ten_trials():
                     rf"({NUMBER})", rows["planner:implicit-kinetic"]["B->M"]["kinetic"],
            rows["planner:implicit-euclidean"]["B->M"]["kinetic"])
     _expect_smoother_agreement(section, new)
+
+
+def test_one_worker_postprocess_section_equals_its_files():
+    """The one-worker section at dbee605: its planning JSON's trials, budget and successes, each variant's median
+    post-processing over its runs, its problems' median range and its runs within 0.5 s, the dedbedf protocol's
+    medians it is compared with, the first solutions' per-problem medians, the Table II count, and the profile's
+    split of the kinetic-energy post-processing."""
+    section = re.sub(r"\s+", " ", _readme_section("### Post-processing with one worker at dbee605"))
+    match = re.search(r"--json docs/results/(\S+\.json)`", section)
+    d = _load(match.group(1))
+    expect(section, rf"--trials ({NUMBER}) --budget ({NUMBER}) --workers 1", d["trials"], d["budget"])
+    records = d["records"]
+    expect(section, rf"Every run solved \(({NUMBER}) of ({NUMBER})\)", sum(r["success"] for r in records), len(records))
+    assert all(r["success"] for r in records) and {r["seed"] for r in records} == set(range(d["trials"]))
+    variants = ("explicit-euclidean", "explicit-flat", "explicit-kinetic", "implicit-euclidean", "implicit-kinetic")
+    pp = {v: [r["postprocess_s"] for r in records if r["variant"] == v] for v in variants}
+    expect(section, rf"over each variant's ({NUMBER}) runs: explicit Euclidean ({NUMBER}) s, flat ({NUMBER}) s and "
+                    rf"kinetic-energy ({NUMBER}) s, implicit Euclidean ({NUMBER}) s and kinetic-energy ({NUMBER}) s",
+           len(pp[variants[0]]), *(float(np.median(pp[v])) for v in variants))
+    cells = {v: _range(list(d["results"][v].values()), "median_postprocess_s") for v in variants}
+    expect(section, r"\(the problems' medians " + ", ".join([rf"({NUMBER})–({NUMBER})"] * 4)
+           + rf" and ({NUMBER})–({NUMBER}) s\)", *(x for v in variants for x in cells[v]))
+    expect(section, r"Runs at most 0.5 s: " + ", ".join([rf"({NUMBER})"] * 4) + rf" and ({NUMBER}) of ({NUMBER})",
+           *(sum(x <= 0.5 for x in pp[v]) for v in variants), len(pp[variants[0]]))
+    dedbedf = re.sub(r"\s+", " ", _readme_section("### The 20 × 10 s protocol at dedbedf"))
+    protocol = RESULTS / re.search(r"--out docs/results/(\S+?)`", dedbedf).group(1)
+    old = _lines(protocol / "results.jsonl")
+    expect(section, rf"over its ({NUMBER}) trials with other seeds \(" + ", ".join([rf"({NUMBER})"] * 4)
+           + rf" and ({NUMBER}) s\)", len(old),
+           *(float(np.median([r["planners"][v]["postprocess_s"] for r in old])) for v in variants))
+    first = {v: _range(list(d["results"][v].values()), "median_first_solution_s") for v in variants}
+    expect(section, rf"explicit Euclidean ({NUMBER})–({NUMBER}) s, kinetic-energy ({NUMBER})–({NUMBER}) s, flat "
+                    rf"({NUMBER})–({NUMBER}) s, implicit Euclidean ({NUMBER})–({NUMBER}) s and kinetic-energy "
+                    rf"({NUMBER})–({NUMBER}) s", *first["explicit-euclidean"], *first["explicit-kinetic"],
+           *first["explicit-flat"], *first["implicit-euclidean"], *first["implicit-kinetic"])
+    met = {v: sum(c["median_first_solution_s"] <= (0.05 if v.startswith("explicit") else 0.2)
+                  for c in d["results"][v].values()) for v in variants}
+    expect(section, rf"met on ({NUMBER}) of 6 problems by the explicit Euclidean planner \(M→B ({NUMBER}) s\), on "
+                    rf"({NUMBER}) of 6 by the explicit kinetic-energy one, on ({NUMBER}) of 6 by the flat one, and on "
+                    rf"({NUMBER}) of 6 by each implicit one", met["explicit-euclidean"],
+           d["results"]["explicit-euclidean"]["M->B"]["median_first_solution_s"], met["explicit-kinetic"],
+           met["explicit-flat"], met["implicit-euclidean"])
+    assert met["implicit-euclidean"] == met["implicit-kinetic"]
+    prop = d["table_ii_property"]
+    expect(section, rf"its property holds on ({NUMBER}) of ({NUMBER}) problems here",
+           sum(v is True for v in prop.values()), len(prop))
+    profile = _load("postprocess_profile_dbee605.json")
+    case = next(r for r in profile["records"] if (r["problem"], r["representation"], r["metric"]) ==
+                ("B->M", "explicit", "kinetic"))
+    own = {t["function"].split("(")[1].rstrip(")"): t for t in case["profile"]["top_by_own_time"]}
+    expect(section, rf"objective takes ({NUMBER}) of the profiled ({NUMBER}) s in ({NUMBER}) evaluations \(the route "
+                    r"ranking's two rounds on each of the three candidates",
+           own["explicit_objective"]["cumtime"], case["profile"]["cumulative_s"]["postprocess"],
+           own["explicit_objective"]["calls"])
+    assert case["candidates"] == 3
+    expect(section, rf"the compiled curve costs ({NUMBER}) s and the edge checks ({NUMBER}) s",
+           own["chart_curve_costs"]["cumtime"], own["explicit_edge"]["cumtime"])
