@@ -42,8 +42,8 @@ class ProjectionResult(NamedTuple):
 class _ProjectionSetting:
     """A setting of the Newton projection (`ImplicitManifold.project`), kept as `kind` (float or int: the types the
     compiled projection is compiled for). Setting it rebuilds the manifold's arguments of the compiled call, which
-    `project` passes as they are: a single projection costs ~5 us, and converting five settings on every call was a
-    tenth of it."""
+    `project` passes as they are instead of reading and converting five settings on every call (a single projection
+    costs ~5 us; the call's Python work is a few tenths of a microsecond of it)."""
 
     def __init__(self, kind: type) -> None:
         self.kind = kind
