@@ -831,6 +831,15 @@ def test_one_worker_postprocess_section_equals_its_files():
     expect(section, rf"over its ({NUMBER}) trials with other seeds \(" + ", ".join([rf"({NUMBER})"] * 4)
            + rf" and ({NUMBER}) s\)", len(old),
            *(float(np.median([r["planners"][v]["postprocess_s"] for r in old])) for v in variants))
+    phi = [r["phi"]["median_us"] for runs in _load("kernels_ab_dbee605.json")["runs"].values() for r in runs]
+    expect(section, rf"both sides\) φ took ({NUMBER})–({NUMBER}) µs, a spread of ({NUMBER}) ×", min(phi), max(phi),
+           max(phi) / min(phi))
+    here = [r for r in records if r["variant"] == "implicit-euclidean" and r["problem"] == "B->M"]
+    there = [r["planners"]["implicit-euclidean"] for r in old if r["problem"] == "B->M"]
+    expect(section, rf"planner's ({NUMBER}) protocol trials post-processed in ({NUMBER})–({NUMBER}) s, its ({NUMBER}) "
+                    rf"runs here in ({NUMBER})–({NUMBER}) s, with paths of the same class \(({NUMBER})–({NUMBER}) "
+                    rf"against ({NUMBER})–({NUMBER})\)", len(there), *_range(there, "postprocess_s"), len(here),
+           *_range(here, "postprocess_s"), *_range(there, "length_euclidean"), *_range(here, "length_euclidean"))
     first = {v: _range(list(d["results"][v].values()), "median_first_solution_s") for v in variants}
     expect(section, rf"explicit Euclidean ({NUMBER})–({NUMBER}) s, kinetic-energy ({NUMBER})–({NUMBER}) s, flat "
                     rf"({NUMBER})–({NUMBER}) s, implicit Euclidean ({NUMBER})–({NUMBER}) s and kinetic-energy "
