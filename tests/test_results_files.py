@@ -840,6 +840,17 @@ def test_one_worker_postprocess_section_equals_its_files():
                     rf"runs here in ({NUMBER})–({NUMBER}) s, with paths of the same class \(({NUMBER})–({NUMBER}) "
                     rf"against ({NUMBER})–({NUMBER})\)", len(there), *_range(there, "postprocess_s"), len(here),
            *_range(here, "postprocess_s"), *_range(there, "length_euclidean"), *_range(here, "length_euclidean"))
+    rerun = _load("bench_planning_dbee605_4x10s_bm_rerun.json")
+    assert len(rerun["records"]) == 20 and all(r["success"] for r in rerun["records"])
+    fast = [rerun["results"][v]["B->M"]["median_postprocess_s"] for v in variants]
+    slow = [d["results"][v]["B->M"]["median_postprocess_s"] for v in variants]
+    expect(section, rf"with φ at ({NUMBER}) and ({NUMBER}) µs just before and after", rerun["phi_probe_us"]["before"],
+           rerun["phi_probe_us"]["after"])
+    five = ", ".join([rf"({NUMBER})"] * 4) + rf" and ({NUMBER}) s"
+    expect(section, rf"B→M medians {five} \(the variants in the order above\) against the sweep's {five}", *fast, *slow)
+    expect(section, rf"took ({NUMBER}) and ({NUMBER}) % less, and the explicit kinetic-energy planner's stayed above "
+                    r"0.5", 100 * (1 - fast[3] / slow[3]), 100 * (1 - fast[4] / slow[4]))
+    assert min(fast[2], slow[2]) > 0.5
     first = {v: _range(list(d["results"][v].values()), "median_first_solution_s") for v in variants}
     expect(section, rf"explicit Euclidean ({NUMBER})–({NUMBER}) s, kinetic-energy ({NUMBER})–({NUMBER}) s, flat "
                     rf"({NUMBER})–({NUMBER}) s, implicit Euclidean ({NUMBER})–({NUMBER}) s and kinetic-energy "
