@@ -50,6 +50,7 @@ def test_projection_settings_reach_the_compiled_projection(ws, chart_points, rng
     try:
         im.max_displacement = 0.5 * moved  # a projection that must move a joint further than this fails
         assert isinstance(im.max_displacement, float)
+        assert im.projection_kernel_args[2][4] == im.max_displacement  # the compiled edge kernels' settings too
         im.max_step = 0.25 * moved  # so that the summed steps pass max_displacement before convergence
         assert not im.project(q).converged
         assert not im.project_batch(q[None])[1][0]

@@ -247,12 +247,17 @@ def test_browser_figures_equal_browser_measure_json():
     assert d["server_tracebacks"] == 0
 
 
+def _browser_runs(commit: str) -> list[dict]:
+    """The four runs of `commit` alone in docs/results/browser_measure_ab_b8f55aa.json, in order; none logged a server
+    traceback."""
+    runs = [r for k, r in _load("browser_measure_ab_b8f55aa.json")["runs"].items() if k.startswith(f"{commit}-alone-")]
+    assert len(runs) == 4 and all(r["server_tracebacks"] == 0 for r in runs)
+    return runs
+
 def test_browser_runs_at_94d9ef6_equal_their_file():
     """The Browser bullet's four runs at 94d9ef6: their final-motion times in order, their load averages and by how
     much each missed budget + 1 s, as docs/results/browser_measure_ab_b8f55aa.json holds them."""
-    text = _bullet("Browser workbench")
-    runs = [r for k, r in _load("browser_measure_ab_b8f55aa.json")["runs"].items() if k.startswith("94d9ef6-alone-")]
-    assert len(runs) == 4 and all(r["server_tracebacks"] == 0 for r in runs)
+    text, runs = _bullet("Browser workbench"), _browser_runs("94d9ef6")
     loads = [r["load_average_1min"] for r in runs]
     late = [r["final_motion_s"] - r["budget_s"] - 1.0 for r in runs]
     assert min(late) > 0
@@ -265,9 +270,7 @@ def test_browser_runs_at_94d9ef6_equal_their_file():
 def test_browser_runs_at_dbee605_equal_their_file():
     """The Browser bullet's four runs at dbee605: their final-motion times in order, their load averages, how long
     after the budget the two within budget + 1 s arrived and by how much the other two missed it."""
-    text = _bullet("Browser workbench")
-    runs = [r for k, r in _load("browser_measure_ab_b8f55aa.json")["runs"].items() if k.startswith("dbee605-alone-")]
-    assert len(runs) == 4 and all(r["server_tracebacks"] == 0 for r in runs)
+    text, runs = _bullet("Browser workbench"), _browser_runs("dbee605")
     loads = [r["load_average_1min"] for r in runs]
     after = [r["final_motion_s"] - r["budget_s"] for r in runs]
     assert [a <= 1.0 for a in after] == [True, True, False, False]
@@ -803,19 +806,26 @@ def test_postprocessing_at_f965bde_states_its_ten_trials():
     _expect_smoother_agreement(section, new)
 
 
+ONE_WORKER_VARIANTS = ("explicit-euclidean", "explicit-flat", "explicit-kinetic", "implicit-euclidean",
+                      "implicit-kinetic")  # the order of the one-worker section's lists
+
+
+def _one_worker_section() -> tuple[str, dict]:
+    """The one-worker section at dbee605 (whitespace collapsed) and its planning JSON."""
+    section = re.sub(r"\s+", " ", _readme_section("### Post-processing with one worker at dbee605"))
+    return section, _load(re.search(r"--json docs/results/(\S+\.json)`", section).group(1))
+
+
 def test_one_worker_postprocess_section_equals_its_files():
     """The one-worker section at dbee605: its planning JSON's trials, budget and successes, each variant's median
     post-processing over its runs, its problems' median range and its runs within 0.5 s, the dedbedf protocol's
-    medians it is compared with, the first solutions' per-problem medians, the Table II count, and the profile's
-    split of the kinetic-energy post-processing."""
-    section = re.sub(r"\s+", " ", _readme_section("### Post-processing with one worker at dbee605"))
-    match = re.search(r"--json docs/results/(\S+\.json)`", section)
-    d = _load(match.group(1))
+    medians it is compared with, the machine's speed and the B->M rerun."""
+    section, d = _one_worker_section()
     expect(section, rf"--trials ({NUMBER}) --budget ({NUMBER}) --workers 1", d["trials"], d["budget"])
     records = d["records"]
     expect(section, rf"Every run solved \(({NUMBER}) of ({NUMBER})\)", sum(r["success"] for r in records), len(records))
     assert all(r["success"] for r in records) and {r["seed"] for r in records} == set(range(d["trials"]))
-    variants = ("explicit-euclidean", "explicit-flat", "explicit-kinetic", "implicit-euclidean", "implicit-kinetic")
+    variants = ONE_WORKER_VARIANTS
     pp = {v: [r["postprocess_s"] for r in records if r["variant"] == v] for v in variants}
     expect(section, rf"over each variant's ({NUMBER}) runs: explicit Euclidean ({NUMBER}) s, flat ({NUMBER}) s and "
                     rf"kinetic-energy ({NUMBER}) s, implicit Euclidean ({NUMBER}) s and kinetic-energy ({NUMBER}) s",
@@ -851,6 +861,13 @@ def test_one_worker_postprocess_section_equals_its_files():
     expect(section, rf"took ({NUMBER}) and ({NUMBER}) % less, and the explicit kinetic-energy planner's stayed above "
                     r"0.5", 100 * (1 - fast[3] / slow[3]), 100 * (1 - fast[4] / slow[4]))
     assert min(fast[2], slow[2]) > 0.5
+
+
+def test_one_worker_section_states_its_first_solutions_and_table_ii():
+    """The one-worker section's first solutions (per-problem medians per variant, the problems within each
+    representation's target) and its Table II count."""
+    section, d = _one_worker_section()
+    variants = ONE_WORKER_VARIANTS
     first = {v: _range(list(d["results"][v].values()), "median_first_solution_s") for v in variants}
     expect(section, rf"explicit Euclidean ({NUMBER})–({NUMBER}) s, kinetic-energy ({NUMBER})–({NUMBER}) s, flat "
                     rf"({NUMBER})–({NUMBER}) s, implicit Euclidean ({NUMBER})–({NUMBER}) s and kinetic-energy "
@@ -867,6 +884,11 @@ def test_one_worker_postprocess_section_equals_its_files():
     prop = d["table_ii_property"]
     expect(section, rf"its property holds on ({NUMBER}) of ({NUMBER}) problems here",
            sum(v is True for v in prop.values()), len(prop))
+
+
+def test_one_worker_section_states_the_kinetic_energy_profile():
+    """The one-worker section's split of B->M's explicit kinetic-energy post-processing, as the profile holds it."""
+    section, _ = _one_worker_section()
     profile = _load("postprocess_profile_dbee605.json")
     case = next(r for r in profile["records"] if (r["problem"], r["representation"], r["metric"]) ==
                 ("B->M", "explicit", "kinetic"))

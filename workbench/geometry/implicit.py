@@ -91,10 +91,12 @@ class ImplicitManifold:
 
     def _settings_changed(self) -> None:
         """Rebuild what depends on the projection's settings: the compiled projection's arguments after q,
-        (placements, parents, tcp, grasp_inv, tolerance, max_iterations, damping, max_step, max_displacement),
-        and the damping matrix of the metric-weighted projection."""
-        self._project_args = (*self._kin, self._tolerance, self._max_iterations, self._damping, self._max_step,
-                              self._max_displacement)
+        (placements, parents, tcp, grasp_inv, tolerance, max_iterations, damping, max_step, max_displacement), those of
+        the compiled edge kernels (`projection_kernel_args`) and the damping matrix of the metric-weighted
+        projection."""
+        settings = (self._tolerance, self._max_iterations, self._damping, self._max_step, self._max_displacement)
+        self._project_args = (*self._kin, *settings)
+        self._projection_kernel_args = (self._kin[2], self._kin[3], np.array(settings, dtype=float))
         self._damping6 = self._damping * np.eye(6)
 
     # ------------------------------------------------------------------------------------------ constraint
@@ -168,10 +170,9 @@ class ImplicitManifold:
     @property
     def projection_kernel_args(self) -> tuple:
         """The projection's arguments for the compiled edge kernel: (tcp (2, 4, 4), grasp_inv (4, 4), settings
-        (tolerance, max_iterations, damping, max_step, max_displacement)); the model arrays come separately."""
-        settings = np.array([self.tolerance, self.max_iterations, self.damping, self.max_step, self.max_displacement],
-                            dtype=float)
-        return self._kin[2], self._kin[3], settings
+        (tolerance, max_iterations, damping, max_step, max_displacement)); the model arrays come separately. The
+        arrays are the manifold's own, rebuilt when a setting changes: copy before modifying them."""
+        return self._projection_kernel_args
 
     def project_batch(self, X: np.ndarray, tolerance: float | None = None,
                       max_iterations: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
